@@ -1,0 +1,147 @@
+"""Double diagonalisation (eq. 6, 8, 9, 14) with a continuous mode order.
+
+For SPD Λ and K_ref: Λ = L Lᵀ (Cholesky), L⁻¹ K_ref L⁻ᵀ = Q diag(v_ref) Qᵀ, H = L Q, so that
+Λ = H Hᵀ and K_ref = H diag(v_ref) Hᵀ. For positive v and damping ratios ξ the gains are
+
+    K(v)    = H diag(v) Hᵀ                 (eq. 8, applied as K_d in eq. 14)
+    D(ξ, v) = 2 H diag(ξ ⊙ √v) Hᵀ          (eq. 9, applied as D_d in eq. 14)
+
+Mode order ("slots"). ``numpy.linalg.eigh`` sorts eigenvalues ascending, so its order swaps
+whenever two eigenvalues cross. vicmpc keeps a fixed slot per mode instead:
+
+1. the first time (no previous basis), slot k holds the mode whose shape (column k of H⁻ᵀ,
+   normalised) is most aligned with task axis k — a best one-to-one assignment;
+2. afterwards, each new mode goes to the slot of the previous mode it overlaps most in the
+   Λ⁻¹ inner product (in which the columns of H are orthonormal), and its sign is chosen to
+   keep the overlap positive.
+
+The weights ``w[k]`` of eq. 12 and the plan's ``v[:, k]``, ``xi[:, k]`` refer to slot k: the
+mode that started aligned with task axis k, followed by continuity. The loop's tracker and the
+MPC's horizon share this rule and the MPC starts from the loop's basis, so both name the same
+mode by the same slot.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import GainError
+
+
+@dataclass(frozen=True)
+class Modes:
+    """A double diagonalisation in slot order.
+
+    Attributes:
+        H: transformation with Λ = H Hᵀ, columns in slot order (m, m).
+        v: transformed eigenvalues of K_ref in slot order (m,), i.e. v_ref.
+    """
+
+    H: np.ndarray
+    v: np.ndarray
+
+
+def double_diagonalise(Lambda: np.ndarray, K: np.ndarray) -> Modes:
+    """Eq. 6 in ``eigh`` order: H = L Q with L⁻¹ K L⁻ᵀ = Q diag(v) Qᵀ.
+
+    Args:
+        Lambda: SPD task-space inertia Λ (m, m).
+        K: SPD stiffness (m, m).
+
+    Raises:
+        GainError: if Λ or K is not symmetric positive definite.
+    """
+    try:
+        L = np.linalg.cholesky(Lambda)
+    except np.linalg.LinAlgError as exc:
+        raise GainError("Λ is not positive definite: the robot is at a singularity") from exc
+    L_inv = np.linalg.inv(L)
+    S = L_inv @ K @ L_inv.T
+    v, Q = np.linalg.eigh(0.5 * (S + S.T))
+    if not np.all(v > 0.0):
+        raise GainError(f"K is not positive definite (transformed eigenvalues {v})")
+    return Modes(H=L @ Q, v=v)
+
+
+def stiffness(H: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """K(v) = H diag(v) Hᵀ (eq. 8)."""
+    return (H * v) @ H.T
+
+
+def damping(H: np.ndarray, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """D(ξ, v) = 2 H diag(ξ ⊙ √v) Hᵀ (eq. 9)."""
+    return (H * (2.0 * xi * np.sqrt(v))) @ H.T
+
+
+@lru_cache(maxsize=8)
+def _permutations(m: int) -> np.ndarray:
+    return np.array(list(itertools.permutations(range(m))), dtype=int)
+
+
+def _best_assignment(score: np.ndarray) -> np.ndarray:
+    """perm maximising Σ_k score[k, perm[k]] (slot k gets mode perm[k])."""
+    greedy = np.argmax(score, axis=1)
+    if len(set(greedy.tolist())) == score.shape[0]:
+        dominant = score[np.arange(len(greedy)), greedy]
+        second = np.sort(score, axis=1)[:, -2] if score.shape[1] > 1 else dominant * 0
+        if np.all(dominant > second + 1e-12):
+            return greedy
+    perms = _permutations(score.shape[0])
+    totals = score[np.arange(score.shape[0]), perms].sum(axis=1)
+    return perms[int(np.argmax(totals))]
+
+
+def order_by_axes(modes: Modes) -> Modes:
+    """Slot k gets the mode whose shape is most aligned with task axis k."""
+    shapes = np.linalg.inv(modes.H).T
+    shapes = shapes / np.linalg.norm(shapes, axis=0)
+    perm = _best_assignment(shapes**2)
+    H = modes.H[:, perm]
+    signs = np.sign(np.diag(np.linalg.inv(H).T))
+    signs[signs == 0] = 1.0
+    return Modes(H=H * signs, v=modes.v[perm])
+
+
+def match_modes(previous_H: np.ndarray, modes: Modes, Lambda: np.ndarray) -> Modes:
+    """Reorder ``modes`` so slot k continues the previous basis' column k.
+
+    Args:
+        previous_H: the slot-ordered H of the previous instant (m, m).
+        modes: the new diagonalisation, any order.
+        Lambda: the Λ that ``modes`` diagonalises (m, m).
+    """
+    overlap = previous_H.T @ np.linalg.solve(Lambda, modes.H)
+    perm = _best_assignment(np.abs(overlap))
+    picked = overlap[np.arange(len(perm)), perm]
+    signs = np.where(picked < 0.0, -1.0, 1.0)
+    return Modes(H=modes.H[:, perm] * signs, v=modes.v[perm])
+
+
+class ModeTracker:
+    """Double diagonalisation with slots that stay attached to the same mode over time."""
+
+    def __init__(self, initial_H: np.ndarray | None = None):
+        self._H = None if initial_H is None else np.array(initial_H, dtype=float)
+
+    @property
+    def H(self) -> np.ndarray | None:
+        """The last slot-ordered H, or None before the first update."""
+        return self._H
+
+    def reset(self, initial_H: np.ndarray | None = None) -> None:
+        """Forget the history (the next update orders by task axes) or seed it with H."""
+        self._H = None if initial_H is None else np.array(initial_H, dtype=float)
+
+    def update(self, Lambda: np.ndarray, K: np.ndarray) -> Modes:
+        """Diagonalise (Λ, K) and keep the slots continuous with the previous call."""
+        modes = double_diagonalise(Lambda, K)
+        if self._H is None:
+            modes = order_by_axes(modes)
+        else:
+            modes = match_modes(self._H, modes, Lambda)
+        self._H = modes.H
+        return modes

@@ -1,0 +1,269 @@
+"""Task-space dynamics of eq. 2 with Pinocchio, and the task-space error.
+
+Task coordinates. A task space is a selection of end-effector translation axes (world frame)
+and, optionally, the orientation. The orientation error is the rotation log of R_refᵀR,
+
+    x̃_o = log₃(R_refᵀ R)  (a rotation vector in the reference frame, in [rad]),
+
+which is valid at the FR3 home pose (where absolute roll-pitch-yaw angles sit on the ±π wrap,
+see SPEC.md §6). Its Jacobian is ``J_o = Jlog₃(R_refᵀR) Rᵀ J_ω`` (J_ω: world angular Jacobian),
+so that d/dt x̃ = J q̇ − ẋ_ref holds exactly, and eq. 2–4 use this J throughout. The orientation
+reference is constant (ẋ_ref has no rotational part).
+
+The paper's 1-DoF example uses the same code with ``TaskSpace(translation_axes=(0,),
+orientation=False)``: x = q and J = [1] for a slide along x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import ModelError
+from .robot import RobotModel
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@dataclass(frozen=True)
+class TaskSpace:
+    """Which end-effector coordinates the impedance acts on.
+
+    Attributes:
+        translation_axes: world-frame translation axes used, in order (0 = x, 1 = y, 2 = z).
+        orientation: whether the three orientation coordinates follow the translations.
+    """
+
+    translation_axes: tuple[int, ...] = (0, 1, 2)
+    orientation: bool = True
+
+    @property
+    def m(self) -> int:
+        """Task-space dimension."""
+        return len(self.translation_axes) + (3 if self.orientation else 0)
+
+    def axis_names(self) -> list[str]:
+        """Names of the task coordinates, e.g. ``['x', 'y', 'z', 'rx', 'ry', 'rz']``."""
+        names = [("x", "y", "z")[a] for a in self.translation_axes]
+        return names + (["rx", "ry", "rz"] if self.orientation else [])
+
+
+FULL_TASK = TaskSpace()
+SLIDE_X_TASK = TaskSpace(translation_axes=(0,), orientation=False)
+
+
+@dataclass(frozen=True)
+class PoseReference:
+    """The reference x_ref(t) at one instant.
+
+    Attributes:
+        position: reference position in [m], world frame (3,).
+        velocity: its time derivative in [m/s] (3,).
+        acceleration: its second time derivative in [m/s²] (3,).
+        rotation: constant reference orientation R_ref (3, 3).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+
+@dataclass(frozen=True)
+class TaskState:
+    """Everything the impedance law, the observer and the MPC need at one instant.
+
+    Shapes: n joints, m task coordinates. Units SI (m, rad, kg, N, Nm, s).
+    """
+
+    x_err: np.ndarray  #: x̃ (m,)
+    xd_err: np.ndarray  #: x̃̇ (m,)
+    J: np.ndarray  #: task Jacobian ∂x̃/∂q (m, n)
+    Jdot_qd: np.ndarray  #: J̇ q̇ (m,)
+    Lambda: np.ndarray  #: Λ = (J M⁻¹ Jᵀ)⁻¹ (m, m), eq. 2
+    mu: np.ndarray  #: μ = Λ (J M⁻¹ C − J̇) J# (m, m), eq. 2
+    J_pinv_dyn: np.ndarray  #: J# = M⁻¹ Jᵀ Λ (n, m), eq. 2
+    M: np.ndarray  #: joint inertia (n, n), armature included
+    M_inv: np.ndarray  #: M⁻¹ (n, n)
+    C: np.ndarray  #: Coriolis matrix (n, n), Ṁ − 2C skew-symmetric
+    coriolis: np.ndarray  #: C q̇ (n,)
+    gravity: np.ndarray  #: g(q) (n,)
+    position: np.ndarray  #: end-effector position, world (3,)
+    rotation: np.ndarray  #: end-effector orientation, world (3, 3)
+    orientation_map: np.ndarray  #: A = Jlog₃(R_refᵀR) (3, 3), identity without orientation
+
+
+class TaskDynamics:
+    """Evaluates eq. 2 and the task-space error for one robot and task space.
+
+    Args:
+        robot: the loaded model.
+        task: the task space; defaults to full pose (m = 6).
+    """
+
+    def __init__(self, robot: RobotModel, task: TaskSpace = FULL_TASK):
+        self.robot = robot
+        self.task = task
+        self.model = robot.pin_model
+        self.data = self.model.createData()
+        self.frame = robot.ee_frame
+        self._rows = list(task.translation_axes)
+        if task.m > self.model.nv:
+            raise ModelError(
+                f"task space of dimension {task.m} on a {self.model.nv}-DoF robot: "
+                "choose fewer task coordinates"
+            )
+
+    @property
+    def m(self) -> int:
+        return self.task.m
+
+    @property
+    def n(self) -> int:
+        return int(self.model.nv)
+
+    def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """End-effector position (3,) and rotation (3, 3) at joint position q."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        placement = self.data.oMf[self.frame]
+        return placement.translation.copy(), placement.rotation.copy()
+
+    def evaluate(self, q: np.ndarray, qd: np.ndarray, ref: PoseReference) -> TaskState:
+        """Task-space quantities of eq. 2 and the error x̃, x̃̇ at (q, q̇) against ``ref``.
+
+        Args:
+            q: joint positions in [rad] (n,).
+            qd: joint velocities in [rad/s] (n,).
+            ref: the reference pose at this instant.
+        """
+        model, data = self.model, self.data
+        pin.computeAllTerms(model, data, q, qd)
+        pin.computeCoriolisMatrix(model, data, q, qd)
+        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
+        pin.updateFramePlacements(model, data)
+        M = np.triu(data.M) + np.triu(data.M, 1).T
+        C = data.C.copy()
+        gravity = pin.computeGeneralizedGravity(model, data, q).copy()
+        coriolis = data.nle - gravity
+        J6 = pin.getFrameJacobian(model, data, self.frame, _LWA)
+        dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.frame, _LWA)
+        placement = data.oMf[self.frame]
+        p, R = placement.translation.copy(), placement.rotation.copy()
+
+        rows = self._rows
+        J_parts = [J6[rows]]
+        dJ_parts = [dJ6[rows]]
+        err_parts = [(p - ref.position)[rows]]
+        ref_rate = [ref.velocity[rows]]
+        ref_acc = [ref.acceleration[rows]]
+        A = np.eye(3)
+        if self.task.orientation:
+            E = ref.rotation.T @ R
+            A = pin.Jlog3(E)
+            J_body = R.T @ J6[3:]
+            omega_b = J_body @ qd
+            dJ_body = R.T @ dJ6[3:] - pin.skew(omega_b) @ J_body
+            dA = _orientation_map_rate(E, omega_b)
+            J_parts.append(A @ J_body)
+            dJ_parts.append(dA @ J_body + A @ dJ_body)
+            err_parts.append(pin.log3(E))
+            ref_rate.append(np.zeros(3))
+            ref_acc.append(np.zeros(3))
+        J = np.vstack(J_parts)
+        dJ = np.vstack(dJ_parts)
+        M_inv = np.linalg.inv(M)
+        JMinv = J @ M_inv
+        Lambda = np.linalg.inv(JMinv @ J.T)
+        Lambda = 0.5 * (Lambda + Lambda.T)
+        J_pinv_dyn = JMinv.T @ Lambda
+        mu = Lambda @ (JMinv @ C - dJ) @ J_pinv_dyn
+        return TaskState(
+            x_err=np.concatenate(err_parts),
+            xd_err=J @ qd - np.concatenate(ref_rate),
+            J=J,
+            Jdot_qd=dJ @ qd,
+            Lambda=Lambda,
+            mu=mu,
+            J_pinv_dyn=J_pinv_dyn,
+            M=M,
+            M_inv=M_inv,
+            C=C,
+            coriolis=coriolis,
+            gravity=gravity,
+            position=p,
+            rotation=R,
+            orientation_map=A,
+        )
+
+    def reference_acceleration(self, ref: PoseReference) -> np.ndarray:
+        """ẍ_ref in task coordinates (m,)."""
+        parts = [ref.acceleration[self._rows]]
+        if self.task.orientation:
+            parts.append(np.zeros(3))
+        return np.concatenate(parts)
+
+    def wrench_to_task(self, state: TaskState, wrench: np.ndarray) -> np.ndarray:
+        """Map a world-frame wrench [f; τ] at the end-effector to task coordinates F (m,).
+
+        F is defined by Jᵀ F = J_vᵀ f + J_ωᵀ τ (eq. 1): translations keep f, and the
+        orientation part is A⁻ᵀ Rᵀ τ with A = Jlog₃(R_refᵀR).
+        """
+        parts = [wrench[:3][self._rows]]
+        if self.task.orientation:
+            parts.append(np.linalg.solve(state.orientation_map.T, state.rotation.T @ wrench[3:]))
+        return np.concatenate(parts)
+
+
+def _orientation_map_rate(E: np.ndarray, omega_b: np.ndarray) -> np.ndarray:
+    """d/dt Jlog₃(E) for Ė = E [ω_b]ₓ, by a central difference along the motion (3, 3)."""
+    speed = float(np.linalg.norm(omega_b))
+    if speed < 1e-12:
+        return np.zeros((3, 3))
+    h = 1e-5 / speed
+    plus = pin.Jlog3(E @ pin.exp3(omega_b * h))
+    minus = pin.Jlog3(E @ pin.exp3(-omega_b * h))
+    return (plus - minus) / (2.0 * h)
+
+
+def solve_ik(
+    dynamics: TaskDynamics,
+    q_start: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    tol: float = 1e-10,
+    max_iter: int = 200,
+) -> np.ndarray:
+    """Joint position whose end-effector is at (position, rotation), near ``q_start``.
+
+    Gauss-Newton steps with the damped pseudo-inverse of the full-pose Jacobian: the minimum
+    norm step keeps the redundant arm close to where it started.
+
+    Args:
+        dynamics: task dynamics of the robot (its full-pose Jacobian is used).
+        q_start: initial guess in [rad] (n,).
+        position: target position in [m] (3,).
+        rotation: target rotation (3, 3).
+        tol: tolerance on the pose error norm.
+        max_iter: iteration cap.
+    """
+    model, data = dynamics.model, dynamics.data
+    q = np.array(q_start, dtype=float)
+    for _ in range(max_iter):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        placement = data.oMf[dynamics.frame]
+        R = placement.rotation
+        E = rotation.T @ R
+        err = np.concatenate([placement.translation - position, pin.log3(E)])
+        if np.linalg.norm(err) < tol:
+            return q
+        J6 = pin.getFrameJacobian(model, data, dynamics.frame, _LWA)
+        J = np.vstack([J6[:3], pin.Jlog3(E) @ R.T @ J6[3:]])
+        JJt = J @ J.T + 1e-8 * np.eye(6)
+        q = q - J.T @ np.linalg.solve(JJt, err)
+    raise ModelError(
+        f"inverse kinematics did not converge to {position} within {max_iter} iterations: "
+        "choose a reachable target or a start configuration closer to it"
+    )

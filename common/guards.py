@@ -1,0 +1,64 @@
+"""The loop's last line before the actuators: torque limits, torque-rate limit, NaN rejection.
+
+:class:`TorqueGuard` is the one interface the loop calls with its computed torque; it returns
+what may be sent. Non-finite commands are replaced by the last safe command and counted; every
+other command is saturated to ±τ_max and rate-limited to τ̇_max (the FR3 aborts with a
+discontinuity reflex above 1000 Nm/s, FR3.md). Counters say how often each guard acted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class GuardCounters:
+    """How often each guard changed a command."""
+
+    ticks: int = 0
+    saturated: int = 0  #: ticks where any joint hit ±τ_max
+    rate_limited: int = 0  #: ticks where any joint hit the rate limit
+    non_finite: int = 0  #: commands with NaN/inf, replaced by the last safe one
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class TorqueGuard:
+    """Saturation and rate limiting of joint torques.
+
+    Attributes:
+        tau_max: symmetric torque limits in [Nm] (n,).
+        rate_max: torque-rate limit in [Nm/s] (scalar; inf for none).
+        dt: control period in [s].
+        last: the last command let through in [Nm] (n,); seed it with the torque the robot
+            holds when control starts (for the emulator: gravity compensation).
+    """
+
+    tau_max: np.ndarray
+    rate_max: float
+    dt: float
+    last: np.ndarray
+    counters: GuardCounters = field(default_factory=GuardCounters)
+
+    def __call__(self, tau: np.ndarray) -> np.ndarray:
+        """The command to send for the computed torque ``tau`` (n,)."""
+        c = self.counters
+        c.ticks += 1
+        if not np.all(np.isfinite(tau)):
+            c.non_finite += 1
+            return self.last.copy()
+        out = np.clip(tau, -self.tau_max, self.tau_max)
+        if np.any(out != tau):
+            c.saturated += 1
+        if np.isfinite(self.rate_max):
+            step = self.rate_max * self.dt
+            limited = np.clip(out, self.last - step, self.last + step)
+            if np.any(limited != out):
+                c.rate_limited += 1
+            out = limited
+        self.last = out
+        return out.copy()

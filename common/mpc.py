@@ -1,0 +1,116 @@
+"""The MPC step as pure code: build eq. 12–13 at a sample instant t_j and solve it.
+
+:class:`MpcController` is used in-process by the simulator and, later, inside the MPC
+service: it owns the solver, warm-starts from the previous plan shifted to t_j and drops the
+warm start after consecutive failures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ocp import OcpBounds, OcpProblem, Solution, prepare
+from .schedules import Schedule, evaluate_many
+from .solvers import make_solver
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Parameters of the optimiser (the paper's names).
+
+    Attributes:
+        T: horizon in [s].
+        N: number of steps; Δt = T/N.
+        period: time between sample instants t_j in [s].
+        w: eigenvalue weights per slot (m,).
+        eta: damping-ratio weight η.
+        xi_ref: reference damping ratios (m,).
+        eps: terminal box ε (2m,).
+        bounds: decision-variable bounds.
+        solver: backend name (see :mod:`vicmpc.common.solvers`).
+        max_wall_s: hard wall-time limit per solve in [s].
+        hold_first: apply only each plan's first element (the paper) instead of following it.
+        cold_after_failures: consecutive failures after which the warm start is dropped.
+    """
+
+    T: float
+    N: int
+    period: float
+    w: np.ndarray
+    eta: float
+    xi_ref: np.ndarray
+    eps: np.ndarray
+    bounds: OcpBounds = field(default_factory=OcpBounds)
+    solver: str = "reference"
+    max_wall_s: float = 1.0
+    hold_first: bool = False
+    cold_after_failures: int = 2
+
+    def to_dict(self) -> dict:
+        return {
+            "T": self.T, "N": self.N, "period": self.period, "w": np.asarray(self.w).tolist(),
+            "eta": self.eta, "xi_ref": np.asarray(self.xi_ref).tolist(),
+            "eps": np.asarray(self.eps).tolist(), "solver": self.solver,
+            "max_wall_s": self.max_wall_s, "hold_first": self.hold_first,
+        }
+
+
+def build_problem(
+    settings: MpcSettings,
+    t_j: float,
+    x_err: np.ndarray,
+    xd_err: np.ndarray,
+    Lambda: np.ndarray,
+    F_ext: np.ndarray,
+    schedule: Schedule,
+    H0: np.ndarray | None = None,
+) -> OcpProblem:
+    """Eq. 12–13 sampled at t_j: z0 = [x̃; x̃̇], K_ref at t_j + iΔt for i = 0..N."""
+    times = t_j + np.arange(settings.N + 1) * (settings.T / settings.N)
+    return OcpProblem(
+        Lambda=Lambda,
+        z0=np.concatenate([x_err, xd_err]),
+        F_ext=F_ext,
+        K_ref=evaluate_many(schedule, times),
+        T=settings.T,
+        w=settings.w,
+        eta=settings.eta,
+        xi_ref=np.asarray(settings.xi_ref, dtype=float),
+        eps=settings.eps,
+        bounds=settings.bounds,
+        H0=H0,
+        t0=t_j,
+    )
+
+
+class MpcController:
+    """Solves at sample instants and keeps what the warm start needs.
+
+    Args:
+        settings: optimiser parameters.
+    """
+
+    def __init__(self, settings: MpcSettings):
+        self.settings = settings
+        self.solver = make_solver(settings.solver, max_wall_s=settings.max_wall_s)
+        self.last_found: Solution | None = None
+        self.consecutive_failures = 0
+        self.solves = 0
+        self.failures = 0
+
+    def solve(self, problem: OcpProblem) -> Solution:
+        """Solve one problem, warm-started from the last found plan unless it is stale."""
+        warm = self.last_found
+        if self.consecutive_failures >= self.settings.cold_after_failures:
+            warm = None
+        solution = self.solver.solve(prepare(problem), warm)
+        self.solves += 1
+        if solution.found:
+            self.last_found = solution
+            self.consecutive_failures = 0
+        else:
+            self.failures += 1
+            self.consecutive_failures += 1
+        return solution

@@ -1,0 +1,414 @@
+"""The optimal control problem of eq. 12–13 and what every solver shares.
+
+    minimise   Σ_i ‖w ⊙ (v_i − v_ref,i)‖² + η ‖ξ_i − ξ_ref,i‖²                      (eq. 12)
+    over       v_0..v_{N−1}, ξ_0..ξ_{N−1}
+    s.t.       z_0 = [x̃(t_j); x̃̇(t_j)],  z_{i+1} = h(z_i, ξ_i, v_i, H_i, F_ext)      (eq. 11)
+               |z_N − [K_ref(T)⁻¹ F_ext; 0]| ≤ ε  element-wise                       (eq. 13)
+               v_min,i ≤ v_i ≤ v_max,i,  ξ_min ≤ ξ_i ≤ ξ_max
+
+h is the exact step of the prediction model eq. 5/10 (Λ and F_ext held at their values at t_j;
+H_i from K_ref(t_j + iΔt), eq. 6), see :mod:`.oscillator`. This module holds the problem
+(:class:`OcpProblem`, JSON-serialisable), its preparation into a :class:`Horizon` (the double
+diagonalisation of every step in slot order), the exact prediction, the cost, the terminal
+check, and the result type :class:`Solution` shared by every solver backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .diagonalisation import ModeTracker, damping, stiffness
+from .errors import ProblemError
+from .oscillator import modal_step_np
+
+
+@dataclass(frozen=True)
+class OcpBounds:
+    """Box bounds of the decision variables.
+
+    Attributes:
+        v_min_ratio: v_i ≥ v_min_ratio · v_ref,i (keeps v > 0, so √v exists).
+        v_max_ratio: v_i ≤ v_max_ratio · v_ref,i (no unbounded stiffening).
+        xi_min: lower bound on every damping ratio ξ.
+        xi_max: upper bound on every damping ratio ξ.
+    """
+
+    v_min_ratio: float = 0.01
+    v_max_ratio: float = 100.0
+    xi_min: float = 0.01
+    xi_max: float = 3.0
+
+    def __post_init__(self):
+        if not (0.0 < self.v_min_ratio < 1.0 < self.v_max_ratio):
+            raise ProblemError("bounds need 0 < v_min_ratio < 1 < v_max_ratio")
+        if not (0.0 <= self.xi_min < self.xi_max):
+            raise ProblemError("bounds need 0 ≤ xi_min < xi_max")
+
+
+def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if arr.shape != shape:
+        raise ProblemError(f"{name} has shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{name} has non-finite entries")
+    return arr
+
+
+def _spd(name: str, value: np.ndarray) -> None:
+    if not np.allclose(value, value.T, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(value).max())):
+        raise ProblemError(f"{name} is not symmetric")
+    if np.linalg.eigvalsh(0.5 * (value + value.T)).min() <= 0.0:
+        raise ProblemError(f"{name} is not positive definite")
+
+
+@dataclass(frozen=True)
+class OcpProblem:
+    """One instance of eq. 12–13, as sampled at t_j.
+
+    Attributes:
+        Lambda: task-space inertia Λ(q(t_j)), SPD (m, m), held over the horizon.
+        z0: initial error state [x̃; x̃̇] (2m,).
+        F_ext: external wrench estimate in task coordinates (m,), held over the horizon.
+        K_ref: reference stiffness at t_j + iΔt, i = 0..N, each SPD (N+1, m, m).
+        T: horizon length in [s]; Δt = T/N.
+        w: eigenvalue weights per slot (m,) (slot k: see :mod:`.diagonalisation`).
+        eta: damping-ratio weight η > 0.
+        xi_ref: reference damping ratios (N, m).
+        eps: terminal box half-widths ε (2m,).
+        bounds: decision-variable bounds.
+        H0: optional slot-ordered basis at t_j to continue (the loop's); None orders by axes.
+        t0: the sample time t_j in [s] (loop clock), carried into the plan.
+    """
+
+    Lambda: np.ndarray
+    z0: np.ndarray
+    F_ext: np.ndarray
+    K_ref: np.ndarray
+    T: float
+    w: np.ndarray
+    eta: float
+    xi_ref: np.ndarray
+    eps: np.ndarray
+    bounds: OcpBounds = field(default_factory=OcpBounds)
+    H0: np.ndarray | None = None
+    t0: float = 0.0
+
+    def __post_init__(self):
+        Lambda = np.array(self.Lambda, dtype=float)
+        if Lambda.ndim != 2 or Lambda.shape[0] != Lambda.shape[1]:
+            raise ProblemError(f"Lambda must be square, got shape {Lambda.shape}")
+        m = Lambda.shape[0]
+        K_ref = np.array(self.K_ref, dtype=float)
+        if K_ref.ndim != 3 or K_ref.shape[1:] != (m, m) or K_ref.shape[0] < 2:
+            raise ProblemError(
+                f"K_ref must hold N+1 ≥ 2 matrices of {m}×{m}, got shape {K_ref.shape}"
+            )
+        N = K_ref.shape[0] - 1
+        xi_ref = np.array(self.xi_ref, dtype=float)
+        if xi_ref.ndim <= 1:
+            xi_ref = np.broadcast_to(xi_ref, (m,)) if xi_ref.ndim == 1 else np.full(m, xi_ref)
+            xi_ref = np.tile(xi_ref, (N, 1))
+        set_ = object.__setattr__
+        set_(self, "Lambda", _array("Lambda", Lambda, (m, m)))
+        set_(self, "z0", _array("z0", self.z0, (2 * m,)))
+        set_(self, "F_ext", _array("F_ext", self.F_ext, (m,)))
+        set_(self, "K_ref", _array("K_ref", K_ref, (N + 1, m, m)))
+        set_(self, "w", _array("w", self.w, (m,)))
+        set_(self, "xi_ref", _array("xi_ref", xi_ref, (N, m)))
+        set_(self, "eps", _array("eps", self.eps, (2 * m,)))
+        if self.H0 is not None:
+            set_(self, "H0", _array("H0", self.H0, (m, m)))
+        if not (np.isfinite(self.T) and self.T > 0):
+            raise ProblemError(f"T must be a positive horizon in seconds, got {self.T}")
+        if not (np.isfinite(self.eta) and self.eta > 0):
+            raise ProblemError(f"eta must be positive, got {self.eta}")
+        if np.any(self.w < 0) or np.any(self.eps <= 0):
+            raise ProblemError("w must be ≥ 0 and eps > 0")
+        _spd("Lambda", self.Lambda)
+        for i, K in enumerate(self.K_ref):
+            try:
+                _spd(f"K_ref[{i}]", K)
+            except ProblemError as exc:
+                raise ProblemError(f"{exc}: every K_ref(t_j + iΔt) must be SPD") from None
+
+    @property
+    def m(self) -> int:
+        return self.Lambda.shape[0]
+
+    @property
+    def N(self) -> int:
+        return self.K_ref.shape[0] - 1
+
+    @property
+    def dt(self) -> float:
+        """Step length Δt = T/N in [s]."""
+        return self.T / self.N
+
+    def to_dict(self) -> dict[str, Any]:
+        """The PROBLEM.json layout of ``vicmpc solve`` (plain lists)."""
+        out = {
+            "Lambda": self.Lambda.tolist(),
+            "z0": self.z0.tolist(),
+            "F_ext": self.F_ext.tolist(),
+            "K_ref": self.K_ref.tolist(),
+            "T": self.T,
+            "N": self.N,
+            "w": self.w.tolist(),
+            "eta": self.eta,
+            "xi_ref": self.xi_ref.tolist(),
+            "eps": self.eps.tolist(),
+            "bounds": {
+                "v_min_ratio": self.bounds.v_min_ratio,
+                "v_max_ratio": self.bounds.v_max_ratio,
+                "xi_min": self.bounds.xi_min,
+                "xi_max": self.bounds.xi_max,
+            },
+            "t0": self.t0,
+        }
+        if self.H0 is not None:
+            out["H0"] = self.H0.tolist()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> OcpProblem:
+        """Build from the PROBLEM.json layout; see the README's "vicmpc solve" section."""
+        required = ["Lambda", "z0", "F_ext", "K_ref", "T", "w", "eta", "xi_ref", "eps"]
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise ProblemError(f"problem is missing {missing}; see the README for the layout")
+        if "N" in data and int(data["N"]) != len(data["K_ref"]) - 1:
+            raise ProblemError(
+                f"N = {data['N']} but K_ref holds {len(data['K_ref'])} matrices (needs N+1)"
+            )
+        known = set(required) | {"N", "bounds", "H0", "t0"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ProblemError(f"unknown problem fields {unknown}")
+        return cls(
+            Lambda=data["Lambda"],
+            z0=data["z0"],
+            F_ext=data["F_ext"],
+            K_ref=data["K_ref"],
+            T=float(data["T"]),
+            w=data["w"],
+            eta=float(data["eta"]),
+            xi_ref=data["xi_ref"],
+            eps=data["eps"],
+            bounds=OcpBounds(**data.get("bounds", {})),
+            H0=data.get("H0"),
+            t0=float(data.get("t0", 0.0)),
+        )
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """A problem prepared for solving: eq. 6 at every step, in slot order.
+
+    Attributes:
+        problem: the problem.
+        H: slot-ordered H_i for i = 0..N (N+1, m, m).
+        v_ref: reference transformed eigenvalues v_ref,i (N, m).
+        modal_force: f_i = H_i⁻¹ F_ext (N, m).
+        target: [K_ref(T)⁻¹ F_ext; 0] (2m,).
+        v_lower, v_upper: bounds on v_i (N, m).
+    """
+
+    problem: OcpProblem
+    H: np.ndarray
+    v_ref: np.ndarray
+    modal_force: np.ndarray
+    target: np.ndarray
+    v_lower: np.ndarray
+    v_upper: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return self.problem.m
+
+    @property
+    def N(self) -> int:
+        return self.problem.N
+
+    @property
+    def dt(self) -> float:
+        return self.problem.dt
+
+
+def prepare(problem: OcpProblem) -> Horizon:
+    """Double-diagonalise every step of the horizon with continuous slots (eq. 6)."""
+    tracker = ModeTracker(problem.H0)
+    H = np.empty((problem.N + 1, problem.m, problem.m))
+    v_ref = np.empty((problem.N + 1, problem.m))
+    for i, K in enumerate(problem.K_ref):
+        modes = tracker.update(problem.Lambda, K)
+        H[i], v_ref[i] = modes.H, modes.v
+    modal_force = np.stack([np.linalg.solve(H[i], problem.F_ext) for i in range(problem.N)])
+    m = problem.m
+    target = np.concatenate([np.linalg.solve(problem.K_ref[-1], problem.F_ext), np.zeros(m)])
+    b = problem.bounds
+    return Horizon(
+        problem=problem,
+        H=H,
+        v_ref=v_ref[:-1],
+        modal_force=modal_force,
+        target=target,
+        v_lower=b.v_min_ratio * v_ref[:-1],
+        v_upper=b.v_max_ratio * v_ref[:-1],
+    )
+
+
+def predict(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """Exact prediction z_0..z_N (N+1, 2m) of eq. 10–11 for the plan (v, ξ), each (N, m)."""
+    m, N, dt = horizon.m, horizon.N, horizon.dt
+    z = np.empty((N + 1, 2 * m))
+    z[0] = horizon.problem.z0
+    for i in range(N):
+        H = horizon.H[i]
+        eta, eta_rate = H.T @ z[i, :m], H.T @ z[i, m:]
+        eta, eta_rate = modal_step_np(eta, eta_rate, v[i], xi[i], horizon.modal_force[i], dt)
+        z[i + 1, :m] = np.linalg.solve(H.T, eta)
+        z[i + 1, m:] = np.linalg.solve(H.T, eta_rate)
+    return z
+
+
+def cost(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> float:
+    """Objective of eq. 12."""
+    p = horizon.problem
+    return float(np.sum((p.w * (v - horizon.v_ref)) ** 2) + p.eta * np.sum((xi - p.xi_ref) ** 2))
+
+
+def terminal_excess(horizon: Horizon, z_N: np.ndarray) -> np.ndarray:
+    """|z_N − target| − ε element-wise (2m,): ≤ 0 where eq. 13 holds."""
+    return np.abs(z_N - horizon.target) - horizon.problem.eps
+
+
+def terminal_ok(horizon: Horizon, v: np.ndarray, xi: np.ndarray, slack: float = 1e-3) -> bool:
+    """Whether the plan meets eq. 13 under the exact dynamics, within ``slack`` · ε."""
+    excess = terminal_excess(horizon, predict(horizon, v, xi)[-1])
+    return bool(np.all(excess <= slack * horizon.problem.eps))
+
+
+def initial_guess(horizon: Horizon, warm: Solution | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Plan to start a solver from: the previous plan shifted to t_j, else the references.
+
+    The previous plan is shifted by the whole steps between its t_j and this one, its tail
+    repeated, and clipped into the bounds.
+    """
+    p = horizon.problem
+    if warm is None or warm.v.shape != (p.N, p.m):
+        return horizon.v_ref.copy(), p.xi_ref.copy()
+    shift = int(round((p.t0 - warm.t0) / p.dt)) if warm.dt > 0 else 0
+    shift = min(max(shift, 0), p.N - 1)
+    v = np.concatenate([warm.v[shift:], np.repeat(warm.v[-1:], shift, axis=0)])
+    xi = np.concatenate([warm.xi[shift:], np.repeat(warm.xi[-1:], shift, axis=0)])
+    v = np.clip(v, horizon.v_lower, horizon.v_upper)
+    xi = np.clip(xi, p.bounds.xi_min, p.bounds.xi_max)
+    return v, xi
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of one solve, in the style of qpsolvers' ``Solution``.
+
+    Attributes:
+        found: True only if the solver converged *and* the plan meets the terminal box under
+            the exact dynamics. A failed or late solve is never ``found``.
+        status: the backend's status string (e.g. Ipopt's ``Solve_Succeeded``).
+        solver: backend name.
+        v: the whole plan of transformed eigenvalues v_0..v_{N−1} per slot (N, m).
+        xi: the whole plan of damping ratios ξ_0..ξ_{N−1} per slot (N, m).
+        H: the slot-ordered H_i the plan refers to (N, m, m).
+        t0: the sample time t_j the plan starts at, in [s].
+        dt: the plan's step Δt in [s].
+        cost: objective of eq. 12 at the plan.
+        iterations: solver iterations.
+        wall_s: solve wall time in [s].
+        terminal_excess: |z_N − target| − ε under the exact dynamics (2m,).
+    """
+
+    found: bool
+    status: str
+    solver: str
+    v: np.ndarray
+    xi: np.ndarray
+    H: np.ndarray
+    t0: float
+    dt: float
+    cost: float
+    iterations: int
+    wall_s: float
+    terminal_excess: np.ndarray
+
+    @property
+    def N(self) -> int:
+        return self.v.shape[0]
+
+    def stiffness_plan(self) -> np.ndarray:
+        """K_i = H_i diag(v_i) H_iᵀ (eq. 8) for every step (N, m, m)."""
+        return np.stack([stiffness(H, v) for H, v in zip(self.H, self.v, strict=True)])
+
+    def damping_plan(self) -> np.ndarray:
+        """D_i = 2 H_i diag(ξ_i ⊙ √v_i) H_iᵀ (eq. 9) for every step (N, m, m)."""
+        return np.stack(
+            [damping(H, v, xi) for H, v, xi in zip(self.H, self.v, self.xi, strict=True)]
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON printed by ``vicmpc solve``."""
+        return {
+            "found": self.found,
+            "status": self.status,
+            "solver": self.solver,
+            "v": self.v.tolist(),
+            "xi": self.xi.tolist(),
+            "cost": self.cost,
+            "iterations": self.iterations,
+            "wall_s": self.wall_s,
+            "t0": self.t0,
+            "dt": self.dt,
+            "terminal_excess": self.terminal_excess.tolist(),
+            "K": self.stiffness_plan().tolist(),
+            "D": self.damping_plan().tolist(),
+        }
+
+
+def make_solution(
+    horizon: Horizon,
+    v: np.ndarray,
+    xi: np.ndarray,
+    *,
+    converged: bool,
+    status: str,
+    solver: str,
+    iterations: int,
+    wall_s: float,
+) -> Solution:
+    """Assemble a :class:`Solution`, re-checking eq. 13 with the exact dynamics."""
+    finite = bool(np.all(np.isfinite(v)) and np.all(np.isfinite(xi)))
+    if finite:
+        excess = terminal_excess(horizon, predict(horizon, v, xi)[-1])
+        objective = cost(horizon, v, xi)
+    else:
+        excess = np.full(2 * horizon.m, np.inf)
+        objective = float("inf")
+    in_bounds = finite and bool(np.all(v > 0))
+    found = converged and in_bounds and bool(np.all(excess <= 1e-3 * horizon.problem.eps))
+    if converged and not found:
+        status = f"{status} (terminal box violated under exact dynamics)"
+    return Solution(
+        found=found,
+        status=status,
+        solver=solver,
+        v=np.asarray(v, dtype=float),
+        xi=np.asarray(xi, dtype=float),
+        H=horizon.H[:-1].copy(),
+        t0=horizon.problem.t0,
+        dt=horizon.dt,
+        cost=objective,
+        iterations=int(iterations),
+        wall_s=float(wall_s),
+        terminal_excess=excess,
+    )

@@ -1,0 +1,114 @@
+"""The plant interface and the MuJoCo FR3 emulator behind it.
+
+A plant is what the 1 kHz loop talks to: it reports the joint state and takes a torque per
+period. The emulator is :class:`MujocoPlant`; a libfranka backend will sit behind the same
+:class:`Plant` protocol. Only the emulator can apply an external wrench (``set_wrench``) and
+report it (``applied_wrench``): that is a test oracle, never an input of the controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from .robot import EE_SITE, RobotModel
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """What a robot reports each period.
+
+    Attributes:
+        t: plant time in [s].
+        q: joint positions in [rad] (n,).
+        qd: joint velocities in [rad/s] (n,).
+        tau: the joint torque commanded over the last period in [Nm] (n,).
+    """
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+
+
+class Plant(Protocol):
+    """A robot, emulated or real, driven one control period at a time."""
+
+    n: int
+    dt: float
+
+    def state(self) -> PlantState:
+        """The current joint state."""
+        ...
+
+    def step(self, tau: np.ndarray) -> PlantState:
+        """Apply ``tau`` in [Nm] for one period ``dt`` and return the new state."""
+        ...
+
+
+class MujocoPlant:
+    """The MuJoCo emulator of a robot model.
+
+    Args:
+        robot: the loaded model (the emulator uses its own copy of the MuJoCo model).
+        q0: initial joint positions in [rad] (n,).
+        qd0: initial joint velocities in [rad/s] (n,), default zero.
+        friction: keep the identified joint damping and frictionloss (True), or make an ideal
+            arm without either (False).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        q0: np.ndarray,
+        qd0: np.ndarray | None = None,
+        friction: bool = True,
+    ):
+        self.model = mujoco.MjModel.from_xml_path(str(robot.path))
+        if not friction:
+            self.model.dof_damping[:] = 0.0
+            self.model.dof_frictionloss[:] = 0.0
+        self.data = mujoco.MjData(self.model)
+        self.n = int(self.model.nv)
+        self.dt = float(self.model.opt.timestep)
+        self.friction = friction
+        self._site = self.model.site(EE_SITE).id
+        self._jac = np.zeros((6, self.n))
+        self._wrench = np.zeros(6)
+        self._tau = np.zeros(self.n)
+        self.data.qpos[:] = q0
+        self.data.qvel[:] = np.zeros(self.n) if qd0 is None else qd0
+        mujoco.mj_forward(self.model, self.data)
+
+    def state(self) -> PlantState:
+        d = self.data
+        return PlantState(t=float(d.time), q=d.qpos.copy(), qd=d.qvel.copy(), tau=self._tau.copy())
+
+    @property
+    def applied_wrench(self) -> np.ndarray:
+        """The external wrench [f; τ] in [N, Nm] at the end-effector, world frame (6,)."""
+        return self._wrench.copy()
+
+    def set_wrench(self, wrench: np.ndarray) -> None:
+        """Apply an external wrench [f; τ] at the end-effector site, world frame, from now on."""
+        wrench = np.asarray(wrench, dtype=float)
+        if wrench.shape != (6,) or not np.all(np.isfinite(wrench)):
+            raise ValueError(f"a wrench is 6 finite numbers [fx fy fz tx ty tz], got {wrench}")
+        self._wrench = wrench.copy()
+
+    def step(self, tau: np.ndarray) -> PlantState:
+        m, d = self.model, self.data
+        self._tau = np.asarray(tau, dtype=float).copy()
+        d.ctrl[:] = self._tau
+        if np.any(self._wrench):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._site)
+            d.qfrc_applied[:] = self._jac.T @ self._wrench
+        else:
+            d.qfrc_applied[:] = 0.0
+        mujoco.mj_step(m, d)
+        return self.state()

@@ -1,0 +1,208 @@
+"""The paper's three scenarios (SPEC.md §5) as data.
+
+- ``paper-1dof`` (A): the unstable 1-DoF example after Ferraguti et al. 2013.
+- ``paper-fr3`` (B): FR3 in simulation, x_ref,1(t) = 0.3 + 0.1 sin(2πt), no joint friction.
+- ``paper-fr3-contact`` (C): FR3 physical interaction on the emulator with joint friction,
+  K_ref(t) = diag(600, 600 + 100 sin t, 600, 80, 80, 80) and three held pushes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace, solve_ik
+from .errors import ScenarioError
+from .impedance import NullSpacePosture
+from .mpc import MpcSettings
+from .references import SinusoidalPose
+from .robot import FR3_HOME, RobotModel, load_robot
+from .schedules import Schedule, Sinusoid, as_matrix
+from .strategies import DampingRule
+
+
+@dataclass(frozen=True)
+class Push:
+    """An external wrench held on the end-effector.
+
+    Attributes:
+        start: time it starts in [s].
+        duration: how long it is held in [s].
+        wrench: [fx fy fz tx ty tz] in [N, Nm], world frame (6,).
+    """
+
+    start: float
+    duration: float
+    wrench: np.ndarray
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.start + self.duration
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a closed-loop run needs besides the strategy.
+
+    Attributes:
+        name: scenario name.
+        robot: loaded robot model.
+        task: task space.
+        q0, qd0: initial joint state in [rad], [rad/s].
+        reference: x_ref(t).
+        schedule: K_ref(t).
+        duration: default run length in [s].
+        mpc: optimiser settings.
+        naive_damping: damping of the constant and naive strategies.
+        friction: joint damping and friction on in the emulator.
+        pushes: external wrenches applied by the emulator.
+        posture: null-space posture term (None when n = m).
+        observer_gain: momentum-observer bandwidth in [1/s].
+    """
+
+    name: str
+    robot: RobotModel
+    task: TaskSpace
+    q0: np.ndarray
+    qd0: np.ndarray
+    reference: SinusoidalPose
+    schedule: Schedule
+    duration: float
+    mpc: MpcSettings
+    naive_damping: DampingRule
+    friction: bool
+    pushes: tuple[Push, ...] = field(default_factory=tuple)
+    posture: NullSpacePosture | None = None
+    observer_gain: float = 100.0
+
+    def wrench_at(self, t: float) -> np.ndarray:
+        """Sum of the pushes active at t, [f; τ] world frame (6,)."""
+        total = np.zeros(6)
+        for push in self.pushes:
+            if push.active(t):
+                total += push.wrench
+        return total
+
+
+SCENARIOS = ("paper-1dof", "paper-fr3", "paper-fr3-contact")
+
+
+def _paper_1dof() -> Scenario:
+    robot = load_robot("mass1d")
+    xi_ref = 0.5 * 1.0 / np.sqrt(10.0 * 12.0)
+    return Scenario(
+        name="paper-1dof",
+        robot=robot,
+        task=SLIDE_X_TASK,
+        q0=np.array([4.0]),
+        qd0=np.array([9.0]),
+        reference=SinusoidalPose(
+            position=np.zeros(3), amplitude=np.array([10.0, 0, 0]), omega=np.array([0.1, 0, 0])
+        ),
+        schedule=Sinusoid(offset=[[12.0]], amplitude=[[10.0]], omega=[[1.0]], phase=[[0.0]]),
+        duration=60.0,
+        mpc=MpcSettings(
+            T=10.0, N=100, period=0.05, w=np.array([1.0]), eta=20.0,
+            xi_ref=np.array([xi_ref]), eps=1e-3 * np.ones(2),
+        ),
+        naive_damping=DampingRule(matrix=np.array([[1.0]])),
+        friction=False,
+    )
+
+
+def _fr3_settings(N: int) -> MpcSettings:
+    return MpcSettings(
+        T=1.0, N=N, period=0.08, w=np.array([0.01, 0.1, 0.1, 1.0, 1.0, 1.0]), eta=1400.0,
+        xi_ref=np.full(6, np.sqrt(2.0) / 2.0), eps=1e-3 * np.ones(12),
+    )
+
+
+def _paper_fr3() -> Scenario:
+    robot = load_robot("fr3")
+    dynamics = TaskDynamics(robot)
+    p_home, R_home = dynamics.pose(FR3_HOME)
+    p0 = p_home.copy()
+    p0[0] = 0.3
+    q0 = solve_ik(dynamics, FR3_HOME, p0, R_home)
+    return Scenario(
+        name="paper-fr3",
+        robot=robot,
+        task=FULL_TASK,
+        q0=q0,
+        qd0=np.zeros(robot.n),
+        reference=SinusoidalPose(
+            position=p0, rotation=R_home,
+            amplitude=np.array([0.1, 0, 0]), omega=np.array([2 * np.pi, 0, 0]),
+        ),
+        schedule=Sinusoid(
+            offset=as_matrix([100.0, 200, 200, 50, 50, 50], 6),
+            amplitude=as_matrix([75.0, 0, 0, 0, 0, 0], 6),
+            omega=np.full((6, 6), 2.0),
+            phase=np.zeros((6, 6)),
+        ),
+        duration=30.0,
+        mpc=_fr3_settings(26),
+        naive_damping=DampingRule(matrix=np.eye(6)),
+        friction=False,
+        posture=NullSpacePosture(q_nominal=q0),
+    )
+
+
+def _paper_fr3_contact() -> Scenario:
+    robot = load_robot("fr3")
+    dynamics = TaskDynamics(robot)
+    p_home, R_home = dynamics.pose(FR3_HOME)
+    settings = _fr3_settings(30)
+    pushes = (
+        Push(1.0, 9.0, np.array([15.0, 0, 0, 0, 0, 0])),
+        Push(19.0, 9.0, np.array([0, -15.0, 0, 0, 0, 0])),
+        Push(40.0, 9.0, np.array([0, 0, 10.0, 0.5, 0, 0])),
+    )
+    return Scenario(
+        name="paper-fr3-contact",
+        robot=robot,
+        task=FULL_TASK,
+        q0=FR3_HOME.copy(),
+        qd0=np.zeros(robot.n),
+        reference=SinusoidalPose(position=p_home, rotation=R_home),
+        schedule=Sinusoid(
+            offset=as_matrix([600.0, 600, 600, 80, 80, 80], 6),
+            amplitude=as_matrix([0.0, 100, 0, 0, 0, 0], 6),
+            omega=np.full((6, 6), 1.0),
+            phase=np.zeros((6, 6)),
+        ),
+        duration=50.0,
+        mpc=settings,
+        naive_damping=DampingRule(ratio=settings.xi_ref),
+        friction=True,
+        pushes=pushes,
+        posture=NullSpacePosture(q_nominal=FR3_HOME.copy()),
+    )
+
+
+_BUILDERS = {
+    "paper-1dof": _paper_1dof,
+    "paper-fr3": _paper_fr3,
+    "paper-fr3-contact": _paper_fr3_contact,
+}
+
+
+def make_scenario(name: str, *, friction: bool | None = None, **mpc_overrides) -> Scenario:
+    """A paper scenario by name, optionally with friction and MPC settings overridden.
+
+    Args:
+        name: one of :data:`SCENARIOS`.
+        friction: override the scenario's default (B off, C on).
+        **mpc_overrides: fields of :class:`MpcSettings` to replace (e.g. ``solver="reference"``).
+    """
+    if name not in _BUILDERS:
+        raise ScenarioError(f"unknown scenario {name!r}: choose one of {', '.join(SCENARIOS)}")
+    scenario = _BUILDERS[name]()
+    if friction is not None:
+        scenario = replace(scenario, friction=friction)
+    if mpc_overrides:
+        unknown = set(mpc_overrides) - set(MpcSettings.__dataclass_fields__)
+        if unknown:
+            raise ScenarioError(f"unknown MPC settings {sorted(unknown)}")
+        scenario = replace(scenario, mpc=replace(scenario.mpc, **mpc_overrides))
+    return scenario

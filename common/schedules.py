@@ -1,0 +1,308 @@
+"""Reference-stiffness schedules K_ref(t) as data.
+
+A schedule is a small frozen dataclass with a ``kind``; :func:`evaluate` is the one function
+that turns any schedule into the m×m matrix K_ref(t), everywhere (loop, MPC, supervisor).
+Schedules serialise to plain dicts (:func:`to_dict` / :func:`from_dict`) so they can travel in
+msgpack or JSON. Every matrix-valued field accepts a full m×m matrix, an m-vector (a diagonal)
+or a scalar (a multiple of the identity) when ``m`` is known.
+
+Kinds (t in [s], stiffness in [N/m] for translations and [Nm/rad] for rotations):
+
+- ``constant``: K.
+- ``sinusoid``: offset + amplitude ⊙ sin(omega ⊙ t + phase), entry-wise (omega in [rad/s]).
+- ``steps``: values[k] from times[k] on (values[0] before times[0]).
+- ``ramp``: start until t0, linear to end at t1, end afterwards.
+- ``table``: piecewise-linear through (times[k], values[k]), held constant outside.
+
+:func:`validate` checks a schedule over a time span: finite, symmetric and positive definite
+everywhere, with a message naming the entry and the instant that fail.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ScheduleError
+
+
+def as_matrix(value: Any, m: int, what: str = "value") -> np.ndarray:
+    """A scalar, an m-vector (diagonal) or an m×m matrix as an m×m float array."""
+    arr = np.array(value, dtype=float)
+    if arr.ndim == 0:
+        return arr * np.eye(m)
+    if arr.shape == (m,):
+        return np.diag(arr)
+    if arr.shape == (m, m):
+        return arr
+    raise ScheduleError(
+        f"{what} has shape {arr.shape}: give a scalar, a {m}-vector (diagonal) or a {m}×{m} matrix"
+    )
+
+
+def _matrix_field(value: Any, m: int | None, what: str) -> np.ndarray:
+    arr = np.array(value, dtype=float)
+    if m is None:
+        if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+            raise ScheduleError(f"{what}: give an m×m matrix, or pass m for vectors/scalars")
+        m = arr.shape[0]
+    return as_matrix(arr, m, what)
+
+
+def _stack(values: Any, m: int | None, what: str) -> np.ndarray:
+    if len(values) == 0:
+        raise ScheduleError(f"{what} is empty: give at least one matrix")
+    first = _matrix_field(values[0], m, f"{what}[0]")
+    size = first.shape[0]
+    return np.stack([_matrix_field(v, size, f"{what}[{k}]") for k, v in enumerate(values)])
+
+
+def _times(times: Any, count: int, what: str) -> np.ndarray:
+    t = np.array(times, dtype=float).ravel()
+    if t.size != count:
+        raise ScheduleError(f"{what}: {t.size} times for {count} values; give one time per value")
+    if not np.all(np.isfinite(t)):
+        raise ScheduleError(f"{what}: times must be finite")
+    if np.any(np.diff(t) <= 0):
+        raise ScheduleError(f"{what}: times must increase strictly, got {t.tolist()}")
+    return t
+
+
+@dataclass(frozen=True)
+class Constant:
+    K: np.ndarray
+    kind = "constant"
+
+    def __post_init__(self):
+        object.__setattr__(self, "K", _matrix_field(self.K, None, "constant.K"))
+
+
+@dataclass(frozen=True)
+class Sinusoid:
+    offset: np.ndarray
+    amplitude: np.ndarray
+    omega: np.ndarray
+    phase: np.ndarray
+    kind = "sinusoid"
+
+    def __post_init__(self):
+        offset = _matrix_field(self.offset, None, "sinusoid.offset")
+        m = offset.shape[0]
+        object.__setattr__(self, "offset", offset)
+        for name in ("amplitude", "omega", "phase"):
+            value = getattr(self, name)
+            arr = np.array(value, dtype=float)
+            if arr.ndim == 0 and name != "amplitude":
+                arr = np.full((m, m), float(arr))
+            object.__setattr__(self, name, as_matrix(arr, m, f"sinusoid.{name}"))
+
+
+@dataclass(frozen=True)
+class Steps:
+    times: np.ndarray
+    values: np.ndarray
+    kind = "steps"
+
+    def __post_init__(self):
+        values = _stack(self.values, None, "steps.values")
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "times", _times(self.times, len(values), "steps"))
+
+
+@dataclass(frozen=True)
+class Table:
+    times: np.ndarray
+    values: np.ndarray
+    kind = "table"
+
+    def __post_init__(self):
+        values = _stack(self.values, None, "table.values")
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "times", _times(self.times, len(values), "table"))
+
+
+@dataclass(frozen=True)
+class Ramp:
+    start: np.ndarray
+    end: np.ndarray
+    t0: float
+    t1: float
+    kind = "ramp"
+
+    def __post_init__(self):
+        start = _matrix_field(self.start, None, "ramp.start")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "end", as_matrix(self.end, start.shape[0], "ramp.end"))
+        if not (np.isfinite(self.t0) and np.isfinite(self.t1) and self.t1 > self.t0):
+            raise ScheduleError(f"ramp: need finite t0 < t1, got t0={self.t0}, t1={self.t1}")
+
+
+Schedule = Constant | Sinusoid | Steps | Table | Ramp
+
+_KINDS = {cls.kind: cls for cls in (Constant, Sinusoid, Steps, Table, Ramp)}
+
+
+def dimension(schedule: Schedule) -> int:
+    """Task dimension m of a schedule."""
+    match schedule:
+        case Constant(K=K):
+            return K.shape[0]
+        case Sinusoid(offset=offset):
+            return offset.shape[0]
+        case Steps(values=values) | Table(values=values):
+            return values.shape[1]
+        case Ramp(start=start):
+            return start.shape[0]
+    raise ScheduleError(f"not a schedule: {schedule!r}")
+
+
+def evaluate(schedule: Schedule, t: float) -> np.ndarray:
+    """K_ref(t), an m×m array (a new array; callers may modify it)."""
+    match schedule:
+        case Constant(K=K):
+            return K.copy()
+        case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
+            return o + a * np.sin(w * t + ph)
+        case Steps(times=times, values=values):
+            k = int(np.searchsorted(times, t, side="right")) - 1
+            return values[max(k, 0)].copy()
+        case Table(times=times, values=values):
+            if t <= times[0]:
+                return values[0].copy()
+            if t >= times[-1]:
+                return values[-1].copy()
+            k = int(np.searchsorted(times, t, side="right")) - 1
+            s = (t - times[k]) / (times[k + 1] - times[k])
+            return (1.0 - s) * values[k] + s * values[k + 1]
+        case Ramp(start=start, end=end, t0=t0, t1=t1):
+            s = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
+            return (1.0 - s) * start + s * end
+    raise ScheduleError(f"not a schedule: {schedule!r}")
+
+
+def evaluate_many(schedule: Schedule, times: np.ndarray) -> np.ndarray:
+    """K_ref at each of ``times``, shape (len(times), m, m)."""
+    return np.stack([evaluate(schedule, float(t)) for t in np.ravel(times)])
+
+
+def to_dict(schedule: Schedule) -> dict[str, Any]:
+    """Plain-dict form with ``kind`` and lists (msgpack/JSON friendly)."""
+    out: dict[str, Any] = {"kind": schedule.kind}
+    for name in schedule.__dataclass_fields__:
+        value = getattr(schedule, name)
+        out[name] = value.tolist() if isinstance(value, np.ndarray) else float(value)
+    return out
+
+
+def from_dict(data: dict[str, Any], m: int | None = None) -> Schedule:
+    """Build a schedule from its dict form; ``m`` lets vectors and scalars stand for matrices.
+
+    Raises:
+        ScheduleError: unknown kind, missing or unknown fields, bad shapes.
+    """
+    if not isinstance(data, dict) or "kind" not in data:
+        raise ScheduleError("a schedule is a mapping with a 'kind': " + ", ".join(_KINDS))
+    kind = data["kind"]
+    if kind not in _KINDS:
+        raise ScheduleError(f"unknown schedule kind {kind!r}: use one of {', '.join(_KINDS)}")
+    cls = _KINDS[kind]
+    fields = list(cls.__dataclass_fields__)
+    given = {k: v for k, v in data.items() if k != "kind"}
+    unknown = sorted(set(given) - set(fields))
+    if unknown:
+        raise ScheduleError(f"{kind}: unknown fields {unknown}; expected {fields}")
+    defaults = {"sinusoid": {"phase": 0.0}}.get(kind, {})
+    missing = [f for f in fields if f not in given and f not in defaults]
+    if missing:
+        raise ScheduleError(f"{kind}: missing fields {missing}")
+    args = {**defaults, **given}
+    if m is not None:
+        matrix_fields = {
+            "constant": ["K"],
+            "sinusoid": ["offset", "amplitude", "omega", "phase"],
+            "ramp": ["start", "end"],
+        }.get(kind, [])
+        for name in matrix_fields:
+            args[name] = as_matrix(args[name], m, f"{kind}.{name}")
+        if kind in ("steps", "table"):
+            args["values"] = [as_matrix(v, m, f"{kind}.values[{k}]")
+                              for k, v in enumerate(args["values"])]
+    try:
+        return cls(**args)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ScheduleError):
+            raise
+        raise ScheduleError(f"{kind}: {exc}") from exc
+
+
+def _check_times(schedule: Schedule, t_start: float, t_end: float) -> np.ndarray:
+    """Instants that cover the span: breakpoints, their neighbours, and a grid fine enough for
+    the fastest sinusoid (24 samples per period)."""
+    times = [t_start, t_end]
+    step = (t_end - t_start) / 200.0 if t_end > t_start else 1.0
+    match schedule:
+        case Sinusoid(omega=w):
+            w_max = float(np.max(np.abs(w)))
+            if w_max > 0:
+                step = min(step, 2 * np.pi / w_max / 24.0)
+        case Steps(times=br) | Table(times=br):
+            times += [t for t in br.tolist() if t_start <= t <= t_end]
+        case Ramp(t0=t0, t1=t1):
+            times += [t for t in (t0, t1) if t_start <= t <= t_end]
+    count = min(int(np.ceil((t_end - t_start) / step)) + 1, 200_000) if t_end > t_start else 1
+    grid = np.linspace(t_start, t_end, max(count, 2))
+    return np.unique(np.concatenate([grid, times]))
+
+
+def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0) -> None:
+    """Check K_ref(t) is finite, symmetric and positive definite on [t_start, t_end].
+
+    The span is sampled at every breakpoint and on a grid of 24 samples per period of the
+    fastest sinusoid (at least 200 samples). For a sinusoid whose offset and amplitude are
+    diagonal the worst case offset − |amplitude| is also checked exactly.
+
+    Raises:
+        ScheduleError: naming the entry, the instant and what to change.
+    """
+    if not (np.isfinite(t_start) and np.isfinite(t_end) and t_end >= t_start):
+        raise ScheduleError(f"validation span must be finite with t_end ≥ t_start ({t_start}, "
+                            f"{t_end})")
+    for name in schedule.__dataclass_fields__:
+        value = np.asarray(getattr(schedule, name), dtype=float)
+        bad = np.argwhere(~np.isfinite(value))
+        if bad.size:
+            raise ScheduleError(
+                f"{schedule.kind}.{name} has a non-finite entry at index {tuple(bad[0])}"
+            )
+    if isinstance(schedule, Sinusoid):
+        o, a = schedule.offset, schedule.amplitude
+        diagonal = np.allclose(o, np.diag(np.diag(o))) and np.allclose(a, np.diag(np.diag(a)))
+        if diagonal:
+            worst = np.diag(o) - np.abs(np.diag(a))
+            k = int(np.argmin(worst))
+            if worst[k] <= 0:
+                raise ScheduleError(
+                    f"sinusoid: entry ({k},{k}) reaches {worst[k]:g} ≤ 0 (offset "
+                    f"{o[k, k]:g}, amplitude {a[k, k]:g}); K_ref must stay positive definite: "
+                    "make |amplitude| smaller than the offset"
+                )
+    for t in _check_times(schedule, t_start, t_end):
+        K = evaluate(schedule, float(t))
+        asym = np.abs(K - K.T)
+        scale = max(1.0, float(np.abs(K).max()))
+        if asym.max() > 1e-9 * scale:
+            i, j = np.unravel_index(int(np.argmax(asym)), K.shape)
+            raise ScheduleError(
+                f"{schedule.kind}: K_ref({t:g}) is not symmetric: entry ({i},{j}) = {K[i, j]:g} "
+                f"but ({j},{i}) = {K[j, i]:g}; give symmetric matrices"
+            )
+        eigvals, eigvecs = np.linalg.eigh(K)
+        if eigvals[0] <= 0:
+            k = int(np.argmax(np.abs(eigvecs[:, 0])))
+            raise ScheduleError(
+                f"{schedule.kind}: K_ref({t:g}) is not positive definite: smallest eigenvalue "
+                f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
+                "stiffness or reduce the off-diagonal coupling"
+            )

@@ -1,0 +1,39 @@
+"""Solver backends for the OCP of eq. 12–13, one module per backend, one result type.
+
+Every backend has ``name`` and ``solve(horizon, warm=None) -> Solution``
+(:class:`vicmpc.common.ocp.Solution`). Use :func:`make_solver` to pick one by name.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from ..errors import ProblemError
+from ..ocp import Horizon, Solution
+
+
+class Solver(Protocol):
+    """What the MPC needs of a backend."""
+
+    name: str
+
+    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+        """Solve one prepared problem, optionally warm-started from the previous plan."""
+        ...
+
+
+SOLVER_NAMES = ("reference",)
+
+
+def make_solver(name: str = "reference", *, max_wall_s: float = 1.0) -> Solver:
+    """A solver backend by name.
+
+    Args:
+        name: ``"reference"`` (CasADi + Ipopt, the paper's formulation).
+        max_wall_s: hard wall-time limit of one solve in [s]; a later answer is not found.
+    """
+    if name == "reference":
+        from .reference import ReferenceSolver
+
+        return ReferenceSolver(max_wall_s=max_wall_s)
+    raise ProblemError(f"unknown solver {name!r}: choose one of {', '.join(SOLVER_NAMES)}")

@@ -1,0 +1,153 @@
+"""The reference solver: the paper's formulation of eq. 12–13 in CasADi, solved by Ipopt.
+
+Transcription (as in the paper, section III): decision variables are the transformed
+eigenvalues v_i and damping ratios ξ_i of every step and, by multiple shooting, the predicted
+error states z_1..z_N in task coordinates; each step is the exact transition of eq. 10 with
+constant (v_i, ξ_i, H_i) (:mod:`vicmpc.common.oscillator`), written in task coordinates as
+y ↦ H_i⁻ᵀ(step of H_iᵀ y). The terminal box eq. 13 bounds z_N directly. The NLP is built once
+per (m, N) in SX with every step's H_i, F_ext and references as parameters, and cached.
+
+This is the baseline the fast solvers are measured against: it is the paper's formulation with
+an accurate discretisation, not a deliberately slow one.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
+from ..oscillator import transition_ca
+
+_SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+
+
+@lru_cache(maxsize=16)
+def _build(m: int, N: int):
+    """The parametric NLP for task dimension m and N steps; returns (solver builder, sizes)."""
+    v = ca.SX.sym("v", m, N)
+    xi = ca.SX.sym("xi", m, N)
+    z = ca.SX.sym("z", 2 * m, N)  # z_1..z_N
+    z0 = ca.SX.sym("z0", 2 * m)
+    dt = ca.SX.sym("dt")
+    HT = [ca.SX.sym(f"HT{i}", m, m) for i in range(N)]
+    HinvT = [ca.SX.sym(f"HinvT{i}", m, m) for i in range(N)]
+    f = ca.SX.sym("f", m, N)
+    v_ref = ca.SX.sym("v_ref", m, N)
+    xi_ref = ca.SX.sym("xi_ref", m, N)
+    w2 = ca.SX.sym("w2", m)
+    eta_w = ca.SX.sym("eta")
+
+    g = []
+    prev = z0
+    for i in range(N):
+        y, yd = prev[:m], prev[m:]
+        eta = ca.mtimes(HT[i], y)
+        eta_rate = ca.mtimes(HT[i], yd)
+        nxt_pos, nxt_rate = [], []
+        for k in range(m):
+            p11, p12, p21, p22 = transition_ca(v[k, i], xi[k, i], dt)
+            offset = f[k, i] / v[k, i]
+            delta = eta[k] - offset
+            nxt_pos.append(offset + p11 * delta + p12 * eta_rate[k])
+            nxt_rate.append(p21 * delta + p22 * eta_rate[k])
+        y_next = ca.mtimes(HinvT[i], ca.vertcat(*nxt_pos))
+        yd_next = ca.mtimes(HinvT[i], ca.vertcat(*nxt_rate))
+        g.append(z[:, i] - ca.vertcat(y_next, yd_next))
+        prev = z[:, i]
+    objective = ca.sum1(ca.sum2(ca.diag(w2) @ (v - v_ref) ** 2)) + eta_w * ca.sumsqr(xi - xi_ref)
+    x = ca.vertcat(ca.vec(v), ca.vec(xi), ca.vec(z))
+    params = [z0, dt, *[ca.vec(h) for h in HT], *[ca.vec(h) for h in HinvT]]
+    params += [ca.vec(f), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w]
+    p = ca.vertcat(*params)
+    nlp = {"x": x, "p": p, "f": objective, "g": ca.vertcat(*g)}
+    return nlp
+
+
+class ReferenceSolver:
+    """CasADi + Ipopt on the paper's formulation (see the module docstring).
+
+    Args:
+        max_wall_s: Ipopt's hard wall-time limit per solve in [s] (``max_wall_time``); a solve
+            that reaches it returns ``found = False``.
+        max_iter: Ipopt iteration cap.
+        options: extra Ipopt options (``{"tol": 1e-9}``), merged over the defaults.
+    """
+
+    name = "reference"
+
+    def __init__(self, max_wall_s: float = 1.0, max_iter: int = 1000, options: dict | None = None):
+        self.max_wall_s = float(max_wall_s)
+        self.ipopt_options = {
+            "print_level": 0,
+            "sb": "yes",
+            "max_iter": int(max_iter),
+            "max_wall_time": self.max_wall_s,
+            "tol": 1e-8,
+            "constr_viol_tol": 1e-8,
+            "mu_strategy": "adaptive",
+        }
+        self.ipopt_options.update(options or {})
+        self._solvers: dict[tuple[int, int], ca.Function] = {}
+
+    def _solver(self, m: int, N: int) -> ca.Function:
+        key = (m, N)
+        if key not in self._solvers:
+            opts = {"ipopt": self.ipopt_options, "print_time": False, "error_on_fail": False}
+            self._solvers[key] = ca.nlpsol(f"vicmpc_ref_{m}_{N}", "ipopt", _build(m, N), opts)
+        return self._solvers[key]
+
+    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+        """Solve the prepared problem; warm-start from the shifted previous plan if given."""
+        p, m, N = horizon.problem, horizon.m, horizon.N
+        solver = self._solver(m, N)
+        v0, xi0 = initial_guess(horizon, warm)
+        z_guess = predict(horizon, v0, xi0)[1:]
+        x0 = np.concatenate([v0.ravel(), xi0.ravel(), z_guess.ravel()])
+        big = np.full(N * 2 * m, np.inf)
+        z_lo, z_hi = -big.copy(), big.copy()
+        z_lo[-2 * m :] = horizon.target - p.eps
+        z_hi[-2 * m :] = horizon.target + p.eps
+        b = p.bounds
+        lbx = np.concatenate(
+            [horizon.v_lower.ravel(), np.full(N * m, b.xi_min), z_lo]
+        )
+        ubx = np.concatenate(
+            [horizon.v_upper.ravel(), np.full(N * m, b.xi_max), z_hi]
+        )
+        H = horizon.H[:N]
+        HinvT = np.linalg.inv(H).transpose(0, 2, 1)
+        params = np.concatenate(
+            [
+                p.z0,
+                [horizon.dt],
+                *[h.T.ravel(order="F") for h in H],
+                *[h.ravel(order="F") for h in HinvT],
+                horizon.modal_force.ravel(),
+                horizon.v_ref.ravel(),
+                p.xi_ref.ravel(),
+                p.w**2,
+                [p.eta],
+            ]
+        )
+        start = time.perf_counter()
+        result = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        wall = time.perf_counter() - start
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        x = np.asarray(result["x"]).ravel()
+        v = x[: N * m].reshape(N, m)
+        xi = x[N * m : 2 * N * m].reshape(N, m)
+        return make_solution(
+            horizon,
+            v,
+            xi,
+            converged=status in _SUCCESS and wall <= self.max_wall_s,
+            status=status,
+            solver=self.name,
+            iterations=int(stats.get("iter_count", 0)),
+            wall_s=wall,
+        )

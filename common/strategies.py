@@ -1,0 +1,167 @@
+"""Gain strategies: what K_d and D_d the impedance law applies at each tick.
+
+Every strategy answers ``gains(t, modes, K_ref) -> Gains`` from the loop's current double
+diagonalisation (``modes``: slot-ordered H and v_ref of Λ(q(t)) and K_ref(t)). Strategies:
+
+- ``constant``: K_ref(0) held, damping per the scenario;
+- ``naive``: K_ref(t) applied directly ("naive VIC"), damping per the scenario;
+- ``mpc``: the optimiser's plan through eq. 14, K_d = H_t diag(v*) H_tᵀ,
+  D_d = 2 H_t diag(ξ* ⊙ √v*) H_tᵀ, with a watchdog (:class:`MpcStrategy`).
+
+Later baselines (energy tank, stability-condition VIC, filtered gains) implement the same
+protocol.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .diagonalisation import Modes, damping, double_diagonalise, stiffness
+from .ocp import Solution
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The gains for one tick.
+
+    Attributes:
+        K: stiffness K_d (m, m).
+        D: damping D_d (m, m).
+        v: applied transformed eigenvalues per slot (m,), NaN when not expressed in v.
+        xi: applied damping ratios per slot (m,), NaN when not expressed in ξ.
+        source: ``"reference"``, ``"constant"``, ``"plan"`` or ``"hold"``.
+    """
+
+    K: np.ndarray
+    D: np.ndarray
+    v: np.ndarray
+    xi: np.ndarray
+    source: str
+
+
+@dataclass(frozen=True)
+class DampingRule:
+    """How constant and naive strategies damp.
+
+    Attributes:
+        matrix: a fixed damping matrix D_d (m, m), as in the paper's scenarios A and B; or
+        ratio: damping ratios ξ, D_d = D(ξ, v) of the applied stiffness (eq. 9).
+    """
+
+    matrix: np.ndarray | None = None
+    ratio: np.ndarray | None = None
+
+    def damping_for(self, Lambda: np.ndarray, K: np.ndarray) -> np.ndarray:
+        if self.matrix is not None:
+            return self.matrix
+        modes = double_diagonalise(Lambda, K)
+        return damping(modes.H, modes.v, np.broadcast_to(self.ratio, modes.v.shape))
+
+
+class Strategy(Protocol):
+    name: str
+
+    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+        """Gains at loop time t in [s]."""
+        ...
+
+
+def _nan(m: int) -> np.ndarray:
+    return np.full(m, np.nan)
+
+
+class ConstantStrategy:
+    """K_d = K_ref at the first tick, held for the whole run."""
+
+    name = "constant"
+
+    def __init__(self, rule: DampingRule):
+        self.rule = rule
+        self._K: np.ndarray | None = None
+
+    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+        if self._K is None:
+            self._K = K_ref.copy()
+        Lambda = modes.H @ modes.H.T
+        m = len(modes.v)
+        return Gains(self._K, self.rule.damping_for(Lambda, self._K), _nan(m), _nan(m), "constant")
+
+
+class NaiveStrategy:
+    """K_d = K_ref(t) applied directly (can pump energy in, SPEC.md §1)."""
+
+    name = "naive"
+
+    def __init__(self, rule: DampingRule):
+        self.rule = rule
+
+    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+        Lambda = modes.H @ modes.H.T
+        m = len(modes.v)
+        return Gains(K_ref, self.rule.damping_for(Lambda, K_ref), modes.v, _nan(m), "reference")
+
+
+class MpcStrategy:
+    """Follows the optimiser's plan in time (eq. 14), with a loop-side watchdog.
+
+    At time t in the plan's span [t_j, t_j + NΔt) the gains are the element of the current
+    interval, i = ⌊(t − t_j)/Δt⌋ (``hold_first=True``: the paper's v*_0, ξ*_0 until the next
+    plan). When there is no plan, the plan has run out, or it is older than ``max_age`` the
+    watchdog holds the last applied K_d and D_d constant (a constant impedance is passive; the
+    stiffness is never raised without the optimiser). Before the first plan it holds K_ref
+    with the reference damping ratios.
+
+    Args:
+        xi_ref: damping ratios used before the first plan (m,).
+        hold_first: apply only the plan's first element (the paper's behaviour).
+        max_age: a plan older than this in [s] (since its t_j) is not followed.
+    """
+
+    name = "mpc"
+
+    def __init__(self, xi_ref: np.ndarray, hold_first: bool = False, max_age: float = np.inf):
+        self.xi_ref = np.asarray(xi_ref, dtype=float)
+        self.hold_first = hold_first
+        self.max_age = float(max_age)
+        self.plan: Solution | None = None
+        self.state = "initial"  #: watchdog state: initial | plan | hold
+        self.transitions: list[tuple[float, str]] = []
+        self._held: Gains | None = None
+
+    def accept(self, plan: Solution) -> bool:
+        """Take a newly solved plan; only a found plan newer than the current is taken."""
+        if not plan.found:
+            return False
+        if self.plan is not None and plan.t0 <= self.plan.t0:
+            return False
+        self.plan = plan
+        return True
+
+    def _set_state(self, t: float, state: str) -> None:
+        if state != self.state:
+            self.state = state
+            self.transitions.append((t, state))
+
+    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+        plan = self.plan
+        if plan is not None:
+            age = t - plan.t0
+            index = 0 if self.hold_first else int(np.floor(age / plan.dt + 1e-9))
+            if 0.0 <= age <= self.max_age and index < plan.N:
+                v, xi = plan.v[max(index, 0)], plan.xi[max(index, 0)]
+                self._set_state(t, "plan")
+                g = Gains(stiffness(modes.H, v), damping(modes.H, v, xi), v, xi, "plan")
+                self._held = g
+                return g
+        if self._held is None:
+            xi = np.broadcast_to(self.xi_ref, modes.v.shape)
+            self._held = Gains(
+                stiffness(modes.H, modes.v), damping(modes.H, modes.v, xi), modes.v, xi, "hold"
+            )
+        if plan is not None:
+            self._set_state(t, "hold")
+        h = self._held
+        return Gains(h.K, h.D, h.v, h.xi, "hold" if plan is not None else "initial")
