@@ -147,8 +147,9 @@ class TaskDynamics:
         C = data.C.copy()
         gravity = pin.computeGeneralizedGravity(model, data, q).copy()
         coriolis = data.nle - gravity
-        J6 = pin.getFrameJacobian(model, data, self.frame, _LWA)
-        dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.frame, _LWA)
+        # reshape: for a 1-DoF model the bindings return (6,) instead of (6, 1)
+        J6 = pin.getFrameJacobian(model, data, self.frame, _LWA).reshape(6, -1)
+        dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.frame, _LWA).reshape(6, -1)
         placement = data.oMf[self.frame]
         p, R = placement.translation.copy(), placement.rotation.copy()
 
@@ -259,7 +260,7 @@ def solve_ik(
         err = np.concatenate([placement.translation - position, pin.log3(E)])
         if np.linalg.norm(err) < tol:
             return q
-        J6 = pin.getFrameJacobian(model, data, dynamics.frame, _LWA)
+        J6 = pin.getFrameJacobian(model, data, dynamics.frame, _LWA).reshape(6, -1)
         J = np.vstack([J6[:3], pin.Jlog3(E) @ R.T @ J6[3:]])
         JJt = J @ J.T + 1e-8 * np.eye(6)
         q = q - J.T @ np.linalg.solve(JJt, err)

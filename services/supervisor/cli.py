@@ -1,0 +1,166 @@
+"""The ``vicmpc`` command line.
+
+    vicmpc sim SCENARIO --strategy {constant,naive,mpc} [--duration S] --out DIR
+    vicmpc solve PROBLEM.json [--solver reference]
+    vicmpc plot DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vicmpc.common.errors import VicmpcError
+from vicmpc.common.metrics import summarise
+from vicmpc.common.ocp import OcpProblem, prepare
+from vicmpc.common.scenarios import SCENARIOS, make_scenario
+from vicmpc.common.simulator import STRATEGIES, run
+from vicmpc.common.solvers import SOLVER_NAMES, make_solver
+from vicmpc.common.trace import check_trace
+
+
+def _on_off(value: str) -> bool:
+    if value not in ("on", "off"):
+        raise argparse.ArgumentTypeError("use 'on' or 'off'")
+    return value == "on"
+
+
+def _latency(value: str) -> float | str:
+    if value == "measured":
+        return value
+    seconds = float(value)
+    if not (np.isfinite(seconds) and seconds >= 0):
+        raise argparse.ArgumentTypeError("latency is seconds ≥ 0 or 'measured'")
+    return seconds
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    overrides = {}
+    if args.solver:
+        overrides["solver"] = args.solver
+    if args.hold_first:
+        overrides["hold_first"] = True
+    if args.mpc_period:
+        overrides["period"] = args.mpc_period
+    scenario = make_scenario(args.scenario, friction=args.friction, **overrides)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+
+    def progress(t: float) -> None:
+        if not args.quiet and int(t) % 5 == 0:
+            print(f"  t = {t:5.1f} s  ({time.perf_counter() - started:6.1f} s wall)",
+                  file=sys.stderr)
+
+    result = run(scenario, args.strategy, args.duration, args.latency, progress)
+    check_trace(result.trace)
+    np.savez_compressed(out / "trace.npz", **result.trace)
+    metrics = summarise(result.trace, result.info)
+    metrics["wall_s"] = time.perf_counter() - started
+    metrics["info"] = result.info
+    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
+    figures = []
+    if not args.no_plots:
+        from .plots import write_figures
+
+        figures = write_figures(result.trace, result.info, out)
+    print(json.dumps(_jsonable({
+        "out": str(out),
+        "t_end": metrics["t_end"],
+        "terminated": metrics["terminated"],
+        "error_last_5s": metrics["error_last_5s"],
+        "solve": metrics["solve"],
+        "figures": [f.name for f in figures],
+    }), indent=2))
+    return 0
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    try:
+        data = json.loads(Path(args.problem).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise VicmpcError(f"cannot read {args.problem}: {exc}") from exc
+    problem = OcpProblem.from_dict(data)
+    solver = make_solver(args.solver, max_wall_s=args.max_wall)
+    solution = solver.solve(prepare(problem))
+    print(json.dumps(_jsonable(solution.to_dict())))
+    return 0 if solution.found else 3
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from .plots import write_figures
+
+    directory = Path(args.dir)
+    with np.load(directory / "trace.npz") as data:
+        trace = {k: data[k] for k in data.files}
+    check_trace(trace)
+    info_path = directory / "metrics.json"
+    info = json.loads(info_path.read_text()).get("info", {}) if info_path.exists() else {}
+    for path in write_figures(trace, info, directory):
+        print(path)
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vicmpc", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("sim", help="run a paper scenario in simulated time, in one process")
+    sim.add_argument("scenario", choices=SCENARIOS)
+    sim.add_argument("--strategy", choices=STRATEGIES, default="mpc")
+    sim.add_argument("--duration", type=float, help="seconds (default: the scenario's)")
+    sim.add_argument("--out", required=True, help="directory for trace.npz, metrics.json, PNGs")
+    sim.add_argument("--friction", type=_on_off, default=None,
+                     help="joint damping and friction in the emulator: on|off "
+                          "(default: off for paper-1dof/paper-fr3, on for paper-fr3-contact)")
+    sim.add_argument("--solver", choices=SOLVER_NAMES, default=None)
+    sim.add_argument("--latency", type=_latency, default=0.0,
+                     help="modelled solve latency in seconds, or 'measured' (default 0)")
+    sim.add_argument("--hold-first", action="store_true",
+                     help="apply only each plan's first element (the paper) instead of "
+                          "following the plan in time")
+    sim.add_argument("--mpc-period", type=float, help="seconds between solves")
+    sim.add_argument("--no-plots", action="store_true")
+    sim.add_argument("--quiet", action="store_true")
+    sim.set_defaults(func=cmd_sim)
+
+    solve = sub.add_parser("solve", help="solve one OCP from PROBLEM.json, print JSON")
+    solve.add_argument("problem")
+    solve.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
+    solve.add_argument("--max-wall", type=float, default=10.0, help="wall-time limit [s]")
+    solve.set_defaults(func=cmd_solve)
+
+    plot = sub.add_parser("plot", help="(re)write the figures of a run directory")
+    plot.add_argument("dir")
+    plot.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except VicmpcError as exc:
+        print(f"vicmpc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
