@@ -45,6 +45,20 @@ class Modes:
     v: np.ndarray
 
 
+def _decompose(Lambda: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, ...]:
+    """L⁻¹ (Λ = LLᵀ), v and Q (L⁻¹KL⁻ᵀ = Q diag(v) Qᵀ) in eigh order."""
+    try:
+        L = np.linalg.cholesky(Lambda)
+    except np.linalg.LinAlgError as exc:
+        raise GainError("Λ is not positive definite: the robot is at a singularity") from exc
+    L_inv = np.linalg.inv(L)
+    S = L_inv @ K @ L_inv.T
+    v, Q = np.linalg.eigh(0.5 * (S + S.T))
+    if not v[0] > 0.0:
+        raise GainError(f"K is not positive definite (transformed eigenvalues {v})")
+    return L, L_inv, v, Q
+
+
 def double_diagonalise(Lambda: np.ndarray, K: np.ndarray) -> Modes:
     """Eq. 6 in ``eigh`` order: H = L Q with L⁻¹ K L⁻ᵀ = Q diag(v) Qᵀ.
 
@@ -55,15 +69,7 @@ def double_diagonalise(Lambda: np.ndarray, K: np.ndarray) -> Modes:
     Raises:
         GainError: if Λ or K is not symmetric positive definite.
     """
-    try:
-        L = np.linalg.cholesky(Lambda)
-    except np.linalg.LinAlgError as exc:
-        raise GainError("Λ is not positive definite: the robot is at a singularity") from exc
-    L_inv = np.linalg.inv(L)
-    S = L_inv @ K @ L_inv.T
-    v, Q = np.linalg.eigh(0.5 * (S + S.T))
-    if not np.all(v > 0.0):
-        raise GainError(f"K is not positive definite (transformed eigenvalues {v})")
+    L, _, v, Q = _decompose(Lambda, K)
     return Modes(H=L @ Q, v=v)
 
 
@@ -114,11 +120,15 @@ def match_modes(previous_H: np.ndarray, modes: Modes, Lambda: np.ndarray) -> Mod
         modes: the new diagonalisation, any order.
         Lambda: the Λ that ``modes`` diagonalises (m, m).
     """
-    overlap = previous_H.T @ np.linalg.solve(Lambda, modes.H)
+    return _match(previous_H.T @ np.linalg.solve(Lambda, modes.H), modes.H, modes.v)
+
+
+def _match(overlap: np.ndarray, H: np.ndarray, v: np.ndarray) -> Modes:
+    """Slots from the Λ⁻¹ overlap H_prevᵀ Λ⁻¹ H of the previous and the new basis."""
     perm = _best_assignment(np.abs(overlap))
     picked = overlap[np.arange(len(perm)), perm]
     signs = np.where(picked < 0.0, -1.0, 1.0)
-    return Modes(H=modes.H[:, perm] * signs, v=modes.v[perm])
+    return Modes(H=H[:, perm] * signs, v=v[perm])
 
 
 class ModeTracker:
@@ -138,10 +148,11 @@ class ModeTracker:
 
     def update(self, Lambda: np.ndarray, K: np.ndarray) -> Modes:
         """Diagonalise (Λ, K) and keep the slots continuous with the previous call."""
-        modes = double_diagonalise(Lambda, K)
+        L, L_inv, v, Q = _decompose(Lambda, K)
         if self._H is None:
-            modes = order_by_axes(modes)
+            modes = order_by_axes(Modes(H=L @ Q, v=v))
         else:
-            modes = match_modes(self._H, modes, Lambda)
+            # H_prevᵀ Λ⁻¹ H = (L⁻¹ H_prev)ᵀ Q since H = L Q
+            modes = _match((L_inv @ self._H).T @ Q, L @ Q, v)
         self._H = modes.H
         return modes

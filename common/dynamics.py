@@ -139,14 +139,14 @@ class TaskDynamics:
             ref: the reference pose at this instant.
         """
         model, data = self.model, self.data
-        pin.computeAllTerms(model, data, q, qd)
-        pin.computeCoriolisMatrix(model, data, q, qd)
+        # Pinocchio 3+ returns the full symmetric M from crba and M⁻¹ from computeMinverse
+        M = pin.crba(model, data, q).copy()
+        M_inv = pin.computeMinverse(model, data, q).copy()
+        C = pin.computeCoriolisMatrix(model, data, q, qd).copy()
+        gravity = pin.computeGeneralizedGravity(model, data, q).copy()
+        coriolis = C @ qd
         pin.computeJointJacobiansTimeVariation(model, data, q, qd)
         pin.updateFramePlacements(model, data)
-        M = np.triu(data.M) + np.triu(data.M, 1).T
-        C = data.C.copy()
-        gravity = pin.computeGeneralizedGravity(model, data, q).copy()
-        coriolis = data.nle - gravity
         # reshape: for a 1-DoF model the bindings return (6,) instead of (6, 1)
         J6 = pin.getFrameJacobian(model, data, self.frame, _LWA).reshape(6, -1)
         dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.frame, _LWA).reshape(6, -1)
@@ -174,7 +174,6 @@ class TaskDynamics:
             ref_acc.append(np.zeros(3))
         J = np.vstack(J_parts)
         dJ = np.vstack(dJ_parts)
-        M_inv = np.linalg.inv(M)
         JMinv = J @ M_inv
         Lambda = np.linalg.inv(JMinv @ J.T)
         Lambda = 0.5 * (Lambda + Lambda.T)

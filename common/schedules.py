@@ -9,7 +9,8 @@ or a scalar (a multiple of the identity) when ``m`` is known.
 Kinds (t in [s], stiffness in [N/m] for translations and [Nm/rad] for rotations):
 
 - ``constant``: K.
-- ``sinusoid``: offset + amplitude ⊙ sin(omega ⊙ t + phase), entry-wise (omega in [rad/s]).
+- ``sinusoid``: offset + amplitude ⊙ sin(omega ⊙ t + phase), entry-wise (omega in [rad/s]);
+  a scalar omega or phase applies to every entry.
 - ``steps``: values[k] from times[k] on (values[0] before times[0]).
 - ``ramp``: start until t0, linear to end at t1, end afterwards.
 - ``table``: piecewise-linear through (times[k], values[k]), held constant outside.
@@ -225,7 +226,10 @@ def from_dict(data: dict[str, Any], m: int | None = None) -> Schedule:
             "ramp": ["start", "end"],
         }.get(kind, [])
         for name in matrix_fields:
-            args[name] = as_matrix(args[name], m, f"{kind}.{name}")
+            if name in ("omega", "phase") and np.ndim(args[name]) == 0:
+                args[name] = np.full((m, m), float(args[name]))  # a scalar means every entry
+            else:
+                args[name] = as_matrix(args[name], m, f"{kind}.{name}")
         if kind in ("steps", "table"):
             args["values"] = [as_matrix(v, m, f"{kind}.values[{k}]")
                               for k, v in enumerate(args["values"])]

@@ -30,6 +30,9 @@ from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Str
 STRATEGIES = ("constant", "naive", "mpc")
 SOURCES = ("initial", "constant", "reference", "plan", "hold")
 
+#: A task-space inertia entry above this [kg or kg m²] means the arm is at a singularity.
+SINGULAR_INERTIA = 1e4
+
 
 def make_strategy(name: str, scenario: Scenario) -> Strategy:
     """A strategy by name for a scenario."""
@@ -163,8 +166,8 @@ def run(
     for k in range(ticks):
         try:
             task = core.sense(state)
-            if not np.all(np.isfinite(task.x_err)) or np.linalg.cond(task.Lambda) > 1e8:
-                raise GainError("the arm reached a singular configuration")
+            if not np.all(np.isfinite(task.x_err)) or np.abs(task.Lambda).max() > SINGULAR_INERTIA:
+                raise GainError("the arm reached a singular configuration (Λ diverges)")
             if mpc is not None and k % period_ticks == 0:
                 problem = build_problem(
                     scenario.mpc, state.t, task.x_err, task.xd_err, task.Lambda,
@@ -197,7 +200,8 @@ def run(
         rec["tau"][k] = tick.tau
         rec["q"][k] = state.q
         rec["qd"][k] = state.qd
-        rec["F_ext"][k] = core.dynamics.wrench_to_task(task, wrench)
+        if wrench.any():
+            rec["F_ext"][k] = core.dynamics.wrench_to_task(task, wrench)
         rec["F_ext_hat"][k] = tick.F_ext_hat
         rec["wrench"][k] = wrench
         rec["v"][k] = tick.gains.v

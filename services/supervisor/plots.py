@@ -27,14 +27,20 @@ def write_figures(trace: dict, info: dict, out_dir: Path) -> list[Path]:
     title = f"{info.get('scenario')} — {info.get('strategy')}"
     written = []
 
-    fig, axes = plt.subplots(2 if m > k else 1, 1, figsize=(8, 5 if m > k else 3), squeeze=False)
-    axes[0, 0].semilogy(t, np.maximum(np.linalg.norm(trace["x_err"][:, :k], axis=1), 1e-12))
-    axes[0, 0].set_ylabel("‖x̃ position‖ [m]")
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    unit, scale = ("mm", 1e3) if m == 6 else ("", 1.0)
+    for a in range(k):
+        axes[0].plot(t, scale * trace["x_err"][:, a], label=names[a])
+    axes[0].set_ylabel(f"x̃ position [{unit}]" if unit else "x̃")
+    axes[0].legend(loc="upper right", ncol=k)
+    axes[1].semilogy(t, np.maximum(np.linalg.norm(trace["x_err"][:, :k], axis=1), 1e-12),
+                     label="‖position‖ [m]" if m == 6 else "|x̃|")
     if m > k:
-        axes[1, 0].semilogy(t, np.maximum(np.linalg.norm(trace["x_err"][:, k:], axis=1), 1e-12))
-        axes[1, 0].set_ylabel("‖x̃ orientation‖ [rad]")
-    axes[-1, 0].set_xlabel("t [s]")
-    axes[0, 0].set_title(title + ": error")
+        axes[1].semilogy(t, np.maximum(np.linalg.norm(trace["x_err"][:, k:], axis=1), 1e-12),
+                         label="‖orientation‖ [rad]")
+    axes[1].legend(loc="upper right")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title(title + ": error")
     written.append(_save(fig, out_dir / "error.png"))
 
     fig, axes = plt.subplots(m, 1, figsize=(8, 1.6 * m + 1), sharex=True, squeeze=False)
@@ -50,8 +56,9 @@ def write_figures(trace: dict, info: dict, out_dir: Path) -> list[Path]:
     if np.any(np.isfinite(trace["v"])):
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for a in range(m):
-            ax.plot(t, trace["v"][:, a] - trace["v_ref"][:, a], label=f"slot {names[a]}")
-        ax.set_ylabel("v* − v_ref")
+            rel = (trace["v"][:, a] - trace["v_ref"][:, a]) / trace["v_ref"][:, a]
+            ax.plot(t, 100.0 * rel, label=f"slot {names[a]}")
+        ax.set_ylabel("(v* − v_ref) / v_ref [%]")
         ax.set_xlabel("t [s]")
         ax.legend(ncol=min(m, 6), fontsize=8)
         ax.set_title(title + ": transformed eigenvalues")

@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Set up, then run the test suite. Extra arguments go to pytest (e.g. -m "not slow").
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$root/deploy/setup.sh"
+cd "$root"
+.venv/bin/ruff check .
+exec .venv/bin/python -m pytest -q "$@"

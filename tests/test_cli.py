@@ -1,0 +1,58 @@
+"""The vicmpc command line, run as a real subprocess."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from vicmpc.common.trace import REQUIRED
+
+from .test_solvers_reference import scenario_a_problem
+
+
+def _vicmpc(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "vicmpc.services.supervisor.cli", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_solve_prints_the_plan_as_json(tmp_path):
+    path = tmp_path / "problem.json"
+    path.write_text(json.dumps(scenario_a_problem().to_dict()))
+    done = _vicmpc("solve", str(path), "--solver", "reference")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["found"] and out["status"] == "Solve_Succeeded"
+    assert np.array(out["v"]).shape == (100, 1) and np.array(out["K"]).shape == (100, 1, 1)
+    assert np.allclose(np.array(out["K"])[:, 0, 0], 10.0 * np.array(out["v"])[:, 0])
+
+
+def test_solve_refuses_a_bad_problem(tmp_path):
+    data = scenario_a_problem().to_dict()
+    data["Lambda"] = [[-1.0]]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    done = _vicmpc("solve", str(path))
+    assert done.returncode == 2
+    assert "Lambda is not positive definite" in done.stderr
+
+
+def test_sim_writes_trace_metrics_and_figures(tmp_path):
+    out = tmp_path / "run"
+    done = _vicmpc("sim", "paper-fr3-contact", "--strategy", "mpc", "--duration", "0.3",
+                   "--out", str(out), "--quiet")
+    assert done.returncode == 0, done.stderr
+    with np.load(out / "trace.npz") as trace:
+        assert set(REQUIRED) <= set(trace.files)
+        assert trace["K_d"].shape[1:] == (6, 6) and trace["tau"].shape[1] == 7
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "paper-fr3-contact" and metrics["info"]["friction"] is True
+    for name in ("error.png", "stiffness.png", "eigenvalues.png", "torques.png"):
+        assert (out / name).stat().st_size > 1000
+    again = _vicmpc("plot", str(out))
+    assert again.returncode == 0 and "error.png" in again.stdout
+
+
+def test_sim_rejects_unknown_scenario(tmp_path):
+    done = _vicmpc("sim", "paper-5", "--out", str(tmp_path))
+    assert done.returncode != 0 and "invalid choice" in done.stderr

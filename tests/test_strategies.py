@@ -1,0 +1,74 @@
+"""Gain strategies and the loop-side watchdog."""
+
+import numpy as np
+
+from vicmpc.common.diagonalisation import ModeTracker, stiffness
+from vicmpc.common.ocp import Solution
+from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy
+
+LAMBDA = np.diag([3.0, 2.0])
+K_REF = np.diag([300.0, 100.0])
+
+
+def _modes():
+    return ModeTracker().update(LAMBDA, K_REF)
+
+
+def _plan(t0=0.0, found=True, N=5, dt=0.1):
+    v = np.array([[100.0 + 10 * i, 50.0] for i in range(N)])
+    return Solution(found=found, status="test", solver="test", v=v, xi=np.full((N, 2), 0.7),
+                    H=np.repeat(_modes().H[None], N, axis=0), t0=t0, dt=dt, cost=0.0,
+                    iterations=1, wall_s=0.0, terminal_excess=np.zeros(4))
+
+
+def test_mpc_follows_the_plan_in_time():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    assert s.accept(_plan())
+    modes = _modes()
+    for t, i in ((0.0, 0), (0.05, 0), (0.1, 1), (0.29, 2), (0.45, 4)):
+        g = s.gains(t, modes, K_REF)
+        assert g.source == "plan"
+        assert np.allclose(g.v, [100.0 + 10 * i, 50.0])
+        assert np.allclose(g.K, stiffness(modes.H, g.v))
+
+
+def test_hold_first_applies_the_first_element():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), hold_first=True)
+    s.accept(_plan())
+    assert np.allclose(s.gains(0.37, _modes(), K_REF).v, [100.0, 50.0])
+
+
+def test_watchdog_holds_constant_gains_when_the_plan_runs_out():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    s.accept(_plan())
+    last = s.gains(0.49, _modes(), K_REF)
+    held = s.gains(0.8, _modes(), 3 * K_REF)  # K_ref rises; the watchdog must not follow
+    assert held.source == "hold" and s.state == "hold"
+    assert np.array_equal(held.K, last.K) and np.array_equal(held.D, last.D)
+    assert [state for _, state in s.transitions] == ["plan", "hold"]
+
+
+def test_stale_plan_is_not_followed():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), max_age=0.2)
+    s.accept(_plan())
+    s.gains(0.1, _modes(), K_REF)
+    assert s.gains(0.3, _modes(), K_REF).source == "hold"
+
+
+def test_failed_or_older_plans_are_refused():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    assert not s.accept(_plan(found=False))
+    assert s.accept(_plan(t0=1.0))
+    assert not s.accept(_plan(t0=0.5))
+    assert s.gains(0.0, _modes(), K_REF).source == "hold"  # t before the plan: not applied
+
+
+def test_initial_gains_before_any_plan_are_the_reference():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    g = s.gains(0.0, _modes(), K_REF)
+    assert g.source == "initial" and np.allclose(g.K, K_REF)
+
+
+def test_naive_applies_k_ref_with_the_scenario_damping():
+    g = NaiveStrategy(DampingRule(matrix=np.eye(2))).gains(0.0, _modes(), K_REF)
+    assert np.array_equal(g.K, K_REF) and np.array_equal(g.D, np.eye(2))
