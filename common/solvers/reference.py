@@ -20,51 +20,31 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
-from ..oscillator import transition_ca
+from .transcription import RolloutSymbols, exact_step, pack_rollout
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
 
 @lru_cache(maxsize=16)
-def _build(m: int, N: int):
-    """The parametric NLP for task dimension m and N steps; returns (solver builder, sizes)."""
+def _build(m: int, N: int) -> dict:
+    """The parametric NLP (multiple shooting) for task dimension m and N steps."""
+    sym = RolloutSymbols.make(m, N)
     v = ca.SX.sym("v", m, N)
     xi = ca.SX.sym("xi", m, N)
     z = ca.SX.sym("z", 2 * m, N)  # z_1..z_N
-    z0 = ca.SX.sym("z0", 2 * m)
-    dt = ca.SX.sym("dt")
-    HT = [ca.SX.sym(f"HT{i}", m, m) for i in range(N)]
-    HinvT = [ca.SX.sym(f"HinvT{i}", m, m) for i in range(N)]
-    f = ca.SX.sym("f", m, N)
     v_ref = ca.SX.sym("v_ref", m, N)
     xi_ref = ca.SX.sym("xi_ref", m, N)
     w2 = ca.SX.sym("w2", m)
     eta_w = ca.SX.sym("eta")
-
     g = []
-    prev = z0
+    previous = sym.z0
     for i in range(N):
-        y, yd = prev[:m], prev[m:]
-        eta = ca.mtimes(HT[i], y)
-        eta_rate = ca.mtimes(HT[i], yd)
-        nxt_pos, nxt_rate = [], []
-        for k in range(m):
-            p11, p12, p21, p22 = transition_ca(v[k, i], xi[k, i], dt)
-            offset = f[k, i] / v[k, i]
-            delta = eta[k] - offset
-            nxt_pos.append(offset + p11 * delta + p12 * eta_rate[k])
-            nxt_rate.append(p21 * delta + p22 * eta_rate[k])
-        y_next = ca.mtimes(HinvT[i], ca.vertcat(*nxt_pos))
-        yd_next = ca.mtimes(HinvT[i], ca.vertcat(*nxt_rate))
-        g.append(z[:, i] - ca.vertcat(y_next, yd_next))
-        prev = z[:, i]
+        g.append(z[:, i] - exact_step(sym, i, previous, v[:, i], xi[:, i]))
+        previous = z[:, i]
     objective = ca.sum1(ca.sum2(ca.diag(w2) @ (v - v_ref) ** 2)) + eta_w * ca.sumsqr(xi - xi_ref)
     x = ca.vertcat(ca.vec(v), ca.vec(xi), ca.vec(z))
-    params = [z0, dt, *[ca.vec(h) for h in HT], *[ca.vec(h) for h in HinvT]]
-    params += [ca.vec(f), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w]
-    p = ca.vertcat(*params)
-    nlp = {"x": x, "p": p, "f": objective, "g": ca.vertcat(*g)}
-    return nlp
+    p = ca.vertcat(sym.vector(), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w)
+    return {"x": x, "p": p, "f": objective, "g": ca.vertcat(*g)}
 
 
 class ReferenceSolver:
@@ -118,20 +98,8 @@ class ReferenceSolver:
         ubx = np.concatenate(
             [horizon.v_upper.ravel(), np.full(N * m, b.xi_max), z_hi]
         )
-        H = horizon.H[:N]
-        HinvT = np.linalg.inv(H).transpose(0, 2, 1)
         params = np.concatenate(
-            [
-                p.z0,
-                [horizon.dt],
-                *[h.T.ravel(order="F") for h in H],
-                *[h.ravel(order="F") for h in HinvT],
-                horizon.modal_force.ravel(),
-                horizon.v_ref.ravel(),
-                p.xi_ref.ravel(),
-                p.w**2,
-                [p.eta],
-            ]
+            [pack_rollout(horizon), horizon.v_ref.ravel(), p.xi_ref.ravel(), p.w**2, [p.eta]]
         )
         start = time.perf_counter()
         result = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
