@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ocp import OcpBounds, OcpProblem, Solution, prepare
-from .schedules import Schedule, evaluate_many
+from .schedules import TimedSchedule
 from .solvers import make_solver
 
 
@@ -64,7 +64,7 @@ def build_problem(
     xd_err: np.ndarray,
     Lambda: np.ndarray,
     F_ext: np.ndarray,
-    schedule: Schedule,
+    kref: TimedSchedule,
     H0: np.ndarray | None = None,
 ) -> OcpProblem:
     """Eq. 12–13 sampled at t_j: z0 = [x̃; x̃̇], K_ref at t_j + iΔt for i = 0..N."""
@@ -73,7 +73,7 @@ def build_problem(
         Lambda=Lambda,
         z0=np.concatenate([x_err, xd_err]),
         F_ext=F_ext,
-        K_ref=evaluate_many(schedule, times),
+        K_ref=np.stack([kref.at(float(t)) for t in times]),
         T=settings.T,
         w=settings.w,
         eta=settings.eta,

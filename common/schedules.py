@@ -310,3 +310,55 @@ def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0) -> No
                 f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
                 "stiffness or reduce the off-diagonal coupling"
             )
+
+
+class TimedSchedule:
+    """K_ref(t) on the loop clock from schedules that take over at their start times.
+
+    A schedule received with start time s gives K_ref(t) = evaluate(schedule, t − s) for
+    t ≥ s, until a later one starts. The initial schedule starts at 0.
+
+    Args:
+        initial: the schedule in force from t = 0 (``seq`` 0).
+    """
+
+    def __init__(self, initial: Schedule):
+        self._entries: list[tuple[float, int, Schedule]] = [(0.0, 0, initial)]
+        self.m = dimension(initial)
+
+    def add(self, start: float, schedule: Schedule, seq: int) -> None:
+        """Let ``schedule`` take over at ``start`` [s] (loop clock)."""
+        if dimension(schedule) != self.m:
+            raise ScheduleError(
+                f"schedule is {dimension(schedule)}-dimensional, the task space is {self.m}"
+            )
+        self._entries.append((float(start), int(seq), schedule))
+        self._entries.sort(key=lambda e: (e[0], e[1]))
+
+    def prune(self, t: float) -> None:
+        """Forget schedules superseded before t (keeps the list short)."""
+        while len(self._entries) > 1 and self._entries[1][0] <= t:
+            self._entries.pop(0)
+
+    def _entry(self, t: float) -> tuple[float, int, Schedule]:
+        chosen = self._entries[0]
+        for entry in self._entries[1:]:
+            if entry[0] <= t:
+                chosen = entry
+            else:
+                break
+        return chosen
+
+    def at(self, t: float) -> np.ndarray:
+        """K_ref(t) (m, m)."""
+        start, _, schedule = self._entry(t)
+        return evaluate(schedule, t - start)
+
+    def seq_at(self, t: float) -> int:
+        """seq of the schedule in force at t (0 for the initial one)."""
+        return self._entry(t)[1]
+
+    @property
+    def latest_seq(self) -> int:
+        """Highest seq received."""
+        return max(e[1] for e in self._entries)

@@ -24,8 +24,9 @@ from .observer import MomentumObserver
 from .ocp import Solution
 from .plant import MujocoPlant, PlantState
 from .scenarios import Scenario
-from .schedules import evaluate
+from .schedules import TimedSchedule
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
+from .trace import TraceBuilder
 
 STRATEGIES = ("constant", "naive", "mpc")
 SOURCES = ("initial", "constant", "reference", "plan", "hold")
@@ -59,14 +60,19 @@ class TickResult:
 class LoopCore:
     """One impedance-loop tick: eq. 2, eq. 6/14 (through the strategy), eq. 3, guards, observer.
 
+    A tick is :meth:`prepare` (task state, K_ref(t), the slot-ordered modes — what an MPC sample
+    at this tick is built from) followed by :meth:`act` (gains, torque, guards, observer).
+
     Args:
         scenario: what to control and how.
         strategy: the gain strategy.
+        kref: K_ref(t) on the loop clock (default: the scenario's schedule from t = 0).
     """
 
-    def __init__(self, scenario: Scenario, strategy: Strategy):
+    def __init__(self, scenario: Scenario, strategy: Strategy, kref: TimedSchedule | None = None):
         self.scenario = scenario
         self.strategy = strategy
+        self.kref = kref if kref is not None else TimedSchedule(scenario.schedule)
         robot = scenario.robot
         self.dynamics = TaskDynamics(robot, scenario.task)
         self.tracker = ModeTracker()
@@ -77,19 +83,27 @@ class LoopCore:
         self.guard = TorqueGuard(robot.tau_max, robot.tau_rate_max, robot.dt, last=g0)
         self.F_ext_hat = np.zeros(scenario.task.m)
         self.state = None
+        self.modes = None
+        self.K_ref = None
 
-    def sense(self, plant: PlantState):
-        """Evaluate the task state at the plant's state (call before :meth:`act`)."""
+    def prepare(self, plant: PlantState):
+        """Task state, K_ref(t) and modes at the plant's state; returns the task state.
+
+        Raises:
+            GainError: at a singular configuration or with a non-SPD K_ref.
+        """
         ref = self.scenario.reference.at(plant.t)
-        self.state = self.dynamics.evaluate(plant.q, plant.qd, ref)
-        self.ref = ref
-        return self.state
+        state = self.dynamics.evaluate(plant.q, plant.qd, ref)
+        if not np.all(np.isfinite(state.x_err)) or np.abs(state.Lambda).max() > SINGULAR_INERTIA:
+            raise GainError("the arm reached a singular configuration (Λ diverges)")
+        self.state, self.ref = state, ref
+        self.K_ref = self.kref.at(plant.t)
+        self.modes = self.tracker.update(state.Lambda, self.K_ref)
+        return state
 
     def act(self, plant: PlantState) -> TickResult:
-        """Gains, torque (eq. 3) and guards at the sensed state; updates the observer."""
-        state = self.state
-        K_ref = evaluate(self.scenario.schedule, plant.t)
-        modes = self.tracker.update(state.Lambda, K_ref)
+        """Gains, torque (eq. 3) and guards at the prepared state; updates the observer."""
+        state, modes, K_ref = self.state, self.modes, self.K_ref
         gains = self.strategy.gains(plant.t, modes, K_ref)
         tau = control_torque(
             state,
@@ -104,6 +118,22 @@ class LoopCore:
         residual = self.observer.update(state, plant.qd, tau)
         self.F_ext_hat = MomentumObserver.task_wrench(state, residual)
         return TickResult(tau, gains, K_ref, modes.v, self.F_ext_hat)
+
+
+def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.ndarray) -> dict:
+    """One tick's trace fields (:data:`vicmpc.common.trace.TICK_FIELDS`), as the in-process
+    simulator records them and the loop service publishes them in its state samples."""
+    task = core.state
+    F_ext = np.zeros(len(task.x_err))
+    if wrench.any():
+        F_ext = core.dynamics.wrench_to_task(task, wrench)
+    return {
+        "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
+        "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,
+        "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
+        "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
+        "gain_source": SOURCES.index(tick.gains.source),
+    }
 
 
 @dataclass
@@ -140,7 +170,6 @@ def run(
     robot = scenario.robot
     dt = robot.dt
     ticks = int(round(duration / dt)) + 1
-    m, n = scenario.task.m, robot.n
     plant = MujocoPlant(robot, scenario.q0, scenario.qd0, friction=scenario.friction)
     chosen = make_strategy(strategy, scenario)
     core = LoopCore(scenario, chosen)
@@ -148,38 +177,20 @@ def run(
     period_ticks = max(1, int(round(scenario.mpc.period / dt)))
     pending: list[tuple[float, Solution]] = []
 
-    rec = {
-        "t": np.zeros(ticks), "x_err": np.zeros((ticks, m)), "xd_err": np.zeros((ticks, m)),
-        "K_d": np.zeros((ticks, m, m)), "D_d": np.zeros((ticks, m, m)),
-        "K_ref": np.zeros((ticks, m, m)), "tau": np.zeros((ticks, n)), "q": np.zeros((ticks, n)),
-        "qd": np.zeros((ticks, n)), "F_ext": np.zeros((ticks, m)),
-        "F_ext_hat": np.zeros((ticks, m)), "wrench": np.zeros((ticks, 6)),
-        "v": np.zeros((ticks, m)), "xi": np.zeros((ticks, m)), "v_ref": np.zeros((ticks, m)),
-        "ee_position": np.zeros((ticks, 3)), "gain_source": np.zeros(ticks, dtype=np.int8),
-    }
-    solves: dict[str, list] = {k: [] for k in (
-        "solve_t", "solve_wall_s", "solve_found", "solve_cost", "solve_iterations",
-        "solve_status")}
+    trace = TraceBuilder()
     terminated = None
     state = plant.state()
-    k = -1
     for k in range(ticks):
         try:
-            task = core.sense(state)
-            if not np.all(np.isfinite(task.x_err)) or np.abs(task.Lambda).max() > SINGULAR_INERTIA:
-                raise GainError("the arm reached a singular configuration (Λ diverges)")
+            task = core.prepare(state)
             if mpc is not None and k % period_ticks == 0:
                 problem = build_problem(
                     scenario.mpc, state.t, task.x_err, task.xd_err, task.Lambda,
-                    core.F_ext_hat, scenario.schedule, core.tracker.H,
+                    core.F_ext_hat, core.kref, core.modes.H,
                 )
                 solution = mpc.solve(problem)
-                for name, value in (
-                    ("solve_t", state.t), ("solve_wall_s", solution.wall_s),
-                    ("solve_found", solution.found), ("solve_cost", solution.cost),
-                    ("solve_iterations", solution.iterations), ("solve_status", solution.status),
-                ):
-                    solves[name].append(value)
+                trace.add_solve(state.t, solution.wall_s, solution.found, solution.cost,
+                                solution.iterations, solution.status)
                 pending.append((state.t + _latency_of(latency, solution), solution))
             if pending:
                 due = [p for p in pending if p[0] <= state.t + 1e-12]
@@ -191,33 +202,12 @@ def run(
             terminated = {"t": state.t, "reason": str(exc)}
             break
         wrench = scenario.wrench_at(state.t)
-        rec["t"][k] = state.t
-        rec["x_err"][k] = task.x_err
-        rec["xd_err"][k] = task.xd_err
-        rec["K_d"][k] = tick.gains.K
-        rec["D_d"][k] = tick.gains.D
-        rec["K_ref"][k] = tick.K_ref
-        rec["tau"][k] = tick.tau
-        rec["q"][k] = state.q
-        rec["qd"][k] = state.qd
-        if wrench.any():
-            rec["F_ext"][k] = core.dynamics.wrench_to_task(task, wrench)
-        rec["F_ext_hat"][k] = tick.F_ext_hat
-        rec["wrench"][k] = wrench
-        rec["v"][k] = tick.gains.v
-        rec["xi"][k] = tick.gains.xi
-        rec["v_ref"][k] = tick.v_ref
-        rec["ee_position"][k] = task.position
-        rec["gain_source"][k] = SOURCES.index(tick.gains.source)
+        trace.add_tick(tick_fields(core, state, tick, wrench))
         plant.set_wrench(wrench)
         state = plant.step(tick.tau)
         if progress is not None and k % 1000 == 0:
             progress(state.t)
-    recorded = k if terminated is not None else ticks
-    trace = {name: arr[:recorded] for name, arr in rec.items()}
-    trace.update({name: np.asarray(values) for name, values in solves.items()})
-    if not solves["solve_t"]:
-        trace["solve_status"] = np.asarray([], dtype=str)
+    arrays = trace.arrays()
     info = {
         "scenario": scenario.name,
         "strategy": strategy,
@@ -238,4 +228,4 @@ def run(
     }
     if isinstance(chosen, MpcStrategy):
         info["watchdog_transitions"] = chosen.transitions
-    return RunResult(trace=trace, info=info)
+    return RunResult(trace=arrays, info=info)

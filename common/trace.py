@@ -49,3 +49,51 @@ def check_trace(trace: dict[str, np.ndarray]) -> None:
     for key in REQUIRED[:10]:
         if len(trace[key]) != ticks:
             raise ValueError(f"trace array {key} has {len(trace[key])} rows for {ticks} ticks")
+
+
+#: Per-tick arrays of a trace, in the order the loop produces them.
+TICK_FIELDS = (
+    "t", "x_err", "xd_err", "K_d", "D_d", "K_ref", "tau", "q", "qd", "F_ext", "F_ext_hat",
+    "wrench", "v", "xi", "v_ref", "ee_position", "gain_source",
+)
+#: Per-solve arrays of a trace.
+SOLVE_FIELDS = (
+    "solve_t", "solve_wall_s", "solve_found", "solve_cost", "solve_iterations", "solve_status",
+)
+
+
+class TraceBuilder:
+    """Collects ticks and solves, in-process or from state and gains samples."""
+
+    def __init__(self):
+        self.ticks: dict[str, list] = {k: [] for k in TICK_FIELDS}
+        self.solves: dict[str, list] = {k: [] for k in SOLVE_FIELDS}
+
+    def __len__(self) -> int:
+        return len(self.ticks["t"])
+
+    def add_tick(self, fields: dict) -> None:
+        """Append one tick; ``fields`` holds every name of :data:`TICK_FIELDS`."""
+        for name in TICK_FIELDS:
+            self.ticks[name].append(fields[name])
+
+    def add_solve(self, t0: float, wall_s: float, found: bool, cost: float, iterations: int,
+                  status: str) -> None:
+        for name, value in zip(SOLVE_FIELDS, (t0, wall_s, found, cost, iterations, status),
+                               strict=True):
+            self.solves[name].append(value)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The trace as arrays (see the module docstring)."""
+        out = {}
+        for name, values in self.ticks.items():
+            out[name] = np.asarray(values, dtype=np.int8 if name == "gain_source" else float)
+        for name, values in self.solves.items():
+            out[name] = np.asarray(values, dtype=str if name == "solve_status" else None)
+        if not self.solves["solve_t"]:
+            out["solve_t"] = np.zeros(0)
+            out["solve_wall_s"] = np.zeros(0)
+            out["solve_found"] = np.zeros(0, dtype=bool)
+            out["solve_cost"] = np.zeros(0)
+            out["solve_iterations"] = np.zeros(0, dtype=int)
+        return out

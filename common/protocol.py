@@ -1,0 +1,275 @@
+"""The wire protocol between the loop, the MPC and the supervisor: keys, messages, validation.
+
+Pure encode/decode (msgpack maps); zenoh stays in ``services/``. A third party talks to the
+system with plain zenoh and msgpack:
+
+Keys (``<robot>`` defaults to ``fr3``)::
+
+    vicmpc/<robot>/state            loop → all       1 kHz (or decimated) state samples
+    vicmpc/<robot>/gains            MPC → loop       plans v_0..v_{N−1}, ξ_0..ξ_{N−1}
+    vicmpc/<robot>/kref             supervisor → loop, MPC   a K_ref schedule from a start time
+    vicmpc/<robot>/wrench           supervisor → emulator    an external wrench for a while
+    vicmpc/<robot>/status/<service> periodic counters and timings (msgpack map)
+    vicmpc/<robot>/alive/<service>  liveliness tokens
+    vicmpc/<robot>/cmd/<verb>       queryables: start, stop, reset, strategy, config
+
+Every payload is a msgpack map with ``schema`` (:data:`SCHEMA`), ``seq`` (per sender, strictly
+increasing), ``t`` (the loop clock in [s], or the sender's best estimate of it) and
+``sender``. Vectors are lists of floats, matrices lists of rows. :func:`decode` validates a
+received payload against :data:`MESSAGES` (size, version, fields, types, shapes, finiteness,
+SPD where required) and raises :class:`ProtocolError` with a short ``reason`` that receivers
+count; :class:`SequenceGuard` rejects replayed or reordered samples per sender. The layout is
+pinned by ``tests/data/protocol_golden.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from .errors import VicmpcError
+
+SCHEMA = 1
+#: Largest payload a receiver decodes, in bytes; larger ones are rejected unread.
+MAX_PAYLOAD = 256 * 1024
+PREFIX = "vicmpc"
+DEFAULT_ROBOT = "fr3"
+VERBS = ("start", "stop", "reset", "strategy", "config")
+
+
+class ProtocolError(VicmpcError, ValueError):
+    """A received sample is invalid; ``reason`` is the counter it is filed under."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def key(robot: str, name: str) -> str:
+    """The key expression ``vicmpc/<robot>/<name>``."""
+    return f"{PREFIX}/{robot}/{name}"
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a message.
+
+    Attributes:
+        kind: ``float``, ``int``, ``str``, ``bool``, ``array`` or ``map``.
+        shape: for arrays, dimension names (``m``, ``n``, ``N``) or numbers.
+        spd: the (square) array must be symmetric positive definite.
+        positive: every entry must be > 0.
+        optional: may be absent (or nil).
+        nan_ok: NaN entries allowed (infinities never are).
+    """
+
+    kind: str
+    shape: tuple = ()
+    spd: bool = False
+    positive: bool = False
+    optional: bool = False
+    nan_ok: bool = False
+
+
+HEADER = {"schema": Field("int"), "seq": Field("int"), "t": Field("float"),
+          "sender": Field("str")}
+
+MESSAGES: dict[str, dict[str, Field]] = {
+    "state": {
+        "m": Field("int"), "n": Field("int"),
+        "q": Field("array", ("n",)), "qd": Field("array", ("n",)),
+        "x_err": Field("array", ("m",)), "xd_err": Field("array", ("m",)),
+        "Lambda": Field("array", ("m", "m"), spd=True),
+        "F_ext_hat": Field("array", ("m",)),
+        "K_d": Field("array", ("m", "m")), "D_d": Field("array", ("m", "m")),
+        "K_ref": Field("array", ("m", "m")),
+        "H": Field("array", ("m", "m")),
+        "v": Field("array", ("m",), nan_ok=True), "xi": Field("array", ("m",), nan_ok=True),
+        "v_ref": Field("array", ("m",)),
+        "tau": Field("array", ("n",)),
+        "ee_position": Field("array", (3,)),
+        "gain_source": Field("str"), "watchdog": Field("str"), "strategy": Field("str"),
+        "solve": Field("bool"),
+        "kref_seq": Field("int"),
+        "F_ext": Field("array", ("m",), optional=True),
+        "wrench": Field("array", (6,), optional=True),
+    },
+    "gains": {
+        "t0": Field("float"), "dt": Field("float"), "N": Field("int"), "m": Field("int"),
+        "v": Field("array", ("N", "m"), positive=True), "xi": Field("array", ("N", "m")),
+        "found": Field("bool"), "status": Field("str"), "solver": Field("str"),
+        "wall_s": Field("float"), "iterations": Field("int"), "cost": Field("float"),
+        "state_seq": Field("int"),
+    },
+    "kref": {
+        "start": Field("float"),
+        "schedule": Field("map"),
+    },
+    "wrench": {
+        "wrench": Field("array", (6,)), "frame": Field("str"),
+        "start": Field("float"), "duration": Field("float"),
+    },
+    "status": {
+        "service": Field("str"),
+        "data": Field("map"),
+    },
+}
+
+
+def layout() -> dict[str, Any]:
+    """The wire layout as plain data (what the golden file pins)."""
+    def describe(fields: dict[str, Field]) -> dict[str, Any]:
+        return {name: {k: (list(v) if isinstance(v, tuple) else v)
+                       for k, v in f.__dict__.items() if v not in ((), False)}
+                for name, f in fields.items()}
+
+    return {
+        "schema": SCHEMA,
+        "keys": {"state": "vicmpc/<robot>/state", "gains": "vicmpc/<robot>/gains",
+                 "kref": "vicmpc/<robot>/kref", "wrench": "vicmpc/<robot>/wrench",
+                 "status": "vicmpc/<robot>/status/<service>",
+                 "alive": "vicmpc/<robot>/alive/<service>",
+                 "cmd": "vicmpc/<robot>/cmd/<verb>"},
+        "verbs": list(VERBS),
+        "header": describe(HEADER),
+        "messages": {kind: describe(fields) for kind, fields in MESSAGES.items()},
+    }
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def encode(kind: str, *, seq: int, t: float, sender: str, **fields: Any) -> bytes:
+    """A msgpack payload of ``kind`` with the header filled in (no validation)."""
+    if kind not in MESSAGES:
+        raise ProtocolError("kind", f"unknown message kind {kind!r}")
+    body = {"schema": SCHEMA, "seq": int(seq), "t": float(t), "sender": sender}
+    body.update({k: _plain(v) for k, v in fields.items()})
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _check_field(name: str, spec: Field, value: Any, dims: dict[str, int]) -> Any:
+    if value is None:
+        if spec.optional:
+            return None
+        raise ProtocolError("missing", f"field {name!r} is nil")
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ProtocolError("type", f"{name} must be a number")
+        if not np.isfinite(value):
+            raise ProtocolError("non_finite", f"{name} is {value}")
+        return float(value)
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProtocolError("type", f"{name} must be an integer")
+        return int(value)
+    if spec.kind == "str":
+        if not isinstance(value, str) or len(value) > 256:
+            raise ProtocolError("type", f"{name} must be a string of at most 256 characters")
+        return value
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise ProtocolError("type", f"{name} must be a boolean")
+        return value
+    if spec.kind == "map":
+        if not isinstance(value, dict):
+            raise ProtocolError("type", f"{name} must be a map")
+        return value
+    # arrays
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProtocolError("type", f"{name} is not a numeric array") from exc
+    expected = tuple(dims[d] if isinstance(d, str) else d for d in spec.shape)
+    if arr.shape != expected:
+        raise ProtocolError("shape", f"{name} has shape {arr.shape}, expected {expected}")
+    bad = np.isinf(arr) if spec.nan_ok else ~np.isfinite(arr)
+    if np.any(bad):
+        raise ProtocolError("non_finite", f"{name} has non-finite entries")
+    if spec.positive and not np.all(arr > 0):
+        raise ProtocolError("invalid", f"{name} must be positive")
+    if spec.spd:
+        if not np.allclose(arr, arr.T, rtol=1e-9, atol=1e-12):
+            raise ProtocolError("not_spd", f"{name} is not symmetric")
+        try:
+            np.linalg.cholesky(arr)
+        except np.linalg.LinAlgError:
+            raise ProtocolError("not_spd", f"{name} is not positive definite") from None
+    return arr
+
+
+def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dict[str, Any]:
+    """Validate and decode a received payload of ``kind``.
+
+    Args:
+        kind: one of :data:`MESSAGES`.
+        payload: the raw bytes.
+        dims: expected dimensions (``m``, ``n``; ``N`` is taken from the message when absent).
+
+    Raises:
+        ProtocolError: with ``reason`` in too_large, malformed, schema, missing, type, shape,
+            non_finite, not_spd, invalid.
+    """
+    if len(payload) > MAX_PAYLOAD:
+        raise ProtocolError("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD}")
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for malformed input
+        raise ProtocolError("malformed", f"not a msgpack map ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise ProtocolError("malformed", "payload is not a msgpack map")
+    if body.get("schema") != SCHEMA:
+        raise ProtocolError("schema", f"schema {body.get('schema')!r}, this build speaks {SCHEMA}")
+    spec = MESSAGES[kind]
+    unknown = set(body) - set(spec) - set(HEADER)
+    if unknown:
+        raise ProtocolError("invalid", f"unknown fields {sorted(unknown)}")
+    dims = dict(dims or {})
+    for d in ("m", "n", "N"):
+        if d in spec and spec[d].kind == "int" and d in body:
+            value = body[d]
+            if not isinstance(value, int) or isinstance(value, bool) or not 0 < value <= 1000:
+                raise ProtocolError("invalid", f"{d} must be an integer in 1..1000")
+            if d in dims and dims[d] != value:
+                raise ProtocolError("shape", f"{d} = {value}, expected {dims[d]}")
+            dims[d] = value
+    out: dict[str, Any] = {}
+    for name, f in {**HEADER, **spec}.items():
+        if name not in body:
+            if f.optional:
+                out[name] = None
+                continue
+            raise ProtocolError("missing", f"field {name!r} is missing")
+        out[name] = _check_field(name, f, body[name], dims)
+    return out
+
+
+@dataclass
+class SequenceGuard:
+    """Rejects replayed or reordered samples: seq must increase strictly per sender."""
+
+    last: dict[str, int] = field(default_factory=dict)
+
+    def check(self, message: dict[str, Any]) -> None:
+        sender, seq = message["sender"], message["seq"]
+        previous = self.last.get(sender)
+        if previous is not None and seq <= previous:
+            raise ProtocolError("replay", f"seq {seq} from {sender!r} after {previous}")
+        self.last[sender] = seq
+
+    def forget(self, sender: str) -> None:
+        """Accept a restarted sender whose seq starts again."""
+        self.last.pop(sender, None)
