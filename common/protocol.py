@@ -94,7 +94,7 @@ MESSAGES: dict[str, dict[str, Field]] = {
         "ee_position": Field("array", (3,)),
         "gain_source": Field("str"), "watchdog": Field("str"), "strategy": Field("str"),
         "solve": Field("bool"),
-        "kref_seq": Field("int"),
+        "kref_count": Field("int"),
         "F_ext": Field("array", ("m",), optional=True),
         "wrench": Field("array", (6,), optional=True),
     },

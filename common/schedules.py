@@ -319,21 +319,30 @@ class TimedSchedule:
     t ≥ s, until a later one starts. The initial schedule starts at 0.
 
     Args:
-        initial: the schedule in force from t = 0 (``seq`` 0).
+        initial: the schedule in force from t = 0 (id 0).
     """
 
     def __init__(self, initial: Schedule):
         self._entries: list[tuple[float, int, Schedule]] = [(0.0, 0, initial)]
         self.m = dimension(initial)
+        self.count = 0  #: schedules added so far
 
-    def add(self, start: float, schedule: Schedule, seq: int) -> None:
-        """Let ``schedule`` take over at ``start`` [s] (loop clock)."""
+    def add(self, start: float, schedule: Schedule) -> int:
+        """Let ``schedule`` take over at ``start`` [s] (loop clock); returns its id (1, 2, …)."""
         if dimension(schedule) != self.m:
             raise ScheduleError(
                 f"schedule is {dimension(schedule)}-dimensional, the task space is {self.m}"
             )
-        self._entries.append((float(start), int(seq), schedule))
+        self.count += 1
+        self._entries.append((float(start), self.count, schedule))
         self._entries.sort(key=lambda e: (e[0], e[1]))
+        return self.count
+
+    def drop(self, ident: int) -> bool:
+        """Remove the schedule with id ``ident`` (never the initial one, id 0)."""
+        before = len(self._entries)
+        self._entries = [e for e in self._entries if e[1] != ident or e[1] == 0]
+        return len(self._entries) < before
 
     def prune(self, t: float) -> None:
         """Forget schedules superseded before t (keeps the list short)."""
@@ -354,11 +363,7 @@ class TimedSchedule:
         start, _, schedule = self._entry(t)
         return evaluate(schedule, t - start)
 
-    def seq_at(self, t: float) -> int:
-        """seq of the schedule in force at t (0 for the initial one)."""
+    def id_at(self, t: float) -> int:
+        """id of the schedule in force at t (0 for the initial one)."""
         return self._entry(t)[1]
 
-    @property
-    def latest_seq(self) -> int:
-        """Highest seq received."""
-        return max(e[1] for e in self._entries)

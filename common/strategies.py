@@ -43,6 +43,29 @@ class Gains:
 
 
 @dataclass(frozen=True)
+class Plan:
+    """A plan received from the optimiser (the fields of a Solution the loop needs).
+
+    Attributes:
+        t0: the sample time t_j it was solved for, loop clock [s].
+        dt: its step Δt [s].
+        v: transformed eigenvalues per step and slot (N, m), positive.
+        xi: damping ratios per step and slot (N, m).
+        found: only found plans are applied.
+    """
+
+    t0: float
+    dt: float
+    v: np.ndarray
+    xi: np.ndarray
+    found: bool = True
+
+    @property
+    def N(self) -> int:
+        return self.v.shape[0]
+
+
+@dataclass(frozen=True)
 class DampingRule:
     """How constant and naive strategies damp.
 
@@ -126,12 +149,12 @@ class MpcStrategy:
         self.xi_ref = np.asarray(xi_ref, dtype=float)
         self.hold_first = hold_first
         self.max_age = float(max_age)
-        self.plan: Solution | None = None
+        self.plan: Plan | Solution | None = None
         self.state = "initial"  #: watchdog state: initial | plan | hold
         self.transitions: list[tuple[float, str]] = []
         self._held: Gains | None = None
 
-    def accept(self, plan: Solution) -> bool:
+    def accept(self, plan: Plan | Solution) -> bool:
         """Take a newly solved plan; only a found plan newer than the current is taken."""
         if not plan.found:
             return False

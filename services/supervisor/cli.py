@@ -1,8 +1,13 @@
 """The ``vicmpc`` command line.
 
+In one process:
+
     vicmpc sim SCENARIO --strategy {constant,naive,mpc} [--duration S] --out DIR
     vicmpc solve PROBLEM.json [--solver reference]
     vicmpc plot DIR
+
+Against the running services (see :mod:`.live`): up, down, status, kref, force, scenario,
+record, watch, router.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from vicmpc.common.scenarios import SCENARIOS, make_scenario
 from vicmpc.common.simulator import STRATEGIES, run
 from vicmpc.common.solvers import SOLVER_NAMES, make_solver
 from vicmpc.common.trace import check_trace
+
+from ..transport import add_zenoh_arguments
 
 
 def _on_off(value: str) -> bool:
@@ -118,6 +125,99 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zenoh(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    add_zenoh_arguments(parser)
+    parser.add_argument("--timeout", type=float, default=10.0,
+                        help="seconds to wait for the services")
+    return parser
+
+
+def _start_flags(parser: argparse.ArgumentParser) -> None:
+    when = parser.add_mutually_exclusive_group()
+    when.add_argument("--at", type=float, help="start time on the loop clock [s]")
+    when.add_argument("--in", dest="in_", type=float, default=0.0,
+                      help="start this many seconds after the loop's current time (default 0)")
+
+
+def _live_parsers(sub) -> None:
+    from . import live
+
+    up = _zenoh(sub.add_parser("up", help="spawn loop, MPC and supervisor, each its own process"))
+    up.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
+    up.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
+    up.add_argument("--strategy", choices=STRATEGIES, default="mpc")
+    up.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
+    up.add_argument("--friction", choices=("on", "off"), default=None)
+    up.add_argument("--run-dir", default="runs/live", help="pid file and logs")
+    up.set_defaults(func=live.cmd_up, timeout=60.0)
+
+    down = sub.add_parser("down", help="stop what 'vicmpc up' started")
+    down.add_argument("--run-dir", default="runs/live")
+    down.set_defaults(func=live.cmd_down)
+
+    status = _zenoh(sub.add_parser("status", help="services, rates, latencies, rejections"))
+    status.add_argument("--json", action="store_true")
+    status.add_argument("--wait", type=float, default=1.2, help="seconds to listen")
+    status.set_defaults(func=live.cmd_status)
+
+    kref = sub.add_parser("kref", help="send a reference-stiffness schedule")
+    kref_sub = kref.add_subparsers(dest="kref_command", required=True)
+    for name in ("set", "load"):
+        k = _zenoh(kref_sub.add_parser(name))
+        if name == "set":
+            what = k.add_mutually_exclusive_group(required=True)
+            what.add_argument("--diag", type=float, nargs="+", help="constant diagonal K_ref")
+            what.add_argument("--matrix", help="constant full K_ref as JSON rows")
+            what.add_argument("--schedule", help="a schedule as JSON (see the README)")
+        else:
+            k.add_argument("file", help="a schedule as a JSON file")
+        _start_flags(k)
+        k.add_argument("--check-span", type=float, default=600.0,
+                       help="validate SPD over this many seconds from the start")
+        k.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact",
+                       help="for the task dimension")
+        k.set_defaults(func=live.cmd_kref, diag=None, matrix=None, schedule=None, file=None)
+
+    force = sub.add_parser("force", help="apply an external wrench on the emulator")
+    force_sub = force.add_subparsers(dest="force_command", required=True)
+    apply = _zenoh(force_sub.add_parser("apply"))
+    apply.add_argument("--wrench", type=float, nargs="+", required=True,
+                       metavar="F", help="fx fy fz tx ty tz [N, Nm], world frame")
+    apply.add_argument("--duration", type=float, required=True, help="seconds")
+    _start_flags(apply)
+    apply.set_defaults(func=live.cmd_force)
+
+    scenario = sub.add_parser("scenario", help="drive a paper scenario over zenoh")
+    scenario_sub = scenario.add_subparsers(dest="scenario_command", required=True)
+    srun = _zenoh(scenario_sub.add_parser("run"))
+    srun.add_argument("name", choices=SCENARIOS)
+    srun.add_argument("--duration", type=float, default=None)
+    srun.add_argument("--strategy", choices=STRATEGIES, default="mpc")
+    srun.add_argument("--friction", type=_on_off, default=None)
+    srun.add_argument("--record", help="directory for trace.npz, metrics.json, figures")
+    srun.add_argument("--no-plots", action="store_true")
+    srun.add_argument("--quiet", action="store_true")
+    srun.set_defaults(func=lambda a: live.cmd_scenario_run(_scenario_args(a)))
+
+    record = _zenoh(sub.add_parser("record", help="record state and gains to trace.npz"))
+    record.add_argument("--out", required=True)
+    record.add_argument("--duration", type=float, default=10.0, help="wall seconds")
+    record.add_argument("--no-plots", action="store_true")
+    record.set_defaults(func=live.cmd_record)
+
+    watch = _zenoh(sub.add_parser("watch", help="the supervisor's health watcher (see 'up')"))
+    watch.add_argument("--period", type=float, default=5.0)
+    watch.set_defaults(func=live.cmd_watch)
+
+    router = _zenoh(sub.add_parser("router", help="a zenoh router for multi-host setups"))
+    router.set_defaults(func=live.cmd_router)
+
+
+def _scenario_args(args: argparse.Namespace) -> argparse.Namespace:
+    args.scenario = args.name
+    return args
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vicmpc", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -150,6 +250,7 @@ def parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="(re)write the figures of a run directory")
     plot.add_argument("dir")
     plot.set_defaults(func=cmd_plot)
+    _live_parsers(sub)
     return p
 
 

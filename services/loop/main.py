@@ -1,0 +1,473 @@
+"""``vicmpc-loop``: the 1 kHz impedance loop bound to the MuJoCo FR3 emulator.
+
+Thin shell around :class:`vicmpc.common.simulator.LoopCore`: it paces the ticks (``realtime``:
+absolute deadlines, SCHED_FIFO when permitted, sleep then a short spin, skip-and-resync on
+overrun; ``sim``: as fast as possible, and at each MPC sample instant it publishes a solve
+request and waits, bounded, for the plan solved for that instant), reads plans, schedules and
+wrenches from zenoh without ever blocking, validates every sample (rejections are counted by
+key and reason, never applied), and publishes state, status and a liveliness token.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import ctypes
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+import zenoh
+
+from vicmpc.common import protocol as P
+from vicmpc.common.errors import GainError, ScheduleError
+from vicmpc.common.plant import MujocoPlant
+from vicmpc.common.scenarios import SCENARIOS, make_scenario
+from vicmpc.common.schedules import TimedSchedule, from_dict, validate
+from vicmpc.common.simulator import SOURCES, STRATEGIES, LoopCore, make_strategy, tick_fields
+from vicmpc.common.strategies import MpcStrategy, Plan
+
+from ..transport import add_zenoh_arguments, open_session
+
+#: Largest wrench the emulator accepts from the network [N], [Nm].
+MAX_FORCE, MAX_TORQUE = 200.0, 30.0
+#: Samples read per channel per tick (bounded work).
+READS_PER_TICK = 4
+
+
+class RingStats:
+    """The last ``size`` values of a quantity, for percentiles in status samples."""
+
+    def __init__(self, size: int = 4096):
+        self.values = np.zeros(size)
+        self.count = 0
+
+    def add(self, value: float) -> None:
+        self.values[self.count % len(self.values)] = value
+        self.count += 1
+
+    def summary(self, scale: float = 1e6) -> dict:
+        n = min(self.count, len(self.values))
+        if n == 0:
+            return {"count": 0}
+        v = self.values[:n] * scale
+        p50, p99, p999 = np.percentile(v, [50, 99, 99.9])
+        return {"count": self.count, "p50": float(p50), "p99": float(p99),
+                "p999": float(p999), "max": float(v.max())}
+
+
+def _lock_memory() -> str:
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        if libc.mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
+            return f"mlockall failed (errno {ctypes.get_errno()})"
+        return "locked"
+    except OSError as exc:
+        return f"mlockall unavailable ({exc})"
+
+
+def _realtime_priority(priority: int) -> str:
+    if priority <= 0:
+        return "normal scheduler (--rt-priority 0)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        print(f"vicmpc-loop: warning: SCHED_FIFO {priority} not permitted ({exc}); "
+              "running with the normal scheduler", file=sys.stderr)
+        return "normal scheduler (SCHED_FIFO refused)"
+
+
+class LoopService:
+    """The loop process: one :class:`LoopCore` and its zenoh wiring."""
+
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session):
+        self.args = args
+        self.robot = args.robot
+        self.session = session
+        self.clock = args.clock
+        self.sender = f"loop-{os.getpid()}"
+        congestion = (zenoh.CongestionControl.BLOCK if self.clock == "sim"
+                      else zenoh.CongestionControl.DROP)
+        self.state_pub = session.declare_publisher(P.key(self.robot, "state"),
+                                                   congestion_control=congestion)
+        self.status_pub = session.declare_publisher(P.key(self.robot, "status/loop"),
+                                                    congestion_control=zenoh.CongestionControl.DROP)
+        ring = zenoh.handlers.RingChannel
+        self.gains_sub = session.declare_subscriber(P.key(self.robot, "gains"), ring(16))
+        self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
+        self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
+        self.commands = {verb: session.declare_queryable(P.key(self.robot, f"cmd/{verb}"),
+                                                         ring(8)) for verb in P.VERBS}
+        self.token = session.liveliness().declare_token(P.key(self.robot, "alive/loop"))
+        self.shutdown = False
+        self.status_period = args.status_period
+        self.decimation = max(1, args.decimation)
+        self.plan_max_age = args.plan_max_age
+        self.rejections: collections.Counter = collections.Counter()
+        self.accepted: collections.Counter = collections.Counter()
+        self.seq = 0
+        self.status_seq = 0
+        self.scheduling = "n/a"
+        self.memory = "n/a"
+        self.reset(args.scenario, args.strategy, args.friction)
+        self.running = args.autostart
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
+        self.scenario = make_scenario(scenario, friction=friction)
+        self.strategy_name = strategy
+        self.friction = self.scenario.friction
+        self.plant = MujocoPlant(self.scenario.robot, self.scenario.q0, self.scenario.qd0,
+                                 friction=self.scenario.friction)
+        self.kref = TimedSchedule(self.scenario.schedule)
+        self.strategy = make_strategy(strategy, self.scenario)
+        self.core = LoopCore(self.scenario, self.strategy, self.kref)
+        self.plant_state = self.plant.state()
+        self.k = 0
+        self.wrenches: list[tuple[float, float, np.ndarray]] = []
+        self.gains_guard = P.SequenceGuard()
+        self.kref_guard = P.SequenceGuard()
+        self.wrench_guard = P.SequenceGuard()
+        self.fault: str | None = None
+        self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
+        self.max_age = (self.plan_max_age if self.plan_max_age is not None
+                        else self.scenario.mpc.T)
+        self.tick_times, self.periods, self.latency = RingStats(), RingStats(), RingStats()
+        self.misses = self.overruns = self.sim_timeouts = 0
+        self.published_at: dict[int, float] = {}
+        self.watchdog_transitions = 0
+
+    @property
+    def m(self) -> int:
+        return self.scenario.task.m
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _reject(self, name: str, reason: str) -> None:
+        self.rejections[f"{name}:{reason}"] += 1
+
+    def _read_gains(self, sample) -> Plan | None:
+        try:
+            msg = P.decode("gains", sample.payload.to_bytes(), {"m": self.m})
+            self.gains_guard.check(msg)
+            t = self.plant_state.t
+            if msg["t0"] > t + 1e-6:
+                raise P.ProtocolError("future", f"plan for t0 = {msg['t0']} at t = {t}")
+            if t - msg["t0"] > self.max_age:
+                raise P.ProtocolError("stale", f"plan from t0 = {msg['t0']} at t = {t}")
+            if not (msg["dt"] > 0 and np.all((msg["xi"] >= 0) & (msg["xi"] <= 10))):
+                raise P.ProtocolError("invalid", "dt must be > 0 and ξ within [0, 10]")
+        except P.ProtocolError as exc:
+            self._reject("gains", exc.reason)
+            return None
+        if not msg["found"]:
+            self.accepted["gains_not_found"] += 1
+            return None
+        latency_from = self.published_at.pop(msg["state_seq"], None)
+        if latency_from is not None:
+            self.latency.add(time.perf_counter() - latency_from)
+        return Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"])
+
+    def _apply_plan(self, plan: Plan | None) -> None:
+        if plan is not None and isinstance(self.strategy, MpcStrategy):
+            if self.strategy.accept(plan):
+                self.accepted["gains"] += 1
+
+    def _read_inputs(self) -> None:
+        for _ in range(READS_PER_TICK):
+            sample = self.gains_sub.try_recv()
+            if sample is None:
+                break
+            self._apply_plan(self._read_gains(sample))
+        for _ in range(READS_PER_TICK):
+            sample = self.kref_sub.try_recv()
+            if sample is None:
+                break
+            self._read_kref(sample)
+        for _ in range(READS_PER_TICK):
+            sample = self.wrench_sub.try_recv()
+            if sample is None:
+                break
+            self._read_wrench(sample)
+
+    def _read_kref(self, sample) -> None:
+        try:
+            msg = P.decode("kref", sample.payload.to_bytes())
+            self.kref_guard.check(msg)
+            schedule = from_dict(msg["schedule"], m=self.m)
+            validate(schedule, 0.0, 1.0)  # bounded here; the sender validates the full span
+        except P.ProtocolError as exc:
+            self._reject("kref", exc.reason)
+            return
+        except (ScheduleError, ValueError):
+            self._reject("kref", "schedule")
+            return
+        self.kref.add(msg["start"], schedule)
+        self.accepted["kref"] += 1
+
+    def _read_wrench(self, sample) -> None:
+        try:
+            msg = P.decode("wrench", sample.payload.to_bytes())
+            self.wrench_guard.check(msg)
+            w = msg["wrench"]
+            if msg["frame"] != "world":
+                raise P.ProtocolError("invalid", "only frame 'world' is supported")
+            if np.linalg.norm(w[:3]) > MAX_FORCE or np.linalg.norm(w[3:]) > MAX_TORQUE:
+                raise P.ProtocolError("invalid", "wrench above the emulator's limits")
+            if not 0.0 < msg["duration"] <= 3600.0:
+                raise P.ProtocolError("invalid", "duration must be in (0, 3600] s")
+        except P.ProtocolError as exc:
+            self._reject("wrench", exc.reason)
+            return
+        self.wrenches = [x for x in self.wrenches if x[0] + x[1] > self.plant_state.t][-63:]
+        self.wrenches.append((msg["start"], msg["duration"], w))
+        self.accepted["wrench"] += 1
+
+    def _wrench_at(self, t: float) -> np.ndarray:
+        total = np.zeros(6)
+        for start, duration, w in self.wrenches:
+            if start <= t < start + duration:
+                total += w
+        return total
+
+    # -- commands -------------------------------------------------------------------------
+    def _handle_commands(self) -> None:
+        for verb, queryable in self.commands.items():
+            query = queryable.try_recv()
+            if query is None:
+                continue
+            try:
+                args = {}
+                if query.payload is not None and len(query.payload.to_bytes()):
+                    args = P.msgpack.unpackb(query.payload.to_bytes(), raw=False)
+                    if not isinstance(args, dict):
+                        raise ValueError("command arguments must be a map")
+                reply = self._command(verb, args)
+            except Exception as exc:  # a bad command must not stop the loop
+                reply = {"ok": False, "message": f"{type(exc).__name__}: {exc}"}
+            query.reply(query.key_expr, P.msgpack.packb(reply, use_bin_type=True))
+
+    def _command(self, verb: str, args: dict) -> dict:
+        if verb == "start":
+            self.running = True
+        elif verb == "stop":
+            self.running = False
+        elif verb == "reset":
+            scenario = args.get("scenario", self.scenario.name)
+            strategy = args.get("strategy", self.strategy_name)
+            if scenario not in SCENARIOS or strategy not in STRATEGIES:
+                return {"ok": False, "message": f"unknown scenario or strategy: {args}"}
+            friction = args.get("friction", None)
+            self.reset(scenario, strategy, friction)
+            self.running = bool(args.get("start", False))
+        elif verb == "strategy":
+            name = args.get("name")
+            if name not in STRATEGIES:
+                return {"ok": False, "message": f"strategy must be one of {STRATEGIES}"}
+            self.strategy_name = name
+            self.strategy = make_strategy(name, self.scenario)
+            self.core.strategy = self.strategy
+        elif verb == "config":
+            for name, value in dict(args.get("set", {})).items():
+                if name == "decimation":
+                    self.decimation = max(1, int(value))
+                elif name == "plan_max_age":
+                    self.max_age = float(value)
+                else:
+                    return {"ok": False, "message": f"cannot set {name!r}"}
+        return {"ok": True, "message": verb, **self._config()}
+
+    def _config(self) -> dict:
+        return {
+            "scenario": self.scenario.name, "strategy": self.strategy_name,
+            "clock": self.clock, "friction": self.friction, "running": self.running,
+            "t": self.plant_state.t, "decimation": self.decimation, "plan_max_age": self.max_age,
+            "mpc_period": self.scenario.mpc.period, "T": self.scenario.mpc.T,
+            "N": self.scenario.mpc.N, "robot": self.robot,
+        }
+
+    # -- outputs --------------------------------------------------------------------------
+    def _publish_state(self, fields: dict, solve: bool) -> None:
+        self.seq += 1
+        core = self.core
+        state = core.state
+        payload = P.encode(
+            "state", seq=self.seq, t=self.plant_state.t, sender=self.sender,
+            m=self.m, n=self.scenario.robot.n, Lambda=state.Lambda, H=core.modes.H,
+            watchdog=getattr(self.strategy, "state", "n/a"), strategy=self.strategy_name,
+            solve=solve, kref_count=self.kref.count,
+            **{k: v for k, v in fields.items() if k not in ("gain_source", "t")},
+            gain_source=SOURCES[fields["gain_source"]] if "gain_source" in fields else "n/a",
+        )
+        if solve or self.clock == "realtime":
+            self.published_at[self.seq] = time.perf_counter()
+            if len(self.published_at) > 4096:
+                self.published_at.pop(next(iter(self.published_at)))
+        self.state_pub.put(payload)
+
+    def _solve_request(self) -> None:
+        """Sim clock: publish this tick's state as a solve request and wait for its plan."""
+        core, t = self.core, self.plant_state.t
+        fields = {"t": t, "x_err": core.state.x_err, "xd_err": core.state.xd_err,
+                  "K_d": np.zeros((self.m, self.m)), "D_d": np.zeros((self.m, self.m)),
+                  "K_ref": core.K_ref, "tau": self.plant_state.tau, "q": self.plant_state.q,
+                  "qd": self.plant_state.qd, "F_ext_hat": core.F_ext_hat,
+                  "v": np.full(self.m, np.nan), "xi": np.full(self.m, np.nan),
+                  "v_ref": core.modes.v, "ee_position": core.state.position}
+        self._publish_state(fields, solve=True)
+        deadline = time.monotonic() + self.args.sim_wait
+        while time.monotonic() < deadline and not self.shutdown:
+            sample = self.gains_sub.try_recv()
+            if sample is None:
+                self._handle_commands()
+                time.sleep(0.0001)
+                continue
+            plan = self._read_gains(sample)
+            self._apply_plan(plan)
+            if plan is not None and abs(plan.t0 - t) < 1e-9:
+                return
+        self.sim_timeouts += 1
+
+    def _publish_status(self) -> None:
+        self.status_seq += 1
+        strategy = self.strategy
+        data = {
+            **self._config(),
+            "ticks": self.k, "fault": self.fault, "scheduling": self.scheduling,
+            "memory": self.memory,
+            "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
+            "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
+            "state_to_gains_ms": self.latency.summary(scale=1e3),
+            "watchdog": getattr(strategy, "state", "n/a"),
+            "watchdog_transitions": len(getattr(strategy, "transitions", [])),
+            "rejections": dict(self.rejections), "accepted": dict(self.accepted),
+            "guard": self.core.guard.counters.as_dict(),
+            "tau_peak": float(np.abs(self.plant_state.tau).max()),
+        }
+        self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,
+                                     sender=self.sender, service="loop", data=data))
+
+    # -- the tick -------------------------------------------------------------------------
+    def tick(self) -> None:
+        self._read_inputs()
+        plant_state = self.plant_state
+        try:
+            self.core.prepare(plant_state)
+        except GainError as exc:
+            ident = self.kref.id_at(plant_state.t)
+            if ident != 0 and self.kref.drop(ident):  # a schedule that is not SPD here: drop it
+                self._reject("kref", "not_spd_at_runtime")
+                self.core.prepare(plant_state)
+            else:
+                self.fault = str(exc)
+                self.running = False
+                return
+        if (self.clock == "sim" and isinstance(self.strategy, MpcStrategy)
+                and self.k % self.period_ticks == 0):
+            self._solve_request()
+        before = getattr(self.strategy, "state", None)
+        tick = self.core.act(plant_state)
+        if getattr(self.strategy, "state", None) != before:
+            self.watchdog_transitions += 1
+        wrench = self._wrench_at(plant_state.t)
+        if self.k % self.decimation == 0:
+            self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
+        self.plant.set_wrench(wrench)
+        self.plant_state = self.plant.step(tick.tau)
+        self.k += 1
+
+    def run(self) -> None:
+        dt = self.scenario.robot.dt
+        if self.clock == "realtime":
+            self.scheduling = _realtime_priority(self.args.rt_priority)
+            self.memory = _lock_memory()
+        next_status = time.monotonic()
+        deadline = time.perf_counter()
+        last_start = None
+        spin = 2e-4
+        while not self.shutdown:
+            now_mono = time.monotonic()
+            if now_mono >= next_status:
+                self._publish_status()
+                next_status = now_mono + self.status_period
+            self._handle_commands()
+            if self.args.duration is not None and self.plant_state.t >= self.args.duration:
+                self._publish_status()
+                break
+            if not self.running:
+                time.sleep(0.002)
+                deadline = time.perf_counter()
+                last_start = None
+                continue
+            if self.clock == "realtime":
+                remaining = deadline - time.perf_counter()
+                if remaining > spin:
+                    time.sleep(remaining - spin)
+                while time.perf_counter() < deadline:
+                    pass
+                late = time.perf_counter() - deadline
+                if late > dt:  # missed at least one slot: skip and resync
+                    self.misses += 1
+                    deadline += np.floor(late / dt) * dt
+            start = time.perf_counter()
+            if last_start is not None:
+                self.periods.add(start - last_start)
+            last_start = start
+            self.tick()
+            elapsed = time.perf_counter() - start
+            self.tick_times.add(elapsed)
+            if elapsed > dt:
+                self.overruns += 1
+            deadline += dt
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vicmpc-loop", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
+    p.add_argument("--strategy", choices=STRATEGIES, default="mpc")
+    p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
+    p.add_argument("--friction", choices=("on", "off"), default=None)
+    p.add_argument("--decimation", type=int, default=1, help="publish every k-th state")
+    p.add_argument("--plan-max-age", type=float, default=None,
+                   help="seconds after t_j a plan is still followed (default: its horizon T)")
+    p.add_argument("--sim-wait", type=float, default=30.0,
+                   help="sim clock: seconds to wait for the plan of a sample instant")
+    p.add_argument("--status-period", type=float, default=0.5, help="seconds between status")
+    p.add_argument("--duration", type=float, default=None, help="exit at this loop time [s]")
+    p.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority, 0 = off")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--autostart", dest="autostart", action="store_true", default=None,
+                       help="run at once (default for the realtime clock)")
+    start.add_argument("--wait-start", dest="autostart", action="store_false",
+                       help="wait for cmd/start (default for the sim clock)")
+    add_zenoh_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    args.friction = None if args.friction is None else args.friction == "on"
+    if args.autostart is None:
+        args.autostart = args.clock == "realtime"
+    session = open_session(args, listens_by_default=True)
+    service = LoopService(args, session)
+
+    def stop(signum, frame):
+        service.shutdown = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"vicmpc-loop: {service.scenario.name}, {service.strategy_name}, clock {args.clock}, "
+          f"robot {args.robot}", file=sys.stderr, flush=True)
+    try:
+        service.run()
+    finally:
+        service.token.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,282 @@
+"""``vicmpc-mpc``: the asynchronous MPC service.
+
+Subscribes to the latest state and to K_ref schedules, solves eq. 12–13 with
+:class:`vicmpc.common.mpc.MpcController` and publishes the whole plan on ``gains``.
+
+- ``realtime`` clock: a solve starts every ``--period`` seconds (default the scenario's 80 ms;
+  at once after a longer solve) from the newest state sample.
+- ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
+  same trace on any machine.
+
+Latency watchdog: each solve has a deadline (the solver's wall-time limit, ``--max-wall``); a
+late or failed solve is counted and not published as found; the warm start is dropped after
+consecutive failures (in the controller). A solver can hang inside native code, so a guard
+thread ends the process if one solve exceeds ``--hang-limit`` seconds (the supervisor or
+systemd restarts it; meanwhile the loop's watchdog holds constant gains).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from vicmpc.common import protocol as P
+from vicmpc.common.errors import ProblemError, ScheduleError
+from vicmpc.common.mpc import MpcController, build_problem
+from vicmpc.common.scenarios import SCENARIOS, make_scenario
+from vicmpc.common.schedules import TimedSchedule, from_dict, validate
+from vicmpc.common.solvers import SOLVER_NAMES
+
+from ..loop.main import RingStats
+from ..transport import add_zenoh_arguments, open_session
+
+
+class HangGuard(threading.Thread):
+    """Ends the process when one solve runs longer than ``limit`` seconds."""
+
+    def __init__(self, limit: float):
+        super().__init__(daemon=True)
+        self.limit = limit
+        self.started_at: float | None = None
+
+    def run(self) -> None:
+        while True:
+            started = self.started_at
+            if started is not None and time.monotonic() - started > self.limit:
+                print(f"vicmpc-mpc: a solve ran longer than {self.limit} s; exiting so that "
+                      "the service is restarted", file=sys.stderr, flush=True)
+                os._exit(3)
+            time.sleep(0.05)
+
+
+class MpcService:
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session):
+        self.args = args
+        self.robot = args.robot
+        self.session = session
+        self.sender = f"mpc-{os.getpid()}"
+        congestion = (zenoh.CongestionControl.BLOCK if args.clock == "sim"
+                      else zenoh.CongestionControl.DROP)
+        self.gains_pub = session.declare_publisher(P.key(self.robot, "gains"),
+                                                   congestion_control=congestion)
+        self.status_pub = session.declare_publisher(P.key(self.robot, "status/mpc"),
+                                                    congestion_control=zenoh.CongestionControl.DROP)
+        ring = zenoh.handlers.RingChannel
+        # sim: every solve request matters (a deep ring); realtime: only the newest state
+        self.state_sub = session.declare_subscriber(
+            P.key(self.robot, "state"), ring(100_000 if args.clock == "sim" else 1))
+        self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
+        self.reset_q = session.declare_queryable(P.key(self.robot, "cmd/reset"), ring(8))
+        self.config_q = session.declare_queryable(P.key(self.robot, "cmd/config"), ring(8))
+        self.token = session.liveliness().declare_token(P.key(self.robot, "alive/mpc"))
+        self.guard = HangGuard(args.hang_limit)
+        self.guard.start()
+        self.shutdown = False
+        self.rejections: collections.Counter = collections.Counter()
+        self.status_seq = 0
+        self.reset(args.scenario)
+
+    def reset(self, scenario: str) -> None:
+        base = make_scenario(scenario)
+        max_wall = self.args.max_wall or self.args.period or base.mpc.period
+        self.scenario = make_scenario(scenario, solver=self.args.solver, max_wall_s=max_wall)
+        self.controller = MpcController(self.scenario.mpc)
+        self.kref = TimedSchedule(self.scenario.schedule)
+        self.state_guard = P.SequenceGuard()
+        self.kref_guard = P.SequenceGuard()
+        self.seq = 0
+        self.wall = RingStats(2048)
+        self.counts: collections.Counter = collections.Counter()
+        self.last_t0: float | None = None
+        self.last_status = "none"
+
+    @property
+    def m(self) -> int:
+        return self.scenario.task.m
+
+    def _read_kref(self) -> None:
+        while (sample := self.kref_sub.try_recv()) is not None:
+            try:
+                msg = P.decode("kref", sample.payload.to_bytes())
+                self.kref_guard.check(msg)
+                schedule = from_dict(msg["schedule"], m=self.m)
+                validate(schedule, 0.0, 1.0)  # the loop's check, so both accept the same
+            except P.ProtocolError as exc:
+                self.rejections[f"kref:{exc.reason}"] += 1
+                continue
+            except (ScheduleError, ValueError):
+                self.rejections["kref:schedule"] += 1
+                continue
+            self.kref.add(msg["start"], schedule)
+
+    def _decode_state(self, sample) -> dict | None:
+        try:
+            msg = P.decode("state", sample.payload.to_bytes(), {"m": self.m})
+            self.state_guard.check(msg)
+            return msg
+        except P.ProtocolError as exc:
+            if exc.reason == "replay":  # a restarted loop starts its seq again
+                self.state_guard.forget(sample_sender(sample))
+            self.rejections[f"state:{exc.reason}"] += 1
+            return None
+
+    def solve(self, state: dict) -> None:
+        self._read_kref()
+        if state["kref_count"] > self.kref.count:  # the loop has a schedule we lack yet
+            deadline = time.monotonic() + 1.0
+            while state["kref_count"] > self.kref.count and time.monotonic() < deadline:
+                time.sleep(0.001)
+                self._read_kref()
+        try:
+            problem = build_problem(
+                self.scenario.mpc, state["t"], state["x_err"], state["xd_err"],
+                state["Lambda"], state["F_ext_hat"], self.kref, state["H"],
+            )
+        except (ProblemError, ScheduleError) as exc:
+            self.rejections[f"state:problem ({type(exc).__name__})"] += 1
+            return
+        self.guard.started_at = time.monotonic()
+        solution = self.controller.solve(problem)
+        self.guard.started_at = None
+        self.wall.add(solution.wall_s)
+        self.counts["solves"] += 1
+        self.counts["found" if solution.found else "not_found"] += 1
+        if solution.wall_s > self.scenario.mpc.max_wall_s:
+            self.counts["late"] += 1
+        self.last_status = solution.status
+        self.last_t0 = state["t"]
+        self.seq += 1
+        self.gains_pub.put(P.encode(
+            "gains", seq=self.seq, t=state["t"], sender=self.sender, t0=solution.t0,
+            dt=solution.dt, N=solution.N, m=self.m, v=solution.v, xi=solution.xi,
+            found=solution.found, status=solution.status, solver=solution.solver,
+            wall_s=solution.wall_s, iterations=solution.iterations,
+            cost=solution.cost if np.isfinite(solution.cost) else -1.0,
+            state_seq=state["seq"],
+        ))
+
+    def _commands(self) -> None:
+        for verb, queryable in (("reset", self.reset_q), ("config", self.config_q)):
+            query = queryable.try_recv()
+            if query is None:
+                continue
+            args = {}
+            try:
+                if query.payload is not None and len(query.payload.to_bytes()):
+                    args = P.msgpack.unpackb(query.payload.to_bytes(), raw=False)
+                if verb == "reset":
+                    scenario = args.get("scenario", self.scenario.name)
+                    if scenario not in SCENARIOS:
+                        raise ValueError(f"unknown scenario {scenario!r}")
+                    self.reset(scenario)
+                reply = {"ok": True, "message": verb, "service": "mpc",
+                         "scenario": self.scenario.name, "solver": self.args.solver,
+                         "clock": self.args.clock}
+            except Exception as exc:
+                reply = {"ok": False, "message": f"{type(exc).__name__}: {exc}", "service": "mpc"}
+            query.reply(query.key_expr, P.msgpack.packb(reply, use_bin_type=True))
+
+    def _publish_status(self) -> None:
+        self.status_seq += 1
+        controller = self.controller
+        data = {
+            "scenario": self.scenario.name, "solver": self.args.solver, "clock": self.args.clock,
+            "period": self.args.period or self.scenario.mpc.period,
+            "max_wall_s": self.scenario.mpc.max_wall_s,
+            "solve_ms": self.wall.summary(scale=1e3), "counts": dict(self.counts),
+            "consecutive_failures": controller.consecutive_failures,
+            "warm": controller.last_found is not None
+            and controller.consecutive_failures < self.scenario.mpc.cold_after_failures,
+            "last_status": self.last_status, "last_t0": self.last_t0,
+            "rejections": dict(self.rejections),
+        }
+        self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.last_t0 or 0.0,
+                                     sender=self.sender, service="mpc", data=data))
+
+    def run(self) -> None:
+        period = self.args.period or self.scenario.mpc.period
+        next_status = time.monotonic()
+        next_solve = time.monotonic()
+        while not self.shutdown:
+            now = time.monotonic()
+            if now >= next_status:
+                self._publish_status()
+                next_status = now + self.args.status_period
+            self._commands()
+            self._read_kref()
+            if self.args.clock == "sim":
+                sample = self.state_sub.try_recv()
+                if sample is None:
+                    time.sleep(0.0002)
+                    continue
+                state = self._decode_state(sample)
+                if state is not None and state["solve"]:
+                    self.solve(state)
+                continue
+            if now < next_solve:
+                time.sleep(min(next_solve - now, 0.005))
+                continue
+            sample = self.state_sub.try_recv()
+            state = self._decode_state(sample) if sample is not None else None
+            if state is None or state["strategy"] != "mpc":
+                time.sleep(0.001)
+                continue
+            next_solve = time.monotonic() + period
+            self.solve(state)
+
+
+def sample_sender(sample) -> str:
+    try:
+        return P.msgpack.unpackb(sample.payload.to_bytes(), raw=False).get("sender", "")
+    except Exception:
+        return ""
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vicmpc-mpc", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
+    p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
+    p.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
+    p.add_argument("--period", type=float, default=None,
+                   help="seconds between solve starts (default: the scenario's, 80 ms)")
+    p.add_argument("--max-wall", type=float, default=None,
+                   help="per-solve deadline [s] (default: the period; sim clock: 10 s)")
+    p.add_argument("--hang-limit", type=float, default=30.0,
+                   help="exit if one solve exceeds this many seconds")
+    p.add_argument("--status-period", type=float, default=0.5)
+    add_zenoh_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.clock == "sim" and args.max_wall is None:
+        args.max_wall = 10.0
+    session = open_session(args, listens_by_default=False)
+    service = MpcService(args, session)
+
+    def stop(signum, frame):
+        service.shutdown = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"vicmpc-mpc: {service.scenario.name}, solver {args.solver}, clock {args.clock}",
+          file=sys.stderr, flush=True)
+    try:
+        service.run()
+    finally:
+        service.token.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

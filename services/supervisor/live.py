@@ -1,0 +1,545 @@
+"""Supervisor commands that talk to the running system over zenoh.
+
+    vicmpc up / down               spawn / stop loop, MPC and the supervisor's watch process
+    vicmpc status [--json]         services alive, rates, latencies, watchdog, rejections
+    vicmpc kref set|load           send a K_ref schedule (validated before anything is sent)
+    vicmpc force apply             send an external wrench to the emulator
+    vicmpc scenario run NAME       drive a paper scenario: reset, schedule, pushes, start
+    vicmpc record --out DIR        write trace.npz (the Foundation's format) from samples
+    vicmpc watch                   the long-running health watcher (started by ``up``)
+    vicmpc router                  a zenoh router (a session in router mode) for multi-host
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import zenoh
+
+from vicmpc.common import protocol as P
+from vicmpc.common.errors import VicmpcError
+from vicmpc.common.metrics import summarise
+from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.schedules import from_dict, to_dict, validate
+from vicmpc.common.simulator import SOURCES
+from vicmpc.common.trace import TraceBuilder, check_trace
+
+from ..transport import open_session, wait_for_peers
+
+SERVICES = ("loop", "mpc", "supervisor")
+
+
+class Link:
+    """A short-lived supervisor session: one sender id, its seq, helpers."""
+
+    def __init__(self, args: argparse.Namespace, require_peers: bool = True):
+        self.robot = args.robot
+        self.session = open_session(args)
+        self.sender = f"cli-{os.getpid()}-{time.time_ns() % 10**9}"
+        self.seq = 0
+        if require_peers and not wait_for_peers(self.session, args.timeout):
+            self.close()
+            raise VicmpcError(
+                "no vicmpc service reachable over zenoh: start them with 'vicmpc up' "
+                "(or check --connect/--config)")
+
+    def close(self) -> None:
+        self.session.close()
+
+    def query(self, verb: str, args: dict | None = None, timeout: float = 5.0) -> list[dict]:
+        """Ask every queryable of cmd/<verb>; returns the decoded replies."""
+        payload = msgpack.packb(args or {}, use_bin_type=True)
+        replies = self.session.get(P.key(self.robot, f"cmd/{verb}"), payload=payload,
+                                   timeout=timeout, target=zenoh.QueryTarget.ALL,
+                                   consolidation=zenoh.ConsolidationMode.NONE)
+        out = []
+        for reply in replies:
+            if reply.ok is not None:
+                out.append(msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False))
+        return out
+
+    def loop_reply(self, verb: str, args: dict | None = None) -> dict:
+        for reply in self.query(verb, args):
+            if "clock" in reply and reply.get("service") != "mpc":
+                if not reply.get("ok"):
+                    raise VicmpcError(f"the loop refused {verb}: {reply.get('message')}")
+                return reply
+        raise VicmpcError(f"the loop did not answer cmd/{verb}: is vicmpc-loop running?")
+
+    def put(self, kind: str, t: float, **fields) -> None:
+        """Publish one message and make sure it leaves before the session closes."""
+        self.seq += 1
+        publisher = self.session.declare_publisher(P.key(self.robot, kind))
+        deadline = time.monotonic() + 2.0
+        while not publisher.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        publisher.put(P.encode(kind, seq=self.seq, t=t, sender=self.sender, **fields))
+        time.sleep(0.05)
+        publisher.undeclare()
+
+
+def _run_dir(args) -> Path:
+    path = Path(args.run_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _zenoh_flags(args) -> list[str]:
+    flags = ["--robot", args.robot]
+    if args.config:
+        flags += ["--config", args.config]
+    for endpoint in args.connect:
+        flags += ["--connect", endpoint]
+    return flags
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    run_dir = _run_dir(args)
+    pids_file = run_dir / "pids.json"
+    if pids_file.exists():
+        alive = [p for p in json.loads(pids_file.read_text()).values() if _alive(p)]
+        if alive:
+            raise VicmpcError(f"services already running (pids {alive}); 'vicmpc down' first")
+    py = sys.executable
+    common = ["--scenario", args.scenario, "--clock", args.clock]
+    loop_flags = ["--robot", args.robot] + (["--config", args.config] if args.config else [])
+    for endpoint in args.listen:
+        loop_flags += ["--listen", endpoint]
+    commands = {
+        "loop": [py, "-m", "vicmpc.services.loop.main", *common, "--strategy", args.strategy,
+                 *loop_flags] + (["--friction", args.friction] if args.friction else []),
+        "mpc": [py, "-m", "vicmpc.services.mpc.main", *common, "--solver", args.solver,
+                *_zenoh_flags(args)],
+        "supervisor": [py, "-m", "vicmpc.services.supervisor.cli", "watch", *_zenoh_flags(args)],
+    }
+    pids = {}
+    for name, command in commands.items():
+        log = open(run_dir / f"{name}.log", "ab")  # noqa: SIM115 (the child owns it)
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                   stdin=subprocess.DEVNULL, start_new_session=True)
+        pids[name] = process.pid
+        if name == "loop":
+            time.sleep(0.5)  # let the loop listen before the others connect
+    pids_file.write_text(json.dumps(pids))
+    link = Link(args, require_peers=False)
+    try:
+        deadline = time.monotonic() + args.timeout
+        seen: set[str] = set()
+        while time.monotonic() < deadline and seen != set(SERVICES):
+            seen = _alive_services(link)
+            time.sleep(0.2)
+    finally:
+        link.close()
+    missing = set(SERVICES) - seen
+    print(json.dumps({"pids": pids, "logs": str(run_dir), "alive": sorted(seen)}))
+    if missing:
+        print(f"vicmpc: {sorted(missing)} did not come up within {args.timeout} s; see "
+              f"{run_dir}/*.log", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except OSError:
+        return False
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    pids_file = Path(args.run_dir) / "pids.json"
+    if not pids_file.exists():
+        print("vicmpc: nothing to stop (no pids.json)", file=sys.stderr)
+        return 0
+    pids = json.loads(pids_file.read_text())
+    for pid in pids.values():
+        if _alive(pid):
+            os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+        time.sleep(0.1)
+    for pid in pids.values():
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+    pids_file.unlink()
+    print(json.dumps({"stopped": pids}))
+    return 0
+
+
+def _alive_services(link: Link) -> set[str]:
+    replies = link.session.liveliness().get(P.key(link.robot, "alive/*"), timeout=1.0)
+    names = set()
+    for reply in replies:
+        if reply.ok is not None:
+            names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+    return names
+
+
+def collect_status(link: Link, wait: float) -> tuple[set[str], dict[str, dict]]:
+    """Services alive (liveliness tokens) and the newest status sample of each, listening
+    for ``wait`` seconds."""
+    sub = link.session.declare_subscriber(P.key(link.robot, "status/*"),
+                                          zenoh.handlers.RingChannel(64))
+    tokens = link.session.liveliness().declare_subscriber(
+        P.key(link.robot, "alive/*"), zenoh.handlers.RingChannel(64), history=True)
+    latest: dict[str, dict] = {}
+    alive: set[str] = set()
+    deadline = time.monotonic() + wait
+    while time.monotonic() < deadline:
+        token = tokens.try_recv()
+        if token is not None:
+            name = str(token.key_expr).rsplit("/", 1)[-1]
+            if token.kind == zenoh.SampleKind.PUT:
+                alive.add(name)
+            else:
+                alive.discard(name)
+            continue
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.01)
+            continue
+        try:
+            msg = P.decode("status", sample.payload.to_bytes())
+        except P.ProtocolError:
+            continue
+        latest[msg["service"]] = {"t": msg["t"], **msg["data"]}
+    sub.undeclare()
+    tokens.undeclare()
+    return alive, latest
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    link = Link(args, require_peers=False)
+    try:
+        wait_for_peers(link.session, 1.0)
+        alive, status = collect_status(link, args.wait)
+    finally:
+        link.close()
+    report = {"alive": {s: s in alive for s in SERVICES}, "status": status}
+    if args.json:
+        print(json.dumps(report, default=str))
+        return 0
+    print(f"{'service':<11}{'alive':<7}summary")
+    loop, mpc = status.get("loop", {}), status.get("mpc", {})
+    tick = loop.get("tick_us")
+    lines = {
+        "loop": (f"t={loop.get('t', 0):.3f}s running={loop.get('running')} "
+                 f"watchdog={loop.get('watchdog')} misses={loop.get('misses')} "
+                 f"tick p50/p99={_p(tick, 'p50')}/{_p(tick, 'p99')}µs "
+                 f"state→gains p50={_p(loop.get('state_to_gains_ms'), 'p50')}ms "
+                 f"rejections={loop.get('rejections')}") if loop else "no status",
+        "mpc": (f"solves={mpc.get('counts', {}).get('solves', 0)} "
+                f"found={mpc.get('counts', {}).get('found', 0)} "
+                f"late={mpc.get('counts', {}).get('late', 0)} "
+                f"solve p50={_p(mpc.get('solve_ms'), 'p50')}ms "
+                f"last={mpc.get('last_status')} rejections={mpc.get('rejections')}")
+        if mpc else "no status",
+        "supervisor": "watching" if "supervisor" in status else "no status",
+    }
+    for name in SERVICES:
+        print(f"{name:<11}{'yes' if name in alive else 'NO':<7}{lines[name]}")
+    return 0
+
+
+def _p(summary: dict | None, key: str) -> str:
+    if not summary or key not in summary:
+        return "-"
+    return f"{summary[key]:.1f}"
+
+
+def _start_time(link: Link, args) -> float:
+    if args.at is not None:
+        return float(args.at)
+    t = float(link.loop_reply("config")["t"])
+    return t + float(args.in_)
+
+
+def _schedule_from_args(args, m: int):
+    if getattr(args, "file", None):
+        try:
+            data = json.loads(Path(args.file).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise VicmpcError(f"cannot read schedule {args.file}: {exc}") from exc
+    elif args.diag is not None:
+        data = {"kind": "constant", "K": args.diag}
+    elif args.matrix is not None:
+        data = {"kind": "constant", "K": json.loads(args.matrix)}
+    elif args.schedule is not None:
+        data = json.loads(args.schedule)
+    else:
+        raise VicmpcError("give --diag, --matrix or --schedule")
+    schedule = from_dict(data, m=m)
+    validate(schedule, 0.0, args.check_span)
+    return schedule
+
+
+def cmd_kref(args: argparse.Namespace) -> int:
+    m = make_scenario(args.scenario).task.m
+    schedule = _schedule_from_args(args, m)  # refuses invalid input before any I/O
+    link = Link(args)
+    try:
+        start = _start_time(link, args)
+        link.put("kref", t=start, start=start, schedule=to_dict(schedule))
+    finally:
+        link.close()
+    print(json.dumps({"sent": "kref", "start": start, "schedule": to_dict(schedule)}))
+    return 0
+
+
+def check_wrench(values: list[float], duration: float) -> np.ndarray:
+    """Refuse a wrench the emulator would reject, with the reason."""
+    wrench = np.asarray(values, dtype=float)
+    if wrench.shape != (6,):
+        raise VicmpcError(f"--wrench takes 6 numbers fx fy fz tx ty tz, got {len(values)}")
+    if not np.all(np.isfinite(wrench)):
+        raise VicmpcError("--wrench has non-finite entries")
+    if np.linalg.norm(wrench[:3]) > 200.0 or np.linalg.norm(wrench[3:]) > 30.0:
+        raise VicmpcError("--wrench is above the emulator's limits (200 N, 30 Nm)")
+    if not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
+        raise VicmpcError("--duration must be in (0, 3600] seconds")
+    return wrench
+
+
+def cmd_force(args: argparse.Namespace) -> int:
+    wrench = check_wrench(args.wrench, args.duration)
+    link = Link(args)
+    try:
+        start = _start_time(link, args)
+        link.put("wrench", t=start, wrench=wrench, frame="world", start=start,
+                 duration=float(args.duration))
+    finally:
+        link.close()
+    print(json.dumps({"sent": "wrench", "start": start, "duration": args.duration,
+                      "wrench": wrench.tolist()}))
+    return 0
+
+
+class Recorder:
+    """Collects state and gains samples into a trace (never back-pressures the loop)."""
+
+    def __init__(self, link: Link):
+        ring = zenoh.handlers.RingChannel
+        self.state = link.session.declare_subscriber(P.key(link.robot, "state"), ring(1 << 20))
+        self.gains = link.session.declare_subscriber(P.key(link.robot, "gains"), ring(1 << 16))
+        self.trace = TraceBuilder()
+        self.t = -np.inf
+        self.last_seq: int | None = None
+        self.missing = 0
+        self.rejected = 0
+
+    def poll(self) -> int:
+        """Drain what arrived; returns the number of samples read."""
+        count = 0
+        while (sample := self.state.try_recv()) is not None:
+            count += 1
+            try:
+                msg = P.decode("state", sample.payload.to_bytes())
+            except P.ProtocolError:
+                self.rejected += 1
+                continue
+            if self.last_seq is not None and msg["seq"] > self.last_seq + 1:
+                self.missing += msg["seq"] - self.last_seq - 1
+            self.last_seq = msg["seq"]
+            if msg["solve"]:
+                continue
+            if msg["F_ext"] is None:
+                msg["F_ext"] = np.zeros(msg["m"])
+            if msg["wrench"] is None:
+                msg["wrench"] = np.zeros(6)
+            msg["gain_source"] = SOURCES.index(msg["gain_source"]) \
+                if msg["gain_source"] in SOURCES else 0
+            self.trace.add_tick(msg)
+            self.t = msg["t"]
+        while (sample := self.gains.try_recv()) is not None:
+            count += 1
+            try:
+                msg = P.decode("gains", sample.payload.to_bytes())
+            except P.ProtocolError:
+                self.rejected += 1
+                continue
+            self.trace.add_solve(msg["t0"], msg["wall_s"], msg["found"], msg["cost"],
+                                 msg["iterations"], msg["status"])
+        return count
+
+
+def write_run(trace: dict, info: dict, out: Path, plots: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    check_trace(trace)
+    np.savez_compressed(out / "trace.npz", **trace)
+    metrics = summarise(trace, info)
+    metrics["info"] = info
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    if plots:
+        from .plots import write_figures
+
+        write_figures(trace, info, out)
+    return metrics
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def _info(scenario_name: str, strategy: str, clock: str, friction: bool | None,
+          recorder: Recorder) -> dict:
+    scenario = make_scenario(scenario_name, friction=friction)
+    return {
+        "scenario": scenario.name, "strategy": strategy, "clock": clock, "dt": scenario.robot.dt,
+        "friction": scenario.friction, "terminated": None, "guard": None,
+        "tau_max": scenario.robot.tau_max.tolist(), "tau_rate_max": scenario.robot.tau_rate_max,
+        "axis_names": scenario.task.axis_names(),
+        "pushes": [{"start": p.start, "duration": p.duration, "wrench": p.wrench.tolist()}
+                   for p in scenario.pushes],
+        "recorded_over_zenoh": True, "missing_samples": recorder.missing,
+        "rejected_samples": recorder.rejected,
+    }
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    link = Link(args)
+    try:
+        config = link.loop_reply("config")
+        recorder = Recorder(link)
+        deadline = time.monotonic() + args.duration
+        while time.monotonic() < deadline:
+            if recorder.poll() == 0:
+                time.sleep(0.005)
+        recorder.poll()
+    finally:
+        link.close()
+    if len(recorder.trace) == 0:
+        raise VicmpcError("no state samples arrived: is the loop running ('vicmpc status')?")
+    info = _info(config["scenario"], config["strategy"], config["clock"], config["friction"],
+                 recorder)
+    metrics = write_run(recorder.trace.arrays(), info, Path(args.out), plots=not args.no_plots)
+    print(json.dumps({"out": args.out, "ticks": len(recorder.trace),
+                      "missing": recorder.missing, "t_end": metrics["t_end"]}))
+    return 0
+
+
+def cmd_scenario_run(args: argparse.Namespace) -> int:
+    scenario = make_scenario(args.scenario, friction=args.friction)
+    duration = scenario.duration if args.duration is None else args.duration
+    link = Link(args)
+    try:
+        replies = link.query("reset", {"scenario": scenario.name, "strategy": args.strategy,
+                                       "friction": scenario.friction, "start": False})
+        loop = [r for r in replies if "clock" in r and r.get("service") != "mpc"]
+        if not loop or not loop[0].get("ok"):
+            raise VicmpcError(f"the loop did not reset: {replies}")
+        clock = loop[0]["clock"]
+        link.put("kref", t=0.0, start=0.0, schedule=to_dict(scenario.schedule))
+        for push in scenario.pushes:
+            if push.start < duration:
+                link.put("wrench", t=0.0, wrench=push.wrench, frame="world", start=push.start,
+                         duration=push.duration)
+        recorder = Recorder(link) if args.record else None
+        time.sleep(0.3)  # the schedule and the pushes reach the loop before it starts
+        link.loop_reply("start")
+        last_report = last_progress = time.monotonic()
+        t = previous = 0.0
+        while t < duration:
+            if recorder is not None:
+                if recorder.poll() == 0:
+                    time.sleep(0.002)
+                t = max(recorder.t, 0.0)
+            else:
+                time.sleep(0.2)
+                t = float(link.loop_reply("config")["t"])
+            if t > previous:
+                previous, last_progress = t, time.monotonic()
+            elif time.monotonic() - last_progress > args.timeout:
+                raise VicmpcError(f"the loop made no progress for {args.timeout} s at t = {t}: "
+                                  "see 'vicmpc status' and the service logs")
+            if time.monotonic() - last_report > 5.0 and not args.quiet:
+                print(f"  t = {t:6.2f} s", file=sys.stderr)
+                last_report = time.monotonic()
+        link.loop_reply("stop")
+        if recorder is not None:
+            time.sleep(0.3)
+            recorder.poll()
+    finally:
+        link.close()
+    result = {"scenario": scenario.name, "clock": clock, "t_end": t}
+    if recorder is not None:
+        trace = recorder.trace.arrays()
+        keep = trace["t"] <= duration + 1e-9
+        solves = trace["solve_t"] <= duration + 1e-9
+        for name in list(trace):
+            trace[name] = trace[name][solves if name.startswith("solve_") else keep]
+        info = _info(scenario.name, args.strategy, clock, scenario.friction, recorder)
+        metrics = write_run(trace, info, Path(args.record), plots=not args.no_plots)
+        result |= {"out": args.record, "ticks": int(keep.sum()), "missing": recorder.missing,
+                   "error_last_5s": metrics["error_last_5s"], "solve": metrics["solve"]}
+    print(json.dumps(result, default=_json_default))
+    return 0
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """The supervisor's long-running process: liveliness, health log, status/supervisor."""
+    session = open_session(args)
+    token = session.liveliness().declare_token(P.key(args.robot, "alive/supervisor"))
+    publisher = session.declare_publisher(P.key(args.robot, "status/supervisor"),
+                                          congestion_control=zenoh.CongestionControl.DROP)
+    sub = session.declare_subscriber(P.key(args.robot, "status/*"),
+                                     zenoh.handlers.RingChannel(64))
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
+    seen: dict[str, float] = {}
+    seq = 0
+    next_report = time.monotonic()
+    sender = f"supervisor-{os.getpid()}"
+    while not stop["now"]:
+        sample = sub.try_recv()
+        if sample is not None:
+            try:
+                msg = P.decode("status", sample.payload.to_bytes())
+                if msg["service"] != "supervisor":
+                    seen[msg["service"]] = time.monotonic()
+            except P.ProtocolError:
+                pass
+            continue
+        now = time.monotonic()
+        if now >= next_report:
+            seq += 1
+            health = {name: round(now - at, 2) for name, at in seen.items()}
+            publisher.put(P.encode("status", seq=seq, t=0.0, sender=sender,
+                                   service="supervisor", data={"last_status_age_s": health}))
+            print(f"vicmpc watch: status ages {health}", flush=True)
+            next_report = now + args.period
+        time.sleep(0.01)
+    token.undeclare()
+    session.close()
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """A zenoh router: a zenoh-python session in router mode (there is no zenohd here)."""
+    if args.mode is None:
+        args.mode = "router"
+    if not args.listen and not args.config:
+        args.listen = ["tcp/0.0.0.0:7447"]
+    session = open_session(args, listens_by_default=True)
+    print(f"vicmpc router: zid {session.info.zid()}", file=sys.stderr, flush=True)
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
+    while not stop["now"]:
+        time.sleep(0.2)
+    session.close()
+    return 0

@@ -1,0 +1,79 @@
+"""Zenoh sessions for the services: configuration flags in zenoh's own style, and checks.
+
+The embedded default needs nothing installed or configured: every process is a zenoh *peer*
+with multicast scouting off; the loop listens on ``tcp/127.0.0.1:7447`` and every other
+process connects to it. Any zenoh client joins with ``connect: tcp/127.0.0.1:7447``.
+``--config FILE`` loads a zenoh JSON5 configuration instead (see ``deploy/zenoh/``);
+``--mode``, ``--connect`` and ``--listen`` override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """--robot, --config, --mode, --connect, --listen."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--robot", default="fr3", help="robot id in the keys (default fr3)")
+    group.add_argument("--config", help="zenoh JSON5 configuration file")
+    group.add_argument("--mode", choices=("peer", "client", "router"),
+                       help="zenoh mode (default peer)")
+    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)")
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to listen on (repeatable)")
+
+
+def make_config(args: argparse.Namespace, listens_by_default: bool) -> zenoh.Config:
+    """The zenoh configuration from the flags (the loop listens by default, others connect)."""
+    if args.config:
+        config = zenoh.Config.from_file(args.config)
+    else:
+        config = zenoh.Config()
+        config.insert_json5("mode", json.dumps("peer"))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        if listens_by_default and not args.listen:
+            config.insert_json5("listen/endpoints", json.dumps([DEFAULT_ENDPOINT]))
+        if not listens_by_default and not args.connect:
+            config.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
+    if args.mode:
+        config.insert_json5("mode", json.dumps(args.mode))
+    if args.connect:
+        config.insert_json5("connect/endpoints", json.dumps(args.connect))
+    if args.listen:
+        config.insert_json5("listen/endpoints", json.dumps(args.listen))
+    return config
+
+
+def open_session(args: argparse.Namespace, listens_by_default: bool = False) -> zenoh.Session:
+    """Open a session from the flags; exits with a clear message if zenoh refuses."""
+    try:
+        return zenoh.open(make_config(args, listens_by_default))
+    except zenoh.ZError as exc:
+        print(f"vicmpc: cannot open a zenoh session: {exc}. Is another loop already listening "
+              f"on the endpoint? Check --listen/--connect/--config.", file=sys.stderr)
+        raise SystemExit(2) from exc
+
+
+def has_peers(session: zenoh.Session) -> bool:
+    """Whether the session reaches anybody (zenoh.open does not fail on refused links)."""
+    info = session.info
+    return bool(list(info.peers_zid()) or list(info.routers_zid()))
+
+
+def wait_for_peers(session: zenoh.Session, timeout: float) -> bool:
+    """Wait up to ``timeout`` seconds for a peer or router."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if has_peers(session):
+            return True
+        time.sleep(0.05)
+    return has_peers(session)
