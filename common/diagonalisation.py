@@ -91,11 +91,8 @@ def _permutations(m: int) -> np.ndarray:
 def _best_assignment(score: np.ndarray) -> np.ndarray:
     """perm maximising Σ_k score[k, perm[k]] (slot k gets mode perm[k])."""
     greedy = np.argmax(score, axis=1)
-    if len(set(greedy.tolist())) == score.shape[0]:
-        dominant = score[np.arange(len(greedy)), greedy]
-        second = np.sort(score, axis=1)[:, -2] if score.shape[1] > 1 else dominant * 0
-        if np.all(dominant > second + 1e-12):
-            return greedy
+    if np.bincount(greedy, minlength=score.shape[1]).max() == 1:
+        return greedy  # every slot's best mode is a different one: that is the optimum
     perms = _permutations(score.shape[0])
     totals = score[np.arange(score.shape[0]), perms].sum(axis=1)
     return perms[int(np.argmax(totals))]

@@ -48,16 +48,17 @@ class TorqueGuard:
         """The command to send for the computed torque ``tau`` (n,)."""
         c = self.counters
         c.ticks += 1
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             c.non_finite += 1
             return self.last.copy()
-        out = np.clip(tau, -self.tau_max, self.tau_max)
-        if np.any(out != tau):
+        # np.minimum/np.maximum: cheaper than np.clip on 7-vectors, this runs at 1 kHz
+        out = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
+        if (out != tau).any():
             c.saturated += 1
-        if np.isfinite(self.rate_max):
+        if self.rate_max < np.inf:
             step = self.rate_max * self.dt
-            limited = np.clip(out, self.last - step, self.last + step)
-            if np.any(limited != out):
+            limited = np.minimum(np.maximum(out, self.last - step), self.last + step)
+            if (limited != out).any():
                 c.rate_limited += 1
             out = limited
         self.last = out

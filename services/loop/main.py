@@ -35,6 +35,8 @@ from ..transport import add_zenoh_arguments, open_session
 MAX_FORCE, MAX_TORQUE = 200.0, 30.0
 #: Samples read per channel per tick (bounded work).
 READS_PER_TICK = 4
+#: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
+INPUT_EVERY = 10
 
 
 class RingStats:
@@ -181,6 +183,8 @@ class LoopService:
             if sample is None:
                 break
             self._apply_plan(self._read_gains(sample))
+        if self.k % INPUT_EVERY:
+            return
         for _ in range(READS_PER_TICK):
             sample = self.kref_sub.try_recv()
             if sample is None:
@@ -392,7 +396,8 @@ class LoopService:
             if now_mono >= next_status:
                 self._publish_status()
                 next_status = now_mono + self.status_period
-            self._handle_commands()
+            if not self.running or self.k % INPUT_EVERY == 0:
+                self._handle_commands()
             if self.args.duration is not None and self.plant_state.t >= self.args.duration:
                 self._publish_status()
                 break

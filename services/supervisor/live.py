@@ -130,7 +130,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         if name == "loop":
             time.sleep(0.5)  # let the loop listen before the others connect
     pids_file.write_text(json.dumps(pids))
-    link = Link(args, require_peers=False)
+    link = Link(argparse.Namespace(**{**vars(args), "listen": []}), require_peers=False)
     try:
         deadline = time.monotonic() + args.timeout
         seen: set[str] = set()

@@ -1,0 +1,261 @@
+"""Integration tests: the three services as separate OS processes over real zenoh sessions.
+
+Each test brings the system up with ``vicmpc up`` on its own loopback port and takes it down
+afterwards. Wall-clock figures are printed (run pytest with -s to see them) and only
+generous bounds are asserted: the machines are shared.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from vicmpc.common import protocol as P
+from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.simulator import run
+
+pytestmark = pytest.mark.integration
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class System:
+    def __init__(self, tmp_path, clock):
+        self.port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.run_dir = tmp_path / "live"
+        self.clock = clock
+
+    def cli(self, *args, timeout=300, check=True):
+        command = [sys.executable, "-m", "vicmpc.services.supervisor.cli", *args]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+        if check and done.returncode != 0:
+            raise AssertionError(f"{args} failed: {done.stderr}\n{self.logs()}")
+        return done
+
+    def zenoh_flags(self):
+        return ["--connect", self.endpoint]
+
+    def up(self):
+        self.cli("up", "--clock", self.clock, "--run-dir", str(self.run_dir),
+                 "--listen", self.endpoint, *self.zenoh_flags())
+
+    def down(self):
+        self.cli("down", "--run-dir", str(self.run_dir), check=False)
+
+    def pids(self):
+        return json.loads((self.run_dir / "pids.json").read_text())
+
+    def status(self, wait=1.5):
+        done = self.cli("status", "--json", "--wait", str(wait), *self.zenoh_flags())
+        return json.loads(done.stdout)
+
+    def logs(self):
+        out = []
+        for name in ("loop", "mpc", "supervisor"):
+            path = self.run_dir / f"{name}.log"
+            if path.exists():
+                out.append(f"--- {name}.log\n" + path.read_text()[-3000:])
+        return "\n".join(out)
+
+    def session(self):
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
+        return zenoh.open(config)
+
+    def wait_for(self, predicate, timeout, what):
+        deadline = time.monotonic() + timeout
+        status = None
+        while time.monotonic() < deadline:
+            status = self.status(wait=0.8)
+            if predicate(status):
+                return status
+        raise AssertionError(f"timed out waiting for {what}; last status {status}\n"
+                             f"{self.logs()}")
+
+
+@pytest.fixture
+def realtime(tmp_path):
+    system = System(tmp_path, "realtime")
+    system.up()
+    yield system
+    system.down()
+
+
+@pytest.fixture
+def simclock(tmp_path):
+    system = System(tmp_path, "sim")
+    system.up()
+    yield system
+    system.down()
+
+
+def _loop(status):
+    return status["status"].get("loop", {})
+
+
+def test_sim_clock_over_zenoh_reproduces_the_in_process_run(simclock, tmp_path):
+    out = tmp_path / "rec"
+    duration = 2.0  # includes the first push (from 1 s)
+    simclock.cli("scenario", "run", "paper-fr3-contact", "--duration", str(duration),
+                 "--record", str(out), "--no-plots", "--quiet", "--timeout", "60",
+                 *simclock.zenoh_flags())
+    with np.load(out / "trace.npz") as data:
+        recorded = {k: data[k] for k in data.files}
+    local = run(make_scenario("paper-fr3-contact"), "mpc", duration=duration).trace
+    assert len(recorded["t"]) == len(local["t"])
+    for name in ("x_err", "xd_err", "K_d", "D_d", "tau", "F_ext", "F_ext_hat", "q"):
+        assert np.abs(recorded[name] - local[name]).max() <= 1e-9, name
+    assert np.array_equal(recorded["solve_t"], local["solve_t"])
+    assert np.any(recorded["F_ext"][:, 0] > 10.0)  # the push arrived over zenoh
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["info"]["missing_samples"] == 0
+
+
+def test_realtime_loop_with_mpc(realtime):
+    status = realtime.wait_for(lambda s: _loop(s).get("t", 0) > 10.0, 60, "10 s of loop time")
+    loop, mpc = _loop(status), status["status"]["mpc"]
+    miss_rate = loop["misses"] / max(loop["ticks"], 1)
+    print(f"\nrealtime 10 s: ticks {loop['ticks']}, misses {loop['misses']} "
+          f"({100 * miss_rate:.2f} %), overruns {loop['overruns']}, scheduling "
+          f"{loop['scheduling']}\n tick µs {loop['tick_us']}\n period µs {loop['period_us']}\n"
+          f" state→gains ms {loop['state_to_gains_ms']}\n solve ms {mpc['solve_ms']}, "
+          f"counts {mpc['counts']}")
+    assert all(status["alive"].values())
+    assert loop["running"] and loop["watchdog"] == "plan"
+    assert miss_rate < 0.2
+    assert loop["accepted"].get("gains", 0) > 10
+    assert loop["state_to_gains_ms"]["p50"] < 1000.0
+    assert loop["tau_peak"] <= 87.0
+    assert loop["rejections"].get("gains:replay", 0) == 0
+
+
+def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):
+    realtime.wait_for(lambda s: _loop(s).get("watchdog") == "plan", 60, "a first plan")
+    os.kill(realtime.pids()["mpc"], signal.SIGKILL)
+    killed_at = _loop(realtime.status(wait=0.6))["t"]
+    status = realtime.wait_for(lambda s: _loop(s).get("watchdog") == "hold", 10,
+                               "the watchdog to hold")
+    loop = _loop(status)
+    # the plan covers T = 1 s from its t_j; the loop holds within that (plus a status period)
+    assert loop["t"] - killed_at < 3.0
+    assert not status["alive"]["mpc"] and loop["running"]
+    assert loop["tau_peak"] <= 87.0
+    accepted = loop["accepted"]["gains"]
+    restarted = subprocess.Popen(
+        [sys.executable, "-m", "vicmpc.services.mpc.main", *realtime.zenoh_flags()],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        status = realtime.wait_for(
+            lambda s: _loop(s).get("watchdog") == "plan"
+            and _loop(s)["accepted"]["gains"] > accepted, 60, "the restarted MPC's plan")
+        assert _loop(status)["t"] > loop["t"]
+    finally:
+        restarted.terminate()
+        restarted.wait(10)
+
+
+def test_supervisor_processes_killed_do_not_affect_the_loop(realtime, tmp_path):
+    realtime.wait_for(lambda s: _loop(s).get("watchdog") == "plan", 60, "a first plan")
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "vicmpc.services.supervisor.cli", "record", "--out",
+         str(tmp_path / "rec"), "--duration", "30", *realtime.zenoh_flags()],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(2.0)
+    before = _loop(realtime.status())
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(10)
+    os.kill(realtime.pids()["supervisor"], signal.SIGKILL)
+    time.sleep(2.0)
+    after = realtime.status()
+    loop = _loop(after)
+    assert not after["alive"]["supervisor"]
+    assert loop["running"] and loop["t"] > before["t"] + 1.0
+    assert loop["watchdog"] == "plan"
+    assert loop["misses"] - before["misses"] < 0.2 * (loop["ticks"] - before["ticks"])
+
+
+def test_malformed_samples_are_rejected_and_counted(realtime):
+    realtime.wait_for(lambda s: _loop(s).get("watchdog") == "plan", 60, "a first plan")
+    session = realtime.session()
+    try:
+        time.sleep(1.0)
+        good_gains = {"t0": 0.0, "dt": 1 / 30, "N": 30, "m": 6, "v": np.ones((30, 6)),
+                      "xi": np.ones((30, 6)), "found": True, "status": "x", "solver": "x",
+                      "wall_s": 0.0, "iterations": 1, "cost": 0.0, "state_seq": 0}
+        bad = {
+            "gains": [
+                b"\xc1 not msgpack",
+                msgpack.packb({"schema": 99, "seq": 1, "t": 0.0, "sender": "evil"}),
+                P.encode("gains", seq=1, t=0.0, sender="evil",
+                         **{**good_gains, "v": np.full((30, 6), np.nan)}),
+                P.encode("gains", seq=2, t=0.0, sender="evil",
+                         **{**good_gains, "v": np.ones((29, 6))}),
+                P.encode("gains", seq=3, t=0.0, sender="evil",
+                         **{**good_gains, "v": -np.ones((30, 6))}),
+                P.encode("gains", seq=4, t=0.0, sender="evil", **{**good_gains, "t0": 1e9}),
+            ],
+            "kref": [
+                b"\x00\x01",
+                P.encode("kref", seq=1, t=0.0, sender="evil", start=0.0,
+                         schedule={"kind": "constant", "K": [-1.0] * 6}),
+                P.encode("kref", seq=2, t=0.0, sender="evil", start=0.0,
+                         schedule={"kind": "constant", "K": [1.0] * 5}),
+            ],
+            "wrench": [
+                b"",
+                P.encode("wrench", seq=1, t=0.0, sender="evil", wrench=[1e6, 0, 0, 0, 0, 0],
+                         frame="world", start=0.0, duration=1.0),
+                P.encode("wrench", seq=2, t=0.0, sender="evil", wrench=[np.nan] * 6,
+                         frame="world", start=0.0, duration=1.0),
+            ],
+        }
+        # a replayed sample: the same valid wrench twice
+        replay = P.encode("wrench", seq=10, t=0.0, sender="replayer", wrench=[0.1] + [0] * 5,
+                          frame="world", start=0.0, duration=0.01)
+        for name, payloads in bad.items():
+            for payload in payloads:
+                session.put(P.key("fr3", name), payload)
+                time.sleep(0.05)
+        session.put(P.key("fr3", "wrench"), replay)
+        time.sleep(0.05)
+        session.put(P.key("fr3", "wrench"), replay)
+        replies = list(session.get(P.key("fr3", "cmd/strategy"), payload=b"\xc1",
+                                   timeout=5.0))
+        assert replies and replies[0].ok is not None
+        assert msgpack.unpackb(replies[0].ok.payload.to_bytes())["ok"] is False
+        # the MPC keeps only the newest state: pause the loop so the bad ones are the newest
+        list(session.get(P.key("fr3", "cmd/stop"), timeout=5.0))
+        time.sleep(0.3)
+        for payload in (b"garbage", P.encode("state", seq=1, t=0.0, sender="evil", m=6, n=7)):
+            session.put(P.key("fr3", "state"), payload)
+            time.sleep(0.4)
+        list(session.get(P.key("fr3", "cmd/start"), timeout=5.0))
+    finally:
+        session.close()
+    time.sleep(1.5)
+    status = realtime.status()
+    loop, mpc = _loop(status), status["status"]["mpc"]
+    rejected = loop["rejections"]
+    print("\nloop rejections", rejected, "\nmpc rejections", mpc["rejections"])
+    assert sum(v for k, v in rejected.items() if k.startswith("gains:")) >= 6
+    assert sum(v for k, v in rejected.items() if k.startswith("kref:")) >= 3
+    assert sum(v for k, v in rejected.items() if k.startswith("wrench:")) >= 4
+    assert rejected.get("wrench:replay", 0) == 1
+    assert sum(v for k, v in mpc["rejections"].items() if k.startswith("state:")) >= 2
+    assert sum(v for k, v in mpc["rejections"].items() if k.startswith("kref:")) >= 3
+    assert loop["running"] and loop["watchdog"] == "plan" and loop["fault"] is None
