@@ -211,18 +211,8 @@ def _check_field(name: str, spec: Field, value: Any, dims: dict[str, int]) -> An
     return arr
 
 
-def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dict[str, Any]:
-    """Validate and decode a received payload of ``kind``.
-
-    Args:
-        kind: one of :data:`MESSAGES`.
-        payload: the raw bytes.
-        dims: expected dimensions (``m``, ``n``; ``N`` is taken from the message when absent).
-
-    Raises:
-        ProtocolError: with ``reason`` in too_large, malformed, schema, missing, type, shape,
-            non_finite, not_spd, invalid.
-    """
+def unpack(payload: bytes) -> dict[str, Any]:
+    """The raw msgpack map of a payload, bounded in size (first half of :func:`decode`)."""
     if len(payload) > MAX_PAYLOAD:
         raise ProtocolError("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD}")
     try:
@@ -231,6 +221,11 @@ def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dic
         raise ProtocolError("malformed", f"not a msgpack map ({type(exc).__name__})") from None
     if not isinstance(body, dict):
         raise ProtocolError("malformed", "payload is not a msgpack map")
+    return body
+
+
+def validate_body(kind: str, body: dict[str, Any], dims: dict[str, int] | None = None):
+    """Validate an unpacked map of ``kind`` (second half of :func:`decode`)."""
     if body.get("schema") != SCHEMA:
         raise ProtocolError("schema", f"schema {body.get('schema')!r}, this build speaks {SCHEMA}")
     spec = MESSAGES[kind]
@@ -255,6 +250,21 @@ def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dic
             raise ProtocolError("missing", f"field {name!r} is missing")
         out[name] = _check_field(name, f, body[name], dims)
     return out
+
+
+def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dict[str, Any]:
+    """Validate and decode a received payload of ``kind``.
+
+    Args:
+        kind: one of :data:`MESSAGES`.
+        payload: the raw bytes.
+        dims: expected dimensions (``m``, ``n``; ``N`` is taken from the message when absent).
+
+    Raises:
+        ProtocolError: with ``reason`` in too_large, malformed, schema, missing, type, shape,
+            non_finite, not_spd, invalid.
+    """
+    return validate_body(kind, unpack(payload), dims)
 
 
 @dataclass

@@ -56,3 +56,24 @@ def test_sim_writes_trace_metrics_and_figures(tmp_path):
 def test_sim_rejects_unknown_scenario(tmp_path):
     done = _vicmpc("sim", "paper-5", "--out", str(tmp_path))
     assert done.returncode != 0 and "invalid choice" in done.stderr
+
+
+def test_invalid_live_input_is_refused_before_anything_is_sent():
+    done = _vicmpc("kref", "set", "--diag", "600", "-5", "600", "80", "80", "80",
+                   "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2 and "positive definite" in done.stderr
+    done = _vicmpc("kref", "set", "--diag", "600", "600", "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2 and "shape" in done.stderr
+    done = _vicmpc("force", "apply", "--wrench", "1", "2", "3", "--duration", "1",
+                   "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2 and "6 numbers" in done.stderr
+    done = _vicmpc("force", "apply", "--wrench", "nan", "0", "0", "0", "0", "0",
+                   "--duration", "1", "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2 and "non-finite" in done.stderr
+
+
+def test_status_with_nothing_running_says_so():
+    done = _vicmpc("status", "--json", "--wait", "0.3", "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 0
+    assert json.loads(done.stdout)["alive"] == {"loop": False, "mpc": False,
+                                                "supervisor": False}

@@ -49,8 +49,12 @@ class System:
         return ["--connect", self.endpoint]
 
     def up(self):
-        self.cli("up", "--clock", self.clock, "--run-dir", str(self.run_dir),
-                 "--listen", self.endpoint, *self.zenoh_flags())
+        try:
+            self.cli("up", "--clock", self.clock, "--run-dir", str(self.run_dir),
+                     "--listen", self.endpoint, *self.zenoh_flags())
+        except BaseException:
+            self.down()
+            raise
 
     def down(self):
         self.cli("down", "--run-dir", str(self.run_dir), check=False)

@@ -76,3 +76,15 @@ def test_invalid_schedules_say_which_entry_and_why(data, span, message):
 def test_malformed_schedules(data, message):
     with pytest.raises(ScheduleError, match=message):
         S.from_dict(data, m=2)
+
+
+def test_timed_schedule_switches_at_start_times():
+    timed = S.TimedSchedule(S.from_dict({"kind": "constant", "K": 100.0}, m=1))
+    ramp = S.from_dict({"kind": "ramp", "start": 100.0, "end": 200.0, "t0": 0.0, "t1": 1.0}, m=1)
+    ident = timed.add(5.0, ramp)
+    assert timed.at(4.9)[0, 0] == 100.0
+    assert timed.at(5.5)[0, 0] == pytest.approx(150.0)  # evaluated at t − start
+    assert timed.id_at(6.0) == ident and timed.count == 1
+    assert timed.drop(ident) and timed.at(6.0)[0, 0] == 100.0
+    with pytest.raises(ScheduleError, match="dimensional"):
+        timed.add(0.0, S.from_dict({"kind": "constant", "K": [1.0, 1.0]}, m=2))

@@ -217,6 +217,12 @@ class MpcService:
                 if sample is None:
                     time.sleep(0.0002)
                     continue
+                try:  # only solve requests matter here: skip full validation of the others
+                    if P.unpack(sample.payload.to_bytes()).get("solve") is not True:
+                        continue
+                except P.ProtocolError as exc:
+                    self.rejections[f"state:{exc.reason}"] += 1
+                    continue
                 state = self._decode_state(sample)
                 if state is not None and state["solve"]:
                     self.solve(state)

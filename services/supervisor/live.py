@@ -142,8 +142,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     missing = set(SERVICES) - seen
     print(json.dumps({"pids": pids, "logs": str(run_dir), "alive": sorted(seen)}))
     if missing:
-        print(f"vicmpc: {sorted(missing)} did not come up within {args.timeout} s; see "
-              f"{run_dir}/*.log", file=sys.stderr)
+        print(f"vicmpc: {sorted(missing)} did not come up within {args.timeout} s; stopping "
+              f"the others. See {run_dir}/*.log", file=sys.stderr)
+        cmd_down(args)
         return 1
     return 0
 

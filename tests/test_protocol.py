@@ -1,0 +1,99 @@
+"""The wire protocol: golden layout, encode/decode round trip, validation reasons."""
+
+import json
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from vicmpc.common import protocol as P
+
+GOLDEN = Path(__file__).parent / "data" / "protocol_golden.json"
+
+
+def test_layout_matches_the_golden_file():
+    """A change of the wire layout must be deliberate: bump SCHEMA and the golden file."""
+    assert P.layout() == json.loads(GOLDEN.read_text())
+
+
+def _gains(**overrides):
+    fields = {"t0": 1.0, "dt": 0.04, "N": 3, "m": 2, "v": np.ones((3, 2)),
+              "xi": np.full((3, 2), 0.7), "found": True, "status": "ok", "solver": "reference",
+              "wall_s": 0.01, "iterations": 5, "cost": 0.1, "state_seq": 7}
+    fields.update(overrides)
+    return P.encode("gains", seq=1, t=1.0, sender="mpc-1", **fields)
+
+
+def test_round_trip_keeps_values():
+    msg = P.decode("gains", _gains(), {"m": 2})
+    assert msg["sender"] == "mpc-1" and msg["seq"] == 1 and msg["state_seq"] == 7
+    assert np.array_equal(msg["xi"], np.full((3, 2), 0.7))
+    raw = msgpack.unpackb(_gains(), raw=False)  # plain msgpack: what a third party sees
+    assert raw["schema"] == P.SCHEMA and raw["v"] == [[1.0, 1.0]] * 3
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"\xc1\xc1", "malformed"),
+        (msgpack.packb([1, 2, 3]), "malformed"),
+        (msgpack.packb({"schema": 2, "seq": 1, "t": 0.0, "sender": "x"}), "schema"),
+        (_gains(v=np.ones((3, 3))), "shape"),
+        (_gains(v=np.full((3, 2), np.inf)), "non_finite"),
+        (_gains(v=-np.ones((3, 2))), "invalid"),
+        (_gains(cost=float("nan")), "non_finite"),
+        (_gains(found="yes"), "type"),
+        (_gains(N=10_000), "invalid"),
+        (b"\x00" * (P.MAX_PAYLOAD + 1), "too_large"),
+    ],
+)
+def test_bad_payloads_are_rejected_with_a_reason(payload, reason):
+    with pytest.raises(P.ProtocolError) as info:
+        P.decode("gains", payload, {"m": 2})
+    assert info.value.reason == reason
+
+
+def test_missing_and_unknown_fields():
+    body = msgpack.unpackb(_gains(), raw=False)
+    del body["xi"]
+    with pytest.raises(P.ProtocolError, match="missing"):
+        P.decode("gains", msgpack.packb(body), {"m": 2})
+    body = msgpack.unpackb(_gains(), raw=False)
+    body["extra"] = 1
+    with pytest.raises(P.ProtocolError, match="unknown fields"):
+        P.decode("gains", msgpack.packb(body), {"m": 2})
+
+
+def test_state_lambda_must_be_spd():
+    m, n = 2, 3
+    fields = dict(m=m, n=n, q=np.zeros(n), qd=np.zeros(n), x_err=np.zeros(m),
+                  xd_err=np.zeros(m), Lambda=np.array([[1.0, 2.0], [2.0, 1.0]]),
+                  F_ext_hat=np.zeros(m), K_d=np.eye(m), D_d=np.eye(m), K_ref=np.eye(m),
+                  H=np.eye(m), v=np.full(m, np.nan), xi=np.ones(m), v_ref=np.ones(m),
+                  tau=np.zeros(n), ee_position=np.zeros(3), gain_source="plan",
+                  watchdog="plan", strategy="mpc", solve=False, kref_count=0)
+    with pytest.raises(P.ProtocolError) as info:
+        P.decode("state", P.encode("state", seq=1, t=0.0, sender="l", **fields))
+    assert info.value.reason == "not_spd"
+    fields["Lambda"] = np.eye(m)
+    msg = P.decode("state", P.encode("state", seq=1, t=0.0, sender="l", **fields))
+    assert msg["F_ext"] is None and np.isnan(msg["v"]).all()  # optional, NaN allowed in v
+
+
+def test_sequence_guard_rejects_replays_per_sender():
+    guard = P.SequenceGuard()
+    guard.check({"sender": "a", "seq": 1})
+    guard.check({"sender": "b", "seq": 1})
+    guard.check({"sender": "a", "seq": 2})
+    for seq in (2, 1):
+        with pytest.raises(P.ProtocolError) as info:
+            guard.check({"sender": "a", "seq": seq})
+        assert info.value.reason == "replay"
+    guard.forget("a")
+    guard.check({"sender": "a", "seq": 1})
+
+
+def test_keys():
+    assert P.key("fr3", "state") == "vicmpc/fr3/state"
+    assert P.key("left", "cmd/start") == "vicmpc/left/cmd/start"
