@@ -241,11 +241,12 @@ def from_dict(data: dict[str, Any], m: int | None = None) -> Schedule:
         raise ScheduleError(f"{kind}: {exc}") from exc
 
 
-def _check_times(schedule: Schedule, t_start: float, t_end: float) -> np.ndarray:
-    """Instants that cover the span: breakpoints, their neighbours, and a grid fine enough for
-    the fastest sinusoid (24 samples per period)."""
+def _check_times(schedule: Schedule, t_start: float, t_end: float,
+                 min_samples: int = 200) -> np.ndarray:
+    """Instants that cover the span: breakpoints and a grid of at least ``min_samples`` points,
+    fine enough for the fastest sinusoid (24 samples per period)."""
     times = [t_start, t_end]
-    step = (t_end - t_start) / 200.0 if t_end > t_start else 1.0
+    step = (t_end - t_start) / min_samples if t_end > t_start else 1.0
     match schedule:
         case Sinusoid(omega=w):
             w_max = float(np.max(np.abs(w)))
@@ -260,12 +261,13 @@ def _check_times(schedule: Schedule, t_start: float, t_end: float) -> np.ndarray
     return np.unique(np.concatenate([grid, times]))
 
 
-def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0) -> None:
+def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
+             min_samples: int = 200) -> None:
     """Check K_ref(t) is finite, symmetric and positive definite on [t_start, t_end].
 
     The span is sampled at every breakpoint and on a grid of 24 samples per period of the
-    fastest sinusoid (at least 200 samples). For a sinusoid whose offset and amplitude are
-    diagonal the worst case offset − |amplitude| is also checked exactly.
+    fastest sinusoid (at least ``min_samples`` samples). For a sinusoid whose offset and
+    amplitude are diagonal the worst case offset − |amplitude| is also checked exactly.
 
     Raises:
         ScheduleError: naming the entry, the instant and what to change.
@@ -292,7 +294,7 @@ def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0) -> No
                     f"{o[k, k]:g}, amplitude {a[k, k]:g}); K_ref must stay positive definite: "
                     "make |amplitude| smaller than the offset"
                 )
-    for t in _check_times(schedule, t_start, t_end):
+    for t in _check_times(schedule, t_start, t_end, min_samples):
         K = evaluate(schedule, float(t))
         asym = np.abs(K - K.T)
         scale = max(1.0, float(np.abs(K).max()))

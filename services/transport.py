@@ -40,9 +40,10 @@ def make_config(args: argparse.Namespace, listens_by_default: bool) -> zenoh.Con
         config = zenoh.Config()
         config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", "false")
-        if listens_by_default and not args.listen:
+        client = args.mode == "client"
+        if listens_by_default and not args.listen and not client:
             config.insert_json5("listen/endpoints", json.dumps([DEFAULT_ENDPOINT]))
-        if not listens_by_default and not args.connect:
+        if (not listens_by_default or client) and not args.connect:
             config.insert_json5("connect/endpoints", json.dumps([DEFAULT_ENDPOINT]))
     if args.mode:
         config.insert_json5("mode", json.dumps(args.mode))

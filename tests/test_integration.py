@@ -263,3 +263,35 @@ def test_malformed_samples_are_rejected_and_counted(realtime):
     assert sum(v for k, v in mpc["rejections"].items() if k.startswith("state:")) >= 2
     assert sum(v for k, v in mpc["rejections"].items() if k.startswith("kref:")) >= 3
     assert loop["running"] and loop["watchdog"] == "plan" and loop["fault"] is None
+
+
+def test_multi_host_topology_through_a_router(tmp_path):
+    """A router (a zenoh-python session in router mode) with every service as its client."""
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    flags = ["--mode", "client", "--connect", endpoint]
+    py = sys.executable
+    router = subprocess.Popen([py, "-m", "vicmpc.services.supervisor.cli", "router",
+                               "--listen", endpoint], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    time.sleep(1.0)
+    services = [subprocess.Popen([py, "-m", f"vicmpc.services.{name}.main", *flags],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                for name in ("loop", "mpc")]
+    try:
+        deadline = time.monotonic() + 60
+        status = {}
+        while time.monotonic() < deadline:
+            done = subprocess.run([py, "-m", "vicmpc.services.supervisor.cli", "status",
+                                   "--json", "--wait", "0.8", *flags],
+                                  capture_output=True, text=True, timeout=60)
+            status = json.loads(done.stdout)
+            if status["status"].get("loop", {}).get("watchdog") == "plan":
+                break
+        assert status["alive"]["loop"] and status["alive"]["mpc"]
+        assert status["status"]["loop"]["watchdog"] == "plan"
+    finally:
+        for process in [*services, router]:
+            process.terminate()
+        for process in [*services, router]:
+            process.wait(15)

@@ -140,6 +140,7 @@ class LoopService:
         self.tick_times, self.periods, self.latency = RingStats(), RingStats(), RingStats()
         self.misses = self.overruns = self.sim_timeouts = 0
         self.published_at: dict[int, float] = {}
+        self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
         self.watchdog_transitions = 0
 
     @property
@@ -201,7 +202,7 @@ class LoopService:
             msg = P.decode("kref", sample.payload.to_bytes())
             self.kref_guard.check(msg)
             schedule = from_dict(msg["schedule"], m=self.m)
-            validate(schedule, 0.0, 1.0)  # bounded here; the sender validates the full span
+            validate(schedule, 0.0, 1.0, min_samples=16)  # bounded; the sender checks the span
         except P.ProtocolError as exc:
             self._reject("kref", exc.reason)
             return
@@ -337,9 +338,13 @@ class LoopService:
     def _publish_status(self) -> None:
         self.status_seq += 1
         strategy = self.strategy
+        now = time.monotonic()
+        previous_ticks, previous_at = self._rate_mark
+        rate = (self.k - previous_ticks) / (now - previous_at) if now > previous_at else 0.0
+        self._rate_mark = (self.k, now)
         data = {
             **self._config(),
-            "ticks": self.k, "fault": self.fault, "scheduling": self.scheduling,
+            "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "memory": self.memory,
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),

@@ -108,7 +108,7 @@ class MpcService:
                 msg = P.decode("kref", sample.payload.to_bytes())
                 self.kref_guard.check(msg)
                 schedule = from_dict(msg["schedule"], m=self.m)
-                validate(schedule, 0.0, 1.0)  # the loop's check, so both accept the same
+                validate(schedule, 0.0, 1.0, min_samples=16)  # the loop's check: same verdict
             except P.ProtocolError as exc:
                 self.rejections[f"kref:{exc.reason}"] += 1
                 continue

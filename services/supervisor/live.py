@@ -234,7 +234,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     loop, mpc = status.get("loop", {}), status.get("mpc", {})
     tick = loop.get("tick_us")
     lines = {
-        "loop": (f"t={loop.get('t', 0):.3f}s running={loop.get('running')} "
+        "loop": (f"t={loop.get('t', 0):.3f}s rate={loop.get('rate_hz', 0):.0f}Hz "
+                 f"running={loop.get('running')} "
                  f"watchdog={loop.get('watchdog')} misses={loop.get('misses')} "
                  f"tick p50/p99={_p(tick, 'p50')}/{_p(tick, 'p99')}µs "
                  f"state→gains p50={_p(loop.get('state_to_gains_ms'), 'p50')}ms "
