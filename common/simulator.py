@@ -156,6 +156,7 @@ def run(
     duration: float | None = None,
     latency: float | str = 0.0,
     progress: Callable[[float], None] | None = None,
+    on_solve: Callable[[object, Solution], None] | None = None,
 ) -> RunResult:
     """Run a scenario in simulated time and record the trace.
 
@@ -165,6 +166,7 @@ def run(
         duration: run length in [s] (default: the scenario's).
         latency: modelled solve latency: seconds, or ``"measured"`` (each solve's wall time).
         progress: called with the simulated time about once per simulated second.
+        on_solve: called with each OCP problem and its solution (e.g. to record problems).
     """
     duration = scenario.duration if duration is None else float(duration)
     robot = scenario.robot
@@ -189,6 +191,8 @@ def run(
                     core.F_ext_hat, core.kref, core.modes.H,
                 )
                 solution = mpc.solve(problem)
+                if on_solve is not None:
+                    on_solve(problem, solution)
                 trace.add_solve(state.t, solution.wall_s, solution.found, solution.cost,
                                 solution.iterations, solution.status)
                 pending.append((state.t + _latency_of(latency, solution), solution))

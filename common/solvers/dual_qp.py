@@ -1,17 +1,16 @@
-"""The SQP subproblem of the fast solver, solved in its dual.
+"""The SQP subproblem of the fast solver, solved through its few dual variables.
 
-    minimise   ½ δᵀ diag(q) δ + gᵀδ + ρ Σ_j dist(r_j + G_j δ, [lo_j, hi_j])
-    subject to δ_lower ≤ δ ≤ δ_upper
+    minimise   ½ δᵀ diag(q) δ + gᵀδ
+    subject to lo ≤ r + G δ ≤ hi           (the linearised terminal box of eq. 13, p rows)
+               δ_lower ≤ δ ≤ δ_upper       (the bounds on v and ξ, n variables)
 
-with q > 0 (n variables) and few rows G (p ≪ n): the linearised terminal box of eq. 13 as an
-exact ℓ1 penalty, so the subproblem is always feasible. Its dual over y ∈ [−ρ, ρ]^p,
-
-    ψ(y) = min_δ∈box [½ δᵀ diag(q) δ + (g + Gᵀy)ᵀδ] + yᵀr − Σ_j σ_j(y_j),
-    σ_j(y) = y·hi_j (y > 0), y·lo_j (y < 0),
-
-is concave with δ(y) = clip(−(g + Gᵀy)/q, box) in closed form. A projected Newton method on
-the p dual variables (their sign is kept per orthant, y = 0 is a breakpoint) needs only p×p
-solves; an iteration costs O(n p²).
+with q > 0 and p ≪ n. For a set of primal variables fixed at their bounds, the free ones are
+δ_F = −(g_F + G_Fᵀ y)/q_F and the linearised terminal state is t = c − M y with
+M = G_F diag(1/q_F) G_Fᵀ (p×p) and c = r + G_B δ_B − G_F (g_F/q_F). The multipliers y solve a
+p-dimensional complementarity problem: y_j = 0 where lo_j ≤ t_j ≤ hi_j, t_j = hi_j with
+y_j > 0, t_j = lo_j with y_j < 0. Both that active set and the set of bounded primal variables
+are found by a few exchanges, warm-started from the previous solve; each exchange is one p×p
+solve. Multipliers are capped at ±ρ, which turns an unreachable box into an exact ℓ1 penalty.
 """
 
 from __future__ import annotations
@@ -31,13 +30,34 @@ class DualQpResult:
     converged: bool
 
 
-def _primal(q, g, G, y, lower, upper):
-    return np.clip(-(g + G.T @ y) / q, lower, upper)
-
-
-def _dual_value(q, g, G, r, lo, hi, y, delta):
-    support = np.where(y > 0, y * hi, y * lo)
-    return 0.5 * delta @ (q * delta) + (g + G.T @ y) @ delta + y @ r - support.sum()
+def _terminal_multipliers(M, c, lo, hi, active_sign, rho):
+    """Solve the p-dimensional complementarity problem by active-set exchanges."""
+    p = c.size
+    sign = active_sign.copy()  # +1: t_j = hi_j, −1: t_j = lo_j, 0: y_j = 0
+    y = np.zeros(p)
+    regular = 1e-12 * max(np.trace(M), 1e-300)
+    for _ in range(4 * p + 4):
+        active = sign != 0
+        y[:] = 0.0
+        if active.any():
+            bound = np.where(sign[active] > 0, hi[active], lo[active])
+            Ma = M[np.ix_(active, active)] + regular * np.eye(int(active.sum()))
+            y[active] = np.linalg.solve(Ma, c[active] - bound)
+        y = np.clip(y, -rho, rho)
+        t = c - M @ y
+        wrong_sign = active & (sign * y < 0)
+        above = ~active & (t > hi + 1e-12 * (1 + np.abs(hi)))
+        below = ~active & (t < lo - 1e-12 * (1 + np.abs(lo)))
+        if not (wrong_sign.any() or above.any() or below.any()):
+            return y, sign, True
+        # drop one wrong-signed constraint, else add the most violated one
+        if wrong_sign.any():
+            sign[np.flatnonzero(wrong_sign)[np.argmin((sign * y)[wrong_sign])]] = 0
+        else:
+            excess = np.where(above, t - hi, np.where(below, lo - t, 0.0))
+            j = int(np.argmax(excess))
+            sign[j] = 1 if above[j] else -1
+    return y, sign, False
 
 
 def solve_dual_qp(
@@ -51,61 +71,31 @@ def solve_dual_qp(
     upper: np.ndarray,
     rho: float,
     y0: np.ndarray | None = None,
-    tol: float = 1e-10,
-    max_iter: int = 50,
+    max_iter: int = 30,
 ) -> DualQpResult:
-    """Solve the subproblem of the module docstring from the dual start ``y0``."""
+    """Solve the subproblem of the module docstring (``y0`` warm-starts the active set)."""
     p = r.size
-    y = np.zeros(p) if y0 is None else np.clip(np.asarray(y0, dtype=float), -rho, rho)
+    sign = np.zeros(p, dtype=int) if y0 is None else np.sign(np.asarray(y0)).astype(int)
     inv_q = 1.0 / q
+    unconstrained = -g * inv_q
+    fixed = (unconstrained <= lower) | (unconstrained >= upper)
+    delta = np.clip(unconstrained, lower, upper)
+    y = np.zeros(p)
     converged = False
     iterations = 0
-    delta = _primal(q, g, G, y, lower, upper)
-    value = _dual_value(q, g, G, r, lo, hi, y, delta)
     for iterations in range(1, max_iter + 1):
-        t = r + G @ delta
-        up, down = t - hi, t - lo  # ∂ψ/∂y_j for y_j > 0 and for y_j < 0
-        grad = np.where(y > 0, up, np.where(y < 0, down, 0.0))
-        at_zero = y == 0
-        grad = np.where(at_zero & (up > 0), up, grad)
-        grad = np.where(at_zero & (down < 0), down, grad)
-        fixed = (at_zero & (up <= 0) & (down >= 0)) | ((y >= rho) & (grad > 0)) | (
-            (y <= -rho) & (grad < 0))
         free = ~fixed
-        scale = 1.0 + np.abs(hi - lo).max()
-        if np.all(np.abs(grad[free]) <= tol * scale):
+        Gf = G[:, free]
+        M = (Gf * inv_q[free]) @ Gf.T
+        c = r + G[:, fixed] @ delta[fixed] + Gf @ unconstrained[free]
+        y, sign, solved = _terminal_multipliers(M, c, lo, hi, sign, rho)
+        step = -(g + G.T @ y) * inv_q
+        new_delta = np.clip(step, lower, upper)
+        # a fixed variable whose unconstrained step points back inside is released
+        new_fixed = (step <= lower) | (step >= upper)
+        if solved and np.array_equal(new_fixed, fixed):
+            delta = new_delta
             converged = True
             break
-        inside = (delta > lower) & (delta < upper)
-        Gf = G[free][:, inside]
-        curvature = (Gf * inv_q[inside]) @ Gf.T
-        curvature += (1e-12 * np.trace(curvature) + 1e-300) * np.eye(curvature.shape[0])
-        direction = np.zeros(p)
-        try:
-            direction[free] = np.linalg.solve(curvature, grad[free])
-        except np.linalg.LinAlgError:
-            direction[free] = grad[free]
-        # keep each y_j in its orthant (0 is a breakpoint: leave it along the gradient)
-        sign = np.where(y != 0, np.sign(y), np.sign(grad))
-        direction = np.where((y == 0) & (direction * sign < 0), 0.0, direction)
-        accepted = False
-        for candidate in (direction, grad / np.maximum(np.diag(curvature).max(), 1e-300)):
-            alpha = 1.0
-            for _ in range(40):
-                trial = y + alpha * candidate
-                trial = np.where(sign > 0, np.clip(trial, 0.0, rho), np.clip(trial, -rho, 0.0))
-                trial_delta = _primal(q, g, G, trial, lower, upper)
-                trial_value = _dual_value(q, g, G, r, lo, hi, trial, trial_delta)
-                if trial_value >= value + 1e-4 * grad @ (trial - y) - 1e-13 * abs(value):
-                    accepted = True
-                    break
-                alpha *= 0.5
-            if accepted:
-                break
-        if not accepted:
-            break
-        if np.array_equal(trial, y):
-            converged = True
-            break
-        y, delta, value = trial, trial_delta, trial_value
+        fixed, delta = new_fixed, new_delta
     return DualQpResult(delta=delta, y=y, iterations=iterations, converged=converged)

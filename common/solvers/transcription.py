@@ -54,19 +54,34 @@ class RolloutSymbols:
 
 def exact_step(sym: RolloutSymbols, i: int, z, v, xi) -> ca.SX:
     """z_{i+1} = h(z_i, ξ_i, v_i, H_i, F_ext) (eq. 11) with the exact modal transition."""
+    return step_expression(z, v, xi, sym.HT[i], sym.HinvT[i], sym.f[:, i], sym.dt)
+
+
+def step_expression(z, v, xi, HT, HinvT, f, dt) -> ca.SX:
+    """One exact step in task coordinates: y ↦ H⁻ᵀ(modal step of Hᵀy), same for ẏ."""
     m = v.shape[0]
     y, yd = z[:m], z[m:]
-    eta = ca.mtimes(sym.HT[i], y)
-    eta_rate = ca.mtimes(sym.HT[i], yd)
+    eta = ca.mtimes(HT, y)
+    eta_rate = ca.mtimes(HT, yd)
     pos, rate = [], []
     for k in range(m):
-        p11, p12, p21, p22 = transition_ca(v[k], xi[k], sym.dt)
-        offset = sym.f[k, i] / v[k]
+        p11, p12, p21, p22 = transition_ca(v[k], xi[k], dt)
+        offset = f[k] / v[k]
         delta = eta[k] - offset
         pos.append(offset + p11 * delta + p12 * eta_rate[k])
         rate.append(p21 * delta + p22 * eta_rate[k])
-    return ca.vertcat(ca.mtimes(sym.HinvT[i], ca.vertcat(*pos)),
-                      ca.mtimes(sym.HinvT[i], ca.vertcat(*rate)))
+    return ca.vertcat(ca.mtimes(HinvT, ca.vertcat(*pos)), ca.mtimes(HinvT, ca.vertcat(*rate)))
+
+
+def step_parameters(horizon: Horizon) -> np.ndarray:
+    """Per-step parameters [vec(H_iᵀ); vec(H_i⁻ᵀ); f_i; Δt] as columns (m² + m² + m + 1, N)."""
+    H = horizon.H[: horizon.N]
+    HinvT = np.linalg.inv(H).transpose(0, 2, 1)
+    columns = [
+        np.concatenate([h.T.ravel(order="F"), hit.ravel(order="F"), f, [horizon.dt]])
+        for h, hit, f in zip(H, HinvT, horizon.modal_force, strict=True)
+    ]
+    return np.stack(columns, axis=1)
 
 
 def pack_rollout(horizon: Horizon) -> np.ndarray:

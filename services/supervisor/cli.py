@@ -250,6 +250,16 @@ def parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="(re)write the figures of a run directory")
     plot.add_argument("dir")
     plot.set_defaults(func=cmd_plot)
+    bench = sub.add_parser("bench", help="benchmarks, side by side in one run")
+    bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    mpc = bench_sub.add_parser("mpc", help="reference vs fast solver, cold and warm")
+    mpc.add_argument("--quick", action="store_true", help="a smaller grid (under a minute)")
+    mpc.add_argument("--solvers", default="reference,fast")
+    mpc.add_argument("--json", help="write the rows (and scaling, machine) as JSON")
+    mpc.add_argument("--rows-only", action="store_true", help="--json writes only the rows")
+    mpc.add_argument("--problems", help="recorded problems (default tests/data/...json.gz)")
+    mpc.set_defaults(func=lambda a: __import__(
+        "vicmpc.services.supervisor.bench", fromlist=["cmd_bench"]).cmd_bench(a))
     _live_parsers(sub)
     return p
 

@@ -1,0 +1,215 @@
+"""``vicmpc bench mpc``: the reference and the fast solver side by side, in one process.
+
+Problem families, one per task dimension m, each a closed-loop sequence of OCPs for a grid of
+horizon lengths N (the first problem is the scenario's start; each next one starts one step
+later from the state the reference's plan predicts for it, so the sequence is what a
+closed loop sampling every Δt would see):
+
+- m = 1: the paper's 1-DoF example (scenario A: M = 10, K_ref = 12 + 10 sin t, T = 10 s);
+- m = 3: the FR3's translations at home, K_ref = diag(600, 600 + 100 sin t, 600), T = 1 s,
+  a 2 cm initial error;
+- m = 6: the FR3 at scenario B's start, scenario B's K_ref and initial error, T = 1 s.
+
+Every solver solves every problem cold (from the references) and warm (in sequence order,
+from its own previous plan shifted by one step). Cost ratios compare a solver's cost with the
+reference's on the same problem and start ((c + 1e-9) / (c_ref + 1e-9), so two zero costs
+compare as 1); ``terminal_ok`` re-simulates each plan with the exact dynamics. With
+``--problems FILE`` (default ``tests/data/ocp_problems.json.gz`` when present) the recorded
+closed-loop problems are solved too (rows with ``family = recorded``).
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vicmpc.common.dynamics import TaskDynamics, TaskSpace
+from vicmpc.common.ocp import OcpProblem, Solution, predict, prepare, terminal_excess
+from vicmpc.common.robot import FR3_HOME
+from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.solvers import make_solver
+
+GRID_N = (10, 26, 30, 50, 100)
+GRID_M = (1, 3, 6)
+
+
+def _family(m: int):
+    """(Λ, z0, K_ref(t), T, w, η, ξ_ref, ε) of the family of task dimension m."""
+    if m == 1:
+        return (np.array([[10.0]]), np.array([4.0, 8.0]),
+                lambda t: np.array([[12.0 + 10.0 * np.sin(t)]]), 10.0, np.array([1.0]), 20.0,
+                0.5 / np.sqrt(120.0), 1e-3 * np.ones(2))
+    if m == 3:
+        scenario = make_scenario("paper-fr3-contact")
+        dynamics = TaskDynamics(scenario.robot, TaskSpace(orientation=False))
+        p, R = dynamics.pose(FR3_HOME)
+        from vicmpc.common.dynamics import PoseReference
+
+        Lambda = dynamics.evaluate(FR3_HOME, np.zeros(7), PoseReference(p, rotation=R)).Lambda
+        return (Lambda, np.array([0.02, -0.01, 0.015, 0, 0, 0]),
+                lambda t: np.diag([600.0, 600.0 + 100.0 * np.sin(t), 600.0]), 1.0,
+                np.array([0.01, 0.1, 0.1]), 1400.0, np.sqrt(0.5), 1e-3 * np.ones(6))
+    scenario = make_scenario("paper-fr3")
+    dynamics = TaskDynamics(scenario.robot, scenario.task)
+    task = dynamics.evaluate(scenario.q0, scenario.qd0, scenario.reference.at(0.0))
+    from vicmpc.common.schedules import evaluate
+
+    return (task.Lambda, np.concatenate([task.x_err, task.xd_err]),
+            lambda t: evaluate(scenario.schedule, t), 1.0, scenario.mpc.w, scenario.mpc.eta,
+            np.sqrt(0.5), scenario.mpc.eps)
+
+
+def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
+    """A closed-loop sequence of ``count`` problems (see the module docstring)."""
+    Lambda, z0, K_ref, T, w, eta, xi_ref, eps = _family(m)
+    reference = make_solver("reference", max_wall_s=60.0)
+    problems, previous = [], None
+    dt = T / N
+    for j in range(count):
+        t0 = j * dt
+        K = np.stack([K_ref(t0 + i * dt) for i in range(N + 1)])
+        H0 = previous.H[0] if previous is not None else None
+        problem = OcpProblem(Lambda=Lambda, z0=z0, F_ext=np.zeros(m), K_ref=K, T=T, w=w,
+                             eta=eta, xi_ref=xi_ref, eps=eps, H0=H0, t0=t0)
+        problems.append(problem)
+        horizon = prepare(problem)
+        previous = reference.solve(horizon, previous)
+        if not previous.found:
+            previous = None
+            z0 = predict(horizon, horizon.v_ref, problem.xi_ref)[1]
+        else:
+            z0 = predict(horizon, previous.v, previous.xi)[1]
+    return problems
+
+
+def load_recorded(path: Path) -> list[OcpProblem]:
+    with gzip.open(path, "rt") as f:
+        data = json.load(f)["problems"]
+    return [OcpProblem.from_dict({k: v for k, v in d.items() if k != "scenario"}) for d in data]
+
+
+def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[tuple]:
+    out, previous = [], None
+    for problem in problems:
+        horizon = prepare(problem)
+        solution: Solution = solver.solve(horizon, previous if warm else None)
+        if warm:
+            previous = solution if solution.found else None
+        excess = terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1])
+        out.append((solution.wall_s, solution.iterations, solution.cost, solution.found,
+                    bool(np.all(excess <= 1e-3 * problem.eps))))
+    return out
+
+
+def _row(solver: str, family: str, m: int, N: int, start: str, results, reference) -> dict:
+    wall = 1e3 * np.array([r[0] for r in results])
+    cost = np.array([r[2] for r in results])
+    ref_cost = np.array([r[2] for r in reference])
+    ratio = (cost + 1e-9) / (ref_cost + 1e-9)
+    return {
+        "solver": solver, "family": family, "m": m, "N": N, "start": start,
+        "problems": len(results),
+        "median_ms": float(np.median(wall)), "p90_ms": float(np.percentile(wall, 90)),
+        "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
+        "iterations_median": float(np.median([r[1] for r in results])),
+        "cost_ratio_median": float(np.median(ratio)),
+        "no_worse_fraction": float(np.mean(ratio <= 1.01)),
+        "found_fraction": float(np.mean([r[3] for r in results])),
+        "terminal_ok_fraction": float(np.mean([r[4] for r in results])),
+    }
+
+
+def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
+              log=print) -> dict:
+    grid_m = (1, 6) if quick else GRID_M
+    grid_n = (10, 30) if quick else GRID_N
+    count = 5 if quick else 20
+    instances = {name: make_solver(name, max_wall_s=60.0) for name in solvers}
+    rows = []
+    families = [(f"closed-loop m={m}", m, N, None) for m in grid_m for N in grid_n]
+    if problems_file is not None and problems_file.exists():
+        recorded = load_recorded(problems_file)
+        for N in sorted({p.N for p in recorded}):
+            families.append(("recorded", 6, N, [p for p in recorded if p.N == N]))
+    for family, m, N, given in families:
+        problems = given if given is not None else closed_loop_problems(m, N, count)
+        for start in ("cold", "warm"):
+            results = {name: _solve_all(solver, problems[:1], False) and
+                       _solve_all(solver, problems, start == "warm")
+                       for name, solver in instances.items()}  # first call builds/compiles
+            reference = results.get("reference", next(iter(results.values())))
+            for name in solvers:
+                row = _row(name, family.split(" ")[0], m, N, start, results[name], reference)
+                rows.append(row)
+                log(_format(row))
+    return {"machine": _machine(), "rows": rows, "scaling": _scaling(rows),
+            "ratios": _ratios(rows)}
+
+
+def _format(row: dict) -> str:
+    return (f"{row['solver']:<10}{row['family']:<12}m={row['m']:<2} N={row['N']:<4}"
+            f"{row['start']:<5} median {row['median_ms']:9.3f} ms  p90 {row['p90_ms']:9.3f}  "
+            f"p99 {row['p99_ms']:9.3f}  max {row['max_ms']:9.3f}  "
+            f"it {row['iterations_median']:5.0f}"
+            f"  cost ratio {row['cost_ratio_median']:.4f}  no worse {row['no_worse_fraction']:.2f}"
+            f"  terminal ok {row['terminal_ok_fraction']:.2f}")
+
+
+def _ratios(rows: list[dict]) -> list[dict]:
+    """reference median / fast median for each (family, m, N, start)."""
+    out = []
+    by_key = {(r["solver"], r["family"], r["m"], r["N"], r["start"]): r for r in rows}
+    for (solver, family, m, N, start), row in by_key.items():
+        if solver != "fast" or ("reference", family, m, N, start) not in by_key:
+            continue
+        ref = by_key[("reference", family, m, N, start)]
+        out.append({"family": family, "m": m, "N": N, "start": start,
+                    "speedup_median": ref["median_ms"] / row["median_ms"]})
+    return out
+
+
+def _scaling(rows: list[dict]) -> list[dict]:
+    """Fitted exponent k of median time ∝ N^k per solver, family, m and start."""
+    out = []
+    keys = {(r["solver"], r["family"], r["m"], r["start"])
+            for r in rows if r["family"] != "recorded"}
+    for solver, family, m, start in sorted(keys):
+        points = [(r["N"], r["median_ms"]) for r in rows
+                  if (r["solver"], r["family"], r["m"], r["start"]) == (solver, family, m, start)]
+        if len(points) >= 2:
+            n, t = np.log([p[0] for p in points]), np.log([p[1] for p in points])
+            out.append({"solver": solver, "family": family, "m": m, "start": start,
+                        "exponent": float(np.polyfit(n, t, 1)[0])})
+    return out
+
+
+def _machine() -> dict:
+    import os
+
+    import casadi
+
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "processor": platform.processor() or "unknown", "cpus": os.cpu_count(),
+            "casadi": casadi.__version__, "date": time.strftime("%Y-%m-%d")}
+
+
+def cmd_bench(args) -> int:
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    problems = Path(args.problems) if args.problems else Path("tests/data/ocp_problems.json.gz")
+    report = run_bench(args.quick, solvers, problems)
+    print("\nspeed-up (reference median / fast median):")
+    for r in report["ratios"]:
+        print(f"  {r['family']:<12} m={r['m']:<2} N={r['N']:<4} {r['start']:<5} "
+              f"{r['speedup_median']:8.1f}×")
+    print("median time vs N (fitted exponent k in t ∝ N^k):")
+    for r in report["scaling"]:
+        print(f"  {r['solver']:<10} m={r['m']:<2} {r['start']:<5} k = {r['exponent']:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report["rows"] if args.rows_only else report,
+                                              indent=2))
+    return 0
