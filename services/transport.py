@@ -78,3 +78,40 @@ def wait_for_peers(session: zenoh.Session, timeout: float) -> bool:
             return True
         time.sleep(0.05)
     return has_peers(session)
+
+
+def command_arguments(query: zenoh.Query) -> dict:
+    """The msgpack map a cmd/<verb> query carries ({} without payload)."""
+    import msgpack
+
+    if query.payload is None or not len(query.payload.to_bytes()):
+        return {}
+    args = msgpack.unpackb(query.payload.to_bytes(), raw=False)
+    if not isinstance(args, dict):
+        raise ValueError("command arguments must be a msgpack map")
+    return args
+
+
+def reply(query: zenoh.Query, data: dict) -> None:
+    """Answer a cmd/<verb> query with a msgpack map."""
+    import msgpack
+
+    query.reply(query.key_expr, msgpack.packb(data, use_bin_type=True))
+
+
+def serve(service, session: zenoh.Session, banner: str) -> int:
+    """Run a service until SIGTERM/SIGINT (which set ``service.shutdown``), then clean up."""
+    import signal
+
+    def stop(signum, frame):
+        service.shutdown = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(banner, file=sys.stderr, flush=True)
+    try:
+        service.run()
+    finally:
+        service.token.undeclare()
+        session.close()
+    return 0

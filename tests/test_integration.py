@@ -5,6 +5,7 @@ afterwards. Wall-clock figures are printed (run pytest with -s to see them) and 
 generous bounds are asserted: the machines are shared.
 """
 
+import contextlib
 import json
 import os
 import signal
@@ -92,20 +93,26 @@ class System:
                              f"{self.logs()}")
 
 
+@contextlib.contextmanager
+def running(tmp_path, clock):
+    system = System(tmp_path, clock)
+    system.up()
+    try:
+        yield system
+    finally:
+        system.down()
+
+
 @pytest.fixture
 def realtime(tmp_path):
-    system = System(tmp_path, "realtime")
-    system.up()
-    yield system
-    system.down()
+    with running(tmp_path, "realtime") as system:
+        yield system
 
 
 @pytest.fixture
 def simclock(tmp_path):
-    system = System(tmp_path, "sim")
-    system.up()
-    yield system
-    system.down()
+    with running(tmp_path, "sim") as system:
+        yield system
 
 
 def _loop(status):

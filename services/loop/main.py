@@ -14,7 +14,6 @@ import argparse
 import collections
 import ctypes
 import os
-import signal
 import sys
 import time
 
@@ -29,7 +28,7 @@ from vicmpc.common.schedules import TimedSchedule, from_dict, validate
 from vicmpc.common.simulator import SOURCES, STRATEGIES, LoopCore, make_strategy, tick_fields
 from vicmpc.common.strategies import MpcStrategy, Plan
 
-from ..transport import add_zenoh_arguments, open_session
+from ..transport import add_zenoh_arguments, command_arguments, open_session, reply, serve
 
 #: Largest wrench the emulator accepts from the network [N], [Nm].
 MAX_FORCE, MAX_TORQUE = 200.0, 30.0
@@ -244,15 +243,10 @@ class LoopService:
             if query is None:
                 continue
             try:
-                args = {}
-                if query.payload is not None and len(query.payload.to_bytes()):
-                    args = P.msgpack.unpackb(query.payload.to_bytes(), raw=False)
-                    if not isinstance(args, dict):
-                        raise ValueError("command arguments must be a map")
-                reply = self._command(verb, args)
+                answer = self._command(verb, command_arguments(query))
             except Exception as exc:  # a bad command must not stop the loop
-                reply = {"ok": False, "message": f"{type(exc).__name__}: {exc}"}
-            query.reply(query.key_expr, P.msgpack.packb(reply, use_bin_type=True))
+                answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}"}
+            reply(query, answer)
 
     def _command(self, verb: str, args: dict) -> dict:
         if verb == "start":
@@ -463,21 +457,8 @@ def main(argv: list[str] | None = None) -> int:
         args.autostart = args.clock == "realtime"
     session = open_session(args, listens_by_default=True)
     service = LoopService(args, session)
-
-    def stop(signum, frame):
-        service.shutdown = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    print(f"vicmpc-loop: {service.scenario.name}, {service.strategy_name}, clock {args.clock}, "
-          f"robot {args.robot}", file=sys.stderr, flush=True)
-    try:
-        service.run()
-    finally:
-        service.token.undeclare()
-        session.close()
-    return 0
-
+    return serve(service, session, f"vicmpc-loop: {service.scenario.name}, "
+                 f"{service.strategy_name}, clock {args.clock}, robot {args.robot}")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import collections
 import os
-import signal
 import sys
 import threading
 import time
@@ -36,7 +35,7 @@ from vicmpc.common.schedules import TimedSchedule, from_dict, validate
 from vicmpc.common.solvers import SOLVER_NAMES
 
 from ..loop.main import RingStats
-from ..transport import add_zenoh_arguments, open_session
+from ..transport import add_zenoh_arguments, command_arguments, open_session, reply, serve
 
 
 class HangGuard(threading.Thread):
@@ -168,21 +167,20 @@ class MpcService:
             query = queryable.try_recv()
             if query is None:
                 continue
-            args = {}
             try:
-                if query.payload is not None and len(query.payload.to_bytes()):
-                    args = P.msgpack.unpackb(query.payload.to_bytes(), raw=False)
+                args = command_arguments(query)
                 if verb == "reset":
                     scenario = args.get("scenario", self.scenario.name)
                     if scenario not in SCENARIOS:
                         raise ValueError(f"unknown scenario {scenario!r}")
                     self.reset(scenario)
-                reply = {"ok": True, "message": verb, "service": "mpc",
-                         "scenario": self.scenario.name, "solver": self.args.solver,
-                         "clock": self.args.clock}
+                answer = {"ok": True, "message": verb, "service": "mpc",
+                          "scenario": self.scenario.name, "solver": self.args.solver,
+                          "clock": self.args.clock}
             except Exception as exc:
-                reply = {"ok": False, "message": f"{type(exc).__name__}: {exc}", "service": "mpc"}
-            query.reply(query.key_expr, P.msgpack.packb(reply, use_bin_type=True))
+                answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}",
+                          "service": "mpc"}
+            reply(query, answer)
 
     def _publish_status(self) -> None:
         self.status_seq += 1
@@ -268,21 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         args.max_wall = 10.0
     session = open_session(args, listens_by_default=False)
     service = MpcService(args, session)
-
-    def stop(signum, frame):
-        service.shutdown = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    print(f"vicmpc-mpc: {service.scenario.name}, solver {args.solver}, clock {args.clock}",
-          file=sys.stderr, flush=True)
-    try:
-        service.run()
-    finally:
-        service.token.undeclare()
-        session.close()
-    return 0
-
+    return serve(service, session, f"vicmpc-mpc: {service.scenario.name}, solver "
+                 f"{args.solver}, clock {args.clock}")
 
 if __name__ == "__main__":
     sys.exit(main())
