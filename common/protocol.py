@@ -157,7 +157,8 @@ def encode(kind: str, *, seq: int, t: float, sender: str, **fields: Any) -> byte
     if kind not in MESSAGES:
         raise ProtocolError("kind", f"unknown message kind {kind!r}")
     body = {"schema": SCHEMA, "seq": int(seq), "t": float(t), "sender": sender}
-    body.update({k: _plain(v) for k, v in fields.items()})
+    for name, value in fields.items():  # arrays first: this runs for every 1 kHz state sample
+        body[name] = value.tolist() if type(value) is np.ndarray else _plain(value)
     return msgpack.packb(body, use_bin_type=True)
 
 

@@ -77,10 +77,12 @@ class DampingRule:
     matrix: np.ndarray | None = None
     ratio: np.ndarray | None = None
 
-    def damping_for(self, Lambda: np.ndarray, K: np.ndarray) -> np.ndarray:
+    def damping_for(self, modes: Modes, K: np.ndarray, K_is_reference: bool) -> np.ndarray:
+        """D_d for stiffness K; ``modes`` diagonalise (Λ, K_ref) and are reused if K = K_ref."""
         if self.matrix is not None:
             return self.matrix
-        modes = double_diagonalise(Lambda, K)
+        if not K_is_reference:
+            modes = double_diagonalise(modes.H @ modes.H.T, K)
         return damping(modes.H, modes.v, np.broadcast_to(self.ratio, modes.v.shape))
 
 
@@ -108,9 +110,9 @@ class ConstantStrategy:
     def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
         if self._K is None:
             self._K = K_ref.copy()
-        Lambda = modes.H @ modes.H.T
         m = len(modes.v)
-        return Gains(self._K, self.rule.damping_for(Lambda, self._K), _nan(m), _nan(m), "constant")
+        D = self.rule.damping_for(modes, self._K, K_is_reference=False)
+        return Gains(self._K, D, _nan(m), _nan(m), "constant")
 
 
 class NaiveStrategy:
@@ -122,9 +124,9 @@ class NaiveStrategy:
         self.rule = rule
 
     def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
-        Lambda = modes.H @ modes.H.T
         m = len(modes.v)
-        return Gains(K_ref, self.rule.damping_for(Lambda, K_ref), modes.v, _nan(m), "reference")
+        D = self.rule.damping_for(modes, K_ref, K_is_reference=True)
+        return Gains(K_ref, D, modes.v, _nan(m), "reference")
 
 
 class MpcStrategy:

@@ -3,8 +3,9 @@
 Subscribes to the latest state and to K_ref schedules, solves eq. 12–13 with
 :class:`vicmpc.common.mpc.MpcController` and publishes the whole plan on ``gains``.
 
-- ``realtime`` clock: a solve starts every ``--period`` seconds (default the scenario's 80 ms;
-  at once after a longer solve) from the newest state sample.
+- ``realtime`` clock: by default a solve starts as soon as the previous one is done and a new
+  state has arrived ("as fast as it can"); ``--period S`` spaces solve starts instead. Each
+  solve uses the newest state sample.
 - ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
   same trace on any machine.
 
@@ -187,7 +188,7 @@ class MpcService:
         controller = self.controller
         data = {
             "scenario": self.scenario.name, "solver": self.args.solver, "clock": self.args.clock,
-            "period": self.args.period or self.scenario.mpc.period,
+            "period": self.args.period if self.args.period is not None else "asap",
             "max_wall_s": self.scenario.mpc.max_wall_s,
             "solve_ms": self.wall.summary(scale=1e3), "counts": dict(self.counts),
             "consecutive_failures": controller.consecutive_failures,
@@ -200,7 +201,7 @@ class MpcService:
                                      sender=self.sender, service="mpc", data=data))
 
     def run(self) -> None:
-        period = self.args.period or self.scenario.mpc.period
+        period = self.args.period if self.args.period is not None else 0.0
         next_status = time.monotonic()
         next_solve = time.monotonic()
         while not self.shutdown:
@@ -250,9 +251,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
     p.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
     p.add_argument("--period", type=float, default=None,
-                   help="seconds between solve starts (default: the scenario's, 80 ms)")
+                   help="seconds between solve starts (default: as fast as it can)")
     p.add_argument("--max-wall", type=float, default=None,
-                   help="per-solve deadline [s] (default: the period; sim clock: 10 s)")
+                   help="per-solve deadline [s] (default: --period, else the scenario's "
+                        "MPC period, 80 ms; sim clock: 10 s)")
     p.add_argument("--hang-limit", type=float, default=30.0,
                    help="exit if one solve exceeds this many seconds")
     p.add_argument("--status-period", type=float, default=0.5)
