@@ -268,6 +268,29 @@ def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dic
     return validate_body(kind, unpack(payload), dims)
 
 
+def decode_kref(payload: bytes, m: int, guard: SequenceGuard):
+    """A validated ``kref`` sample: (start time [s], schedule).
+
+    The loop and the MPC both call this, so they accept exactly the same schedules (they keep
+    their copies in step by counting them). The check is bounded (16 samples over the first
+    second): the sender validates the whole span before sending, and the loop drops a schedule
+    that turns out not to be SPD later.
+
+    Raises:
+        ProtocolError: the reasons of :func:`decode`, ``replay``, or ``schedule``.
+    """
+    from .schedules import ScheduleError, from_dict, validate
+
+    msg = decode("kref", payload)
+    guard.check(msg)
+    try:
+        schedule = from_dict(msg["schedule"], m=m)
+        validate(schedule, 0.0, 1.0, min_samples=16)
+    except (ScheduleError, ValueError) as exc:
+        raise ProtocolError("schedule", str(exc)) from None
+    return msg["start"], schedule
+
+
 @dataclass
 class SequenceGuard:
     """Rejects replayed or reordered samples: seq must increase strictly per sender."""

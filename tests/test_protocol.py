@@ -97,3 +97,21 @@ def test_sequence_guard_rejects_replays_per_sender():
 def test_keys():
     assert P.key("fr3", "state") == "vicmpc/fr3/state"
     assert P.key("left", "cmd/start") == "vicmpc/left/cmd/start"
+
+
+def test_decode_kref_validates_the_schedule_and_the_sequence():
+    guard = P.SequenceGuard()
+    good = P.encode("kref", seq=1, t=0.0, sender="cli", start=2.0,
+                    schedule={"kind": "constant", "K": [600.0, 600.0]})
+    start, schedule = P.decode_kref(good, 2, guard)
+    assert start == 2.0 and schedule.kind == "constant"
+    with pytest.raises(P.ProtocolError) as info:
+        P.decode_kref(good, 2, guard)
+    assert info.value.reason == "replay"
+    for seq, bad in enumerate(({"kind": "constant", "K": [600.0, -1.0]},
+                               {"kind": "constant", "K": [1.0, 1.0, 1.0]},
+                               {"kind": "wobble"}), start=2):
+        payload = P.encode("kref", seq=seq, t=0.0, sender="cli", start=0.0, schedule=bad)
+        with pytest.raises(P.ProtocolError) as info:
+            P.decode_kref(payload, 2, guard)
+        assert info.value.reason == "schedule"

@@ -21,10 +21,10 @@ import numpy as np
 import zenoh
 
 from vicmpc.common import protocol as P
-from vicmpc.common.errors import GainError, ScheduleError
+from vicmpc.common.errors import GainError
 from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.scenarios import SCENARIOS, make_scenario
-from vicmpc.common.schedules import TimedSchedule, from_dict, validate
+from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.simulator import SOURCES, STRATEGIES, LoopCore, make_strategy, tick_fields
 from vicmpc.common.strategies import MpcStrategy, Plan
 
@@ -198,17 +198,11 @@ class LoopService:
 
     def _read_kref(self, sample) -> None:
         try:
-            msg = P.decode("kref", sample.payload.to_bytes())
-            self.kref_guard.check(msg)
-            schedule = from_dict(msg["schedule"], m=self.m)
-            validate(schedule, 0.0, 1.0, min_samples=16)  # bounded; the sender checks the span
+            start, schedule = P.decode_kref(sample.payload.to_bytes(), self.m, self.kref_guard)
         except P.ProtocolError as exc:
             self._reject("kref", exc.reason)
             return
-        except (ScheduleError, ValueError):
-            self._reject("kref", "schedule")
-            return
-        self.kref.add(msg["start"], schedule)
+        self.kref.add(start, schedule)
         self.accepted["kref"] += 1
 
     def _read_wrench(self, sample) -> None:

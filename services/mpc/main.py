@@ -32,7 +32,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.errors import ProblemError, ScheduleError
 from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.scenarios import SCENARIOS, make_scenario
-from vicmpc.common.schedules import TimedSchedule, from_dict, validate
+from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.solvers import SOLVER_NAMES
 
 from ..loop.main import RingStats
@@ -105,17 +105,12 @@ class MpcService:
     def _read_kref(self) -> None:
         while (sample := self.kref_sub.try_recv()) is not None:
             try:
-                msg = P.decode("kref", sample.payload.to_bytes())
-                self.kref_guard.check(msg)
-                schedule = from_dict(msg["schedule"], m=self.m)
-                validate(schedule, 0.0, 1.0, min_samples=16)  # the loop's check: same verdict
+                start, schedule = P.decode_kref(sample.payload.to_bytes(), self.m,
+                                                self.kref_guard)
             except P.ProtocolError as exc:
                 self.rejections[f"kref:{exc.reason}"] += 1
                 continue
-            except (ScheduleError, ValueError):
-                self.rejections["kref:schedule"] += 1
-                continue
-            self.kref.add(msg["start"], schedule)
+            self.kref.add(start, schedule)
 
     def _decode_state(self, sample) -> dict | None:
         try:
