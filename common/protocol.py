@@ -303,7 +303,3 @@ class SequenceGuard:
         if previous is not None and seq <= previous:
             raise ProtocolError("replay", f"seq {seq} from {sender!r} after {previous}")
         self.last[sender] = seq
-
-    def forget(self, sender: str) -> None:
-        """Accept a restarted sender whose seq starts again."""
-        self.last.pop(sender, None)

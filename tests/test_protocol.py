@@ -90,8 +90,6 @@ def test_sequence_guard_rejects_replays_per_sender():
         with pytest.raises(P.ProtocolError) as info:
             guard.check({"sender": "a", "seq": seq})
         assert info.value.reason == "replay"
-    guard.forget("a")
-    guard.check({"sender": "a", "seq": 1})
 
 
 def test_keys():

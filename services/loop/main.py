@@ -36,6 +36,8 @@ MAX_FORCE, MAX_TORQUE = 200.0, 30.0
 READS_PER_TICK = 4
 #: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
 INPUT_EVERY = 10
+#: State samples remembered for the state→gains latency (a plan older than this is stale).
+SENT_SLOTS = 4096
 
 
 class RingStats:
@@ -138,9 +140,10 @@ class LoopService:
                         else self.scenario.mpc.T)
         self.tick_times, self.periods, self.latency = RingStats(), RingStats(), RingStats()
         self.misses = self.overruns = self.sim_timeouts = 0
-        self.published_at: dict[int, float] = {}
+        # when each state sample left, by seq, for the state→gains latency (preallocated)
+        self._sent_seq = np.full(SENT_SLOTS, -1, dtype=np.int64)
+        self._sent_at = np.zeros(SENT_SLOTS)
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
-        self.watchdog_transitions = 0
 
     @property
     def m(self) -> int:
@@ -167,9 +170,9 @@ class LoopService:
         if not msg["found"]:
             self.accepted["gains_not_found"] += 1
             return None
-        latency_from = self.published_at.pop(msg["state_seq"], None)
-        if latency_from is not None:
-            self.latency.add(time.perf_counter() - latency_from)
+        slot = msg["state_seq"] % SENT_SLOTS
+        if self._sent_seq[slot] == msg["state_seq"]:
+            self.latency.add(time.perf_counter() - self._sent_at[slot])
         return Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"])
 
     def _apply_plan(self, plan: Plan | None) -> None:
@@ -294,10 +297,9 @@ class LoopService:
             **{k: v for k, v in fields.items() if k not in ("gain_source", "t")},
             gain_source=SOURCES[fields["gain_source"]] if "gain_source" in fields else "n/a",
         )
-        if solve or self.clock == "realtime":
-            self.published_at[self.seq] = time.perf_counter()
-            if len(self.published_at) > 4096:
-                self.published_at.pop(next(iter(self.published_at)))
+        slot = self.seq % SENT_SLOTS
+        self._sent_seq[slot] = self.seq
+        self._sent_at[slot] = time.perf_counter()
         self.state_pub.put(payload)
 
     def _solve_request(self) -> None:
@@ -364,10 +366,7 @@ class LoopService:
         if (self.clock == "sim" and isinstance(self.strategy, MpcStrategy)
                 and self.k % self.period_ticks == 0):
             self._solve_request()
-        before = getattr(self.strategy, "state", None)
         tick = self.core.act(plant_state)
-        if getattr(self.strategy, "state", None) != before:
-            self.watchdog_transitions += 1
         wrench = self._wrench_at(plant_state.t)
         if self.k % self.decimation == 0:
             self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)

@@ -117,9 +117,7 @@ class MpcService:
             msg = P.decode("state", sample.payload.to_bytes(), {"m": self.m})
             self.state_guard.check(msg)
             return msg
-        except P.ProtocolError as exc:
-            if exc.reason == "replay":  # a restarted loop starts its seq again
-                self.state_guard.forget(sample_sender(sample))
+        except P.ProtocolError as exc:  # a restarted loop is a new sender (its pid)
             self.rejections[f"state:{exc.reason}"] += 1
             return None
 
@@ -231,13 +229,6 @@ class MpcService:
                 continue
             next_solve = time.monotonic() + period
             self.solve(state)
-
-
-def sample_sender(sample) -> str:
-    try:
-        return P.msgpack.unpackb(sample.payload.to_bytes(), raw=False).get("sender", "")
-    except Exception:
-        return ""
 
 
 def parser() -> argparse.ArgumentParser:
