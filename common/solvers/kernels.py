@@ -26,16 +26,19 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
-from .transcription import step_expression, step_parameters
+from .transcription import (
+    split_step_parameters,
+    step_expression,
+    step_parameter_count,
+    step_parameters,
+)
 
 
 def _step_symbols(m: int):
     z = ca.SX.sym("z", 2 * m)
     u = ca.SX.sym("u", 2 * m)
-    p = ca.SX.sym("p", 2 * m * m + m + 1)
-    HT = ca.reshape(p[: m * m], m, m)
-    HinvT = ca.reshape(p[m * m : 2 * m * m], m, m)
-    z_next = step_expression(z, u[:m], u[m:], HT, HinvT, p[2 * m * m : 2 * m * m + m], p[-1])
+    p = ca.SX.sym("p", step_parameter_count(m))
+    z_next = step_expression(z, u[:m], u[m:], *split_step_parameters(p, m))
     return z, u, p, z_next
 
 
@@ -93,7 +96,7 @@ def _functions(m: int, N: int, compiled: bool) -> tuple[ca.Function, ca.Function
         f"vicmpc_bwd_{m}_{N}", N)
     z0 = ca.MX.sym("z0", n2)
     U = ca.MX.sym("U", n2, N)
-    params = ca.MX.sym("params", 2 * m * m + m + 1, N)
+    params = ca.MX.sym("params", step_parameter_count(m), N)
     Z, A, B = step_function(m).mapaccum(f"vicmpc_fwd_{m}_{N}", N)(z0, U, params)
     A_blocks, B_blocks = ca.horzsplit(A, n2), ca.horzsplit(B, n2)
     # backward over i = N-1..0: the k-th backward step multiplies by A_{N-1-k} after using B
@@ -124,7 +127,7 @@ class RolloutKernel:
         final, sensitivity = _functions(m, N, compiled)
         self.z0 = np.zeros(n2)
         self.u = np.zeros((N, n2))
-        self.params = np.zeros((N, 2 * m * m + m + 1))
+        self.params = np.zeros((N, step_parameter_count(m)))
         self.z_final = np.zeros(n2)
         self._G_transposed = np.zeros((N * n2, n2))
         self._final = self._bind(final, [self.z_final])

@@ -20,7 +20,12 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
-from .transcription import RolloutSymbols, exact_step, pack_rollout
+from .transcription import (
+    split_step_parameters,
+    step_expression,
+    step_parameter_count,
+    step_parameters,
+)
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
@@ -28,7 +33,8 @@ _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 @lru_cache(maxsize=16)
 def _build(m: int, N: int) -> dict:
     """The parametric NLP (multiple shooting) for task dimension m and N steps."""
-    sym = RolloutSymbols.make(m, N)
+    z0 = ca.SX.sym("z0", 2 * m)
+    steps = ca.SX.sym("steps", step_parameter_count(m), N)  # columns of step_parameters()
     v = ca.SX.sym("v", m, N)
     xi = ca.SX.sym("xi", m, N)
     z = ca.SX.sym("z", 2 * m, N)  # z_1..z_N
@@ -37,13 +43,15 @@ def _build(m: int, N: int) -> dict:
     w2 = ca.SX.sym("w2", m)
     eta_w = ca.SX.sym("eta")
     g = []
-    previous = sym.z0
+    previous = z0
     for i in range(N):
-        g.append(z[:, i] - exact_step(sym, i, previous, v[:, i], xi[:, i]))
+        z_next = step_expression(previous, v[:, i], xi[:, i],
+                                 *split_step_parameters(steps[:, i], m))
+        g.append(z[:, i] - z_next)
         previous = z[:, i]
     objective = ca.sum1(ca.sum2(ca.diag(w2) @ (v - v_ref) ** 2)) + eta_w * ca.sumsqr(xi - xi_ref)
     x = ca.vertcat(ca.vec(v), ca.vec(xi), ca.vec(z))
-    p = ca.vertcat(sym.vector(), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w)
+    p = ca.vertcat(z0, ca.vec(steps), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w)
     return {"x": x, "p": p, "f": objective, "g": ca.vertcat(*g)}
 
 
@@ -99,7 +107,8 @@ class ReferenceSolver:
             [horizon.v_upper.ravel(), np.full(N * m, b.xi_max), z_hi]
         )
         params = np.concatenate(
-            [pack_rollout(horizon), horizon.v_ref.ravel(), p.xi_ref.ravel(), p.w**2, [p.eta]]
+            [p.z0, step_parameters(horizon).ravel(order="F"), horizon.v_ref.ravel(),
+             p.xi_ref.ravel(), p.w**2, [p.eta]]
         )
         start = time.perf_counter()
         result = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
