@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 
+import msgpack
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -82,8 +84,6 @@ def wait_for_peers(session: zenoh.Session, timeout: float) -> bool:
 
 def command_arguments(query: zenoh.Query) -> dict:
     """The msgpack map a cmd/<verb> query carries ({} without payload)."""
-    import msgpack
-
     if query.payload is None or not len(query.payload.to_bytes()):
         return {}
     args = msgpack.unpackb(query.payload.to_bytes(), raw=False)
@@ -94,15 +94,11 @@ def command_arguments(query: zenoh.Query) -> dict:
 
 def reply(query: zenoh.Query, data: dict) -> None:
     """Answer a cmd/<verb> query with a msgpack map."""
-    import msgpack
-
     query.reply(query.key_expr, msgpack.packb(data, use_bin_type=True))
 
 
 def serve(service, session: zenoh.Session, banner: str) -> int:
     """Run a service until SIGTERM/SIGINT (which set ``service.shutdown``), then clean up."""
-    import signal
-
     def stop(signum, frame):
         service.shutdown = True
 

@@ -22,16 +22,19 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
-from vicmpc.common.dynamics import TaskDynamics, TaskSpace
+from vicmpc.common.dynamics import PoseReference, TaskDynamics, TaskSpace
 from vicmpc.common.ocp import OcpProblem, Solution, predict, prepare, terminal_excess
 from vicmpc.common.robot import FR3_HOME
 from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.schedules import evaluate
 from vicmpc.common.solvers import make_solver
 
 GRID_N = (10, 26, 30, 50, 100)
@@ -48,8 +51,6 @@ def _family(m: int):
         scenario = make_scenario("paper-fr3-contact")
         dynamics = TaskDynamics(scenario.robot, TaskSpace(orientation=False))
         p, R = dynamics.pose(FR3_HOME)
-        from vicmpc.common.dynamics import PoseReference
-
         Lambda = dynamics.evaluate(FR3_HOME, np.zeros(7), PoseReference(p, rotation=R)).Lambda
         return (Lambda, np.array([0.02, -0.01, 0.015, 0, 0, 0]),
                 lambda t: np.diag([600.0, 600.0 + 100.0 * np.sin(t), 600.0]), 1.0,
@@ -57,8 +58,6 @@ def _family(m: int):
     scenario = make_scenario("paper-fr3")
     dynamics = TaskDynamics(scenario.robot, scenario.task)
     task = dynamics.evaluate(scenario.q0, scenario.qd0, scenario.reference.at(0.0))
-    from vicmpc.common.schedules import evaluate
-
     return (task.Lambda, np.concatenate([task.x_err, task.xd_err]),
             lambda t: evaluate(scenario.schedule, t), 1.0, scenario.mpc.w, scenario.mpc.eta,
             np.sqrt(0.5), scenario.mpc.eps)
@@ -138,10 +137,11 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
             families.append(("recorded", 6, N, [p for p in recorded if p.N == N]))
     for family, m, N, given in families:
         problems = given if given is not None else closed_loop_problems(m, N, count)
+        for solver in instances.values():  # the first call builds (and compiles) per shape
+            _solve_all(solver, problems[:1], warm=False)
         for start in ("cold", "warm"):
-            results = {name: _solve_all(solver, problems[:1], False) and
-                       _solve_all(solver, problems, start == "warm")
-                       for name, solver in instances.items()}  # first call builds/compiles
+            results = {name: _solve_all(solver, problems, warm=start == "warm")
+                       for name, solver in instances.items()}
             reference = results.get("reference", next(iter(results.values())))
             for name in solvers:
                 row = _row(name, family.split(" ")[0], m, N, start, results[name], reference)
@@ -189,13 +189,9 @@ def _scaling(rows: list[dict]) -> list[dict]:
 
 
 def _machine() -> dict:
-    import os
-
-    import casadi
-
     return {"python": platform.python_version(), "machine": platform.machine(),
             "processor": platform.processor() or "unknown", "cpus": os.cpu_count(),
-            "casadi": casadi.__version__, "date": time.strftime("%Y-%m-%d")}
+            "casadi": ca.__version__, "date": time.strftime("%Y-%m-%d")}
 
 
 def cmd_bench(args) -> int:

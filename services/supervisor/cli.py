@@ -213,6 +213,12 @@ def _live_parsers(sub) -> None:
     router.set_defaults(func=live.cmd_router)
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import cmd_bench  # CasADi codegen and the grid load only when asked
+
+    return cmd_bench(args)
+
+
 def _scenario_args(args: argparse.Namespace) -> argparse.Namespace:
     args.scenario = args.name
     return args
@@ -258,8 +264,7 @@ def parser() -> argparse.ArgumentParser:
     mpc.add_argument("--json", help="write the rows (and scaling, machine) as JSON")
     mpc.add_argument("--rows-only", action="store_true", help="--json writes only the rows")
     mpc.add_argument("--problems", help="recorded problems (default tests/data/...json.gz)")
-    mpc.set_defaults(func=lambda a: __import__(
-        "vicmpc.services.supervisor.bench", fromlist=["cmd_bench"]).cmd_bench(a))
+    mpc.set_defaults(func=_bench)
     _live_parsers(sub)
     return p
 

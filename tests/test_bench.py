@@ -1,0 +1,31 @@
+"""The benchmark's problem sequences and its statistics."""
+
+import numpy as np
+import pytest
+
+from vicmpc.common.ocp import predict, prepare
+from vicmpc.common.solvers import make_solver
+from vicmpc.services.supervisor.bench import _row, _scaling, _solve_all, closed_loop_problems
+
+
+def test_closed_loop_sequence_follows_the_reference_plan():
+    problems = closed_loop_problems(3, 10, 3)
+    assert [p.t0 for p in problems] == pytest.approx([0.0, 0.1, 0.2])
+    first = prepare(problems[0])
+    plan = make_solver("reference", max_wall_s=60.0).solve(first)
+    assert plan.found
+    assert np.allclose(problems[1].z0, predict(first, plan.v, plan.xi)[1], atol=1e-7)
+    assert problems[1].K_ref[0] == pytest.approx(problems[0].K_ref[1])  # shifted by one step
+
+
+def test_rows_compare_against_the_reference_and_fit_the_growth():
+    problems = closed_loop_problems(3, 10, 2)
+    results = _solve_all(make_solver("reference", max_wall_s=60.0), problems, warm=True)
+    row = _row("reference", "closed-loop", 3, 10, "warm", results, results)
+    assert row["cost_ratio_median"] == 1.0 and row["no_worse_fraction"] == 1.0
+    assert row["terminal_ok_fraction"] == 1.0 and row["problems"] == 2
+    worse = [(r[0], r[1], 2.0 * r[2] + 1.0, r[3], r[4]) for r in results]
+    assert _row("x", "closed-loop", 3, 10, "warm", worse, results)["no_worse_fraction"] == 0.0
+    linear = [{"solver": "s", "family": "f", "m": 1, "start": "cold", "N": N,
+               "median_ms": 0.5 * N} for N in (10, 30, 100)]
+    assert _scaling(linear)[0]["exponent"] == pytest.approx(1.0)
