@@ -18,6 +18,8 @@ import time
 import msgpack
 import zenoh
 
+from vicmpc.common import protocol as P
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
@@ -111,3 +113,14 @@ def serve(service, session: zenoh.Session, banner: str) -> int:
         service.token.undeclare()
         session.close()
     return 0
+
+
+def publisher(session: zenoh.Session, robot: str, name: str, blocking: bool = False):
+    """A publisher on ``vicmpc/<robot>/<name>``.
+
+    Congestion control is DROP (a 1 kHz loop must never block on I/O, MEASURED.md: BLOCK with a
+    stalled subscriber blocked put() for 1.56 s) unless ``blocking`` — for the simulated clock,
+    where nothing may be lost and nothing is real time.
+    """
+    congestion = zenoh.CongestionControl.BLOCK if blocking else zenoh.CongestionControl.DROP
+    return session.declare_publisher(P.key(robot, name), congestion_control=congestion)

@@ -28,7 +28,14 @@ from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.simulator import SOURCES, STRATEGIES, LoopCore, make_strategy, tick_fields
 from vicmpc.common.strategies import MpcStrategy, Plan
 
-from ..transport import add_zenoh_arguments, command_arguments, open_session, reply, serve
+from ..transport import (
+    add_zenoh_arguments,
+    command_arguments,
+    open_session,
+    publisher,
+    reply,
+    serve,
+)
 
 #: Largest wrench the emulator accepts from the network [N], [Nm].
 MAX_FORCE, MAX_TORQUE = 200.0, 30.0
@@ -92,12 +99,8 @@ class LoopService:
         self.session = session
         self.clock = args.clock
         self.sender = f"loop-{os.getpid()}"
-        congestion = (zenoh.CongestionControl.BLOCK if self.clock == "sim"
-                      else zenoh.CongestionControl.DROP)
-        self.state_pub = session.declare_publisher(P.key(self.robot, "state"),
-                                                   congestion_control=congestion)
-        self.status_pub = session.declare_publisher(P.key(self.robot, "status/loop"),
-                                                    congestion_control=zenoh.CongestionControl.DROP)
+        self.state_pub = publisher(session, self.robot, "state", blocking=self.clock == "sim")
+        self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
         self.gains_sub = session.declare_subscriber(P.key(self.robot, "gains"), ring(16))
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))

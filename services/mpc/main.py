@@ -36,7 +36,14 @@ from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.solvers import SOLVER_NAMES
 
 from ..loop.main import RingStats
-from ..transport import add_zenoh_arguments, command_arguments, open_session, reply, serve
+from ..transport import (
+    add_zenoh_arguments,
+    command_arguments,
+    open_session,
+    publisher,
+    reply,
+    serve,
+)
 
 
 class HangGuard(threading.Thread):
@@ -63,12 +70,8 @@ class MpcService:
         self.robot = args.robot
         self.session = session
         self.sender = f"mpc-{os.getpid()}"
-        congestion = (zenoh.CongestionControl.BLOCK if args.clock == "sim"
-                      else zenoh.CongestionControl.DROP)
-        self.gains_pub = session.declare_publisher(P.key(self.robot, "gains"),
-                                                   congestion_control=congestion)
-        self.status_pub = session.declare_publisher(P.key(self.robot, "status/mpc"),
-                                                    congestion_control=zenoh.CongestionControl.DROP)
+        self.gains_pub = publisher(session, self.robot, "gains", blocking=args.clock == "sim")
+        self.status_pub = publisher(session, self.robot, "status/mpc")
         ring = zenoh.handlers.RingChannel
         # sim: every solve request matters (a deep ring); realtime: only the newest state
         self.state_sub = session.declare_subscriber(

@@ -33,7 +33,7 @@ from vicmpc.common.schedules import from_dict, to_dict, validate
 from vicmpc.common.simulator import SOURCES
 from vicmpc.common.trace import TraceBuilder, check_trace
 
-from ..transport import open_session, wait_for_peers
+from ..transport import open_session, publisher, wait_for_peers
 
 SERVICES = ("loop", "mpc", "supervisor")
 
@@ -78,13 +78,13 @@ class Link:
     def put(self, kind: str, t: float, **fields) -> None:
         """Publish one message and make sure it leaves before the session closes."""
         self.seq += 1
-        publisher = self.session.declare_publisher(P.key(self.robot, kind))
+        pub = publisher(self.session, self.robot, kind, blocking=True)  # the CLI may wait
         deadline = time.monotonic() + 2.0
-        while not publisher.matching_status.matching and time.monotonic() < deadline:
+        while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
-        publisher.put(P.encode(kind, seq=self.seq, t=t, sender=self.sender, **fields))
+        pub.put(P.encode(kind, seq=self.seq, t=t, sender=self.sender, **fields))
         time.sleep(0.05)
-        publisher.undeclare()
+        pub.undeclare()
 
 
 def _run_dir(args) -> Path:
@@ -495,8 +495,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
     """The supervisor's long-running process: liveliness, health log, status/supervisor."""
     session = open_session(args)
     token = session.liveliness().declare_token(P.key(args.robot, "alive/supervisor"))
-    publisher = session.declare_publisher(P.key(args.robot, "status/supervisor"),
-                                          congestion_control=zenoh.CongestionControl.DROP)
+    status_pub = publisher(session, args.robot, "status/supervisor")
     sub = session.declare_subscriber(P.key(args.robot, "status/*"),
                                      zenoh.handlers.RingChannel(64))
     stop = {"now": False}
@@ -520,7 +519,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
         if now >= next_report:
             seq += 1
             health = {name: round(now - at, 2) for name, at in seen.items()}
-            publisher.put(P.encode("status", seq=seq, t=0.0, sender=sender,
+            status_pub.put(P.encode("status", seq=seq, t=0.0, sender=sender,
                                    service="supervisor", data={"last_status_age_s": health}))
             print(f"vicmpc watch: status ages {health}", flush=True)
             next_report = now + args.period
