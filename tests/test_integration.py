@@ -151,7 +151,8 @@ def test_realtime_loop_with_mpc(realtime):
     assert miss_rate < 0.2
     assert loop["accepted"].get("gains", 0) > 10
     assert loop["state_to_gains_ms"]["p50"] < 1000.0
-    assert loop["tau_peak"] <= 87.0
+    assert loop["tau_peak_over_limit"] < 1.0  # the law never asked for a saturated torque
+    assert loop["guard"]["saturated"] == 0 and loop["guard"]["non_finite"] == 0
     assert loop["rejections"].get("gains:replay", 0) == 0
 
 
@@ -165,7 +166,9 @@ def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):
     # the plan covers T = 1 s from its t_j; the loop holds within that (plus a status period)
     assert loop["t"] - killed_at < 3.0
     assert not status["alive"]["mpc"] and loop["running"]
-    assert loop["tau_peak"] <= 87.0
+    # holding constant gains is gentle: no torque ever reached a limit, none was non-finite
+    assert loop["tau_peak_over_limit"] < 1.0
+    assert loop["guard"]["saturated"] == 0 and loop["guard"]["non_finite"] == 0
     accepted = loop["accepted"]["gains"]
     restarted = subprocess.Popen(
         [sys.executable, "-m", "vicmpc.services.mpc.main", *realtime.zenoh_flags()],

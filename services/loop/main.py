@@ -147,6 +147,7 @@ class LoopService:
         self._sent_seq = np.full(SENT_SLOTS, -1, dtype=np.int64)
         self._sent_at = np.zeros(SENT_SLOTS)
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
+        self._tau_peak = np.zeros(self.scenario.robot.n)  # largest |τ| per joint since reset
 
     @property
     def m(self) -> int:
@@ -346,7 +347,7 @@ class LoopService:
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
             "rejections": dict(self.rejections), "accepted": dict(self.accepted),
             "guard": self.core.guard.counters.as_dict(),
-            "tau_peak": float(np.abs(self.plant_state.tau).max()),
+            "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
         }
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,
                                      sender=self.sender, service="loop", data=data))
@@ -375,6 +376,7 @@ class LoopService:
             self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
         self.plant.set_wrench(wrench)
         self.plant_state = self.plant.step(tick.tau)
+        np.maximum(self._tau_peak, np.abs(tick.tau), out=self._tau_peak)
         self.k += 1
 
     def run(self) -> None:

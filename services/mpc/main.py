@@ -260,5 +260,6 @@ def main(argv: list[str] | None = None) -> int:
     return serve(service, session, f"vicmpc-mpc: {service.scenario.name}, solver "
                  f"{args.solver}, clock {args.clock}")
 
+
 if __name__ == "__main__":
     sys.exit(main())
