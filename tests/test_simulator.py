@@ -46,6 +46,9 @@ def test_scenario_b_mpc_settles_within_limits():
     assert np.all(np.abs(trace["tau"]) <= scenario.robot.tau_max + 1e-9)
     assert np.abs(np.diff(trace["tau"], axis=0)).max() <= 1.0 + 1e-9  # 1000 Nm/s at 1 ms
     assert result.info["terminated"] is None
+    # the guards let the torques above through unchanged except for the initial rate ramp
+    assert result.info["guard"]["saturated"] == 0 and result.info["guard"]["non_finite"] == 0
+    assert result.info["guard"]["rate_limited"] < 100
     assert set(np.unique(trace["gain_source"])) == {SOURCES.index("plan")}
 
 
