@@ -22,7 +22,7 @@ import numpy as np
 
 from .diagonalisation import ModeTracker, damping, stiffness
 from .errors import ProblemError
-from .oscillator import modal_step_np
+from .oscillator import transition_np
 
 
 @dataclass(frozen=True)
@@ -263,14 +263,18 @@ def prepare(problem: OcpProblem) -> Horizon:
 def predict(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
     """Exact prediction z_0..z_N (N+1, 2m) of eq. 10–11 for the plan (v, ξ), each (N, m)."""
     m, N, dt = horizon.m, horizon.N, horizon.dt
+    # the transitions of all steps at once; the steps themselves are small matrix products
+    p11, p12, p21, p22 = transition_np(v, xi, dt)
+    offset = horizon.modal_force / v
+    H = horizon.H[:N]
+    H_inv_T = np.linalg.inv(H).transpose(0, 2, 1)
     z = np.empty((N + 1, 2 * m))
     z[0] = horizon.problem.z0
     for i in range(N):
-        H = horizon.H[i]
-        eta, eta_rate = H.T @ z[i, :m], H.T @ z[i, m:]
-        eta, eta_rate = modal_step_np(eta, eta_rate, v[i], xi[i], horizon.modal_force[i], dt)
-        z[i + 1, :m] = np.linalg.solve(H.T, eta)
-        z[i + 1, m:] = np.linalg.solve(H.T, eta_rate)
+        delta = H[i].T @ z[i, :m] - offset[i]
+        eta_rate = H[i].T @ z[i, m:]
+        z[i + 1, :m] = H_inv_T[i] @ (offset[i] + p11[i] * delta + p12[i] * eta_rate)
+        z[i + 1, m:] = H_inv_T[i] @ (p21[i] * delta + p22[i] * eta_rate)
     return z
 
 
@@ -291,6 +295,18 @@ def terminal_ok(horizon: Horizon, v: np.ndarray, xi: np.ndarray, slack: float = 
     return bool(np.all(excess <= slack * horizon.problem.eps))
 
 
+def plan_shift(horizon: Horizon, warm: Solution) -> int:
+    """Whole steps Δt from the previous plan's t_j to this problem's (0 ≤ shift < N)."""
+    p = horizon.problem
+    shift = int(round((p.t0 - warm.t0) / p.dt)) if warm.dt > 0 else 0
+    return min(max(shift, 0), p.N - 1)
+
+
+def shift_rows(per_step: np.ndarray, shift: int) -> np.ndarray:
+    """Per-step rows moved ``shift`` steps earlier, the last row repeated into the tail."""
+    return np.concatenate([per_step[shift:], np.repeat(per_step[-1:], shift, axis=0)])
+
+
 def initial_guess(horizon: Horizon, warm: Solution | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Plan to start a solver from: the previous plan shifted to t_j, else the references.
 
@@ -300,11 +316,9 @@ def initial_guess(horizon: Horizon, warm: Solution | None = None) -> tuple[np.nd
     p = horizon.problem
     if warm is None or warm.v.shape != (p.N, p.m):
         return horizon.v_ref.copy(), p.xi_ref.copy()
-    shift = int(round((p.t0 - warm.t0) / p.dt)) if warm.dt > 0 else 0
-    shift = min(max(shift, 0), p.N - 1)
-    v = np.concatenate([warm.v[shift:], np.repeat(warm.v[-1:], shift, axis=0)])
-    xi = np.concatenate([warm.xi[shift:], np.repeat(warm.xi[-1:], shift, axis=0)])
-    v = np.clip(v, horizon.v_lower, horizon.v_upper)
+    shift = plan_shift(horizon, warm)
+    v = np.clip(shift_rows(warm.v, shift), horizon.v_lower, horizon.v_upper)
+    xi = shift_rows(warm.xi, shift)
     xi = np.clip(xi, p.bounds.xi_min, p.bounds.xi_max)
     return v, xi
 

@@ -5,7 +5,13 @@ import pytest
 
 from vicmpc.common.ocp import predict, prepare
 from vicmpc.common.solvers import make_solver
-from vicmpc.services.supervisor.bench import _row, _scaling, _solve_all, closed_loop_problems
+from vicmpc.services.supervisor.bench import (
+    _ratios,
+    _row,
+    _scaling,
+    _solve_all,
+    closed_loop_problems,
+)
 
 
 def test_closed_loop_sequence_follows_the_reference_plan():
@@ -29,3 +35,10 @@ def test_rows_compare_against_the_reference_and_fit_the_growth():
     linear = [{"solver": "s", "family": "f", "m": 1, "start": "cold", "N": N,
                "median_ms": 0.5 * N} for N in (10, 30, 100)]
     assert _scaling(linear)[0]["exponent"] == pytest.approx(1.0)
+
+
+def test_speedups_are_reported_for_every_solver_against_the_reference():
+    rows = [{"solver": s, "family": "f", "m": 6, "N": 30, "start": "warm", "median_ms": t}
+            for s, t in (("reference", 60.0), ("fast", 2.0), ("interior", 3.0))]
+    speedups = {r["solver"]: r["speedup_median"] for r in _ratios(rows)}
+    assert speedups == pytest.approx({"fast": 30.0, "interior": 20.0})

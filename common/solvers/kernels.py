@@ -50,6 +50,10 @@ def step_function(m: int) -> ca.Function:
                        [z_next, ca.jacobian(z_next, z), ca.jacobian(z_next, u)])
 
 
+#: compiler flags (portable: no -march=native, so a cached artefact runs on any x86-64/arm64)
+_FLAGS = ("-O3", "-shared", "-fPIC")
+
+
 def cache_dir() -> Path:
     """Where compiled kernels are kept."""
     return Path(os.environ.get("VICMPC_CACHE", Path.home() / ".cache" / "vicmpc"))
@@ -60,7 +64,8 @@ def compile_function(function: ca.Function) -> ca.Function | None:
     compiler = shutil.which(os.environ.get("CC", "gcc"))
     if compiler is None:
         return None
-    digest = hashlib.sha256((ca.__version__ + function.serialize()).encode()).hexdigest()[:16]
+    digest = hashlib.sha256(
+        (ca.__version__ + " ".join(_FLAGS) + function.serialize()).encode()).hexdigest()[:16]
     library = cache_dir() / f"{function.name()}_{digest}.so"
     if not library.exists():
         try:
@@ -72,7 +77,7 @@ def compile_function(function: ca.Function) -> ca.Function | None:
                 generator.generate(tmp + os.sep)
                 partial = library.with_suffix(f".{os.getpid()}.tmp")
                 subprocess.run(
-                    [compiler, "-O2", "-shared", "-fPIC", "-o", str(partial),
+                    [compiler, *_FLAGS, "-o", str(partial),
                      os.path.join(tmp, source), "-lm"],
                     check=True, capture_output=True, timeout=600,
                 )

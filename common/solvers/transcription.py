@@ -1,8 +1,10 @@
 """Pieces of the OCP transcription shared by the CasADi-based backends.
 
-The exact step of eq. 10–11 in task coordinates, y ↦ H_i⁻ᵀ (modal step of H_iᵀ y), written
-once in CasADi symbols, and the one packing of a :class:`~vicmpc.common.ocp.Horizon` into
-per-step parameter columns that every symbolic function takes.
+The exact step of eq. 10–11, written once in CasADi symbols: in modal coordinates (m
+independent oscillators) and in task coordinates, y ↦ H_i⁻ᵀ (modal step of H_iᵀ y); and the
+packings of a :class:`~vicmpc.common.ocp.Horizon` into per-step parameter columns that the
+symbolic functions take (task coordinates, and modal coordinates with the basis change
+T_i = H_{i+1}ᵀ H_i⁻ᵀ).
 """
 
 from __future__ import annotations
@@ -26,20 +28,23 @@ def split_step_parameters(p, m: int) -> tuple:
     return HT, HinvT, p[2 * m * m : 2 * m * m + m], p[2 * m * m + m]
 
 
-def step_expression(z, v, xi, HT, HinvT, f, dt) -> ca.SX:
-    """One exact step in task coordinates: y ↦ H⁻ᵀ(modal step of Hᵀy), same for ẏ."""
-    m = v.shape[0]
-    y, yd = z[:m], z[m:]
-    eta = ca.mtimes(HT, y)
-    eta_rate = ca.mtimes(HT, yd)
+def modal_step_expression(eta, eta_rate, v, xi, f, dt) -> tuple[ca.SX, ca.SX]:
+    """One exact step of the m decoupled modal oscillators (eq. 10): (η, η̇) ↦ (η′, η̇′)."""
     pos, rate = [], []
-    for k in range(m):
+    for k in range(v.shape[0]):
         p11, p12, p21, p22 = transition_ca(v[k], xi[k], dt)
         offset = f[k] / v[k]
         delta = eta[k] - offset
         pos.append(offset + p11 * delta + p12 * eta_rate[k])
         rate.append(p21 * delta + p22 * eta_rate[k])
-    return ca.vertcat(ca.mtimes(HinvT, ca.vertcat(*pos)), ca.mtimes(HinvT, ca.vertcat(*rate)))
+    return ca.vertcat(*pos), ca.vertcat(*rate)
+
+
+def step_expression(z, v, xi, HT, HinvT, f, dt) -> ca.SX:
+    """One exact step in task coordinates: y ↦ H⁻ᵀ(modal step of Hᵀy), same for ẏ."""
+    m = v.shape[0]
+    pos, rate = modal_step_expression(ca.mtimes(HT, z[:m]), ca.mtimes(HT, z[m:]), v, xi, f, dt)
+    return ca.vertcat(ca.mtimes(HinvT, pos), ca.mtimes(HinvT, rate))
 
 
 def step_parameters(horizon: Horizon) -> np.ndarray:
@@ -49,5 +54,29 @@ def step_parameters(horizon: Horizon) -> np.ndarray:
     columns = [
         np.concatenate([h.T.ravel(order="F"), hit.ravel(order="F"), f, [horizon.dt]])
         for h, hit, f in zip(H, HinvT, horizon.modal_force, strict=True)
+    ]
+    return np.stack(columns, axis=1)
+
+
+def modal_step_parameter_count(m: int) -> int:
+    """Length of one step's parameter column in modal coordinates [vec T_i; f_i; Δt]."""
+    return m * m + m + 1
+
+
+def split_modal_step_parameters(p, m: int) -> tuple:
+    """(T_i, f_i, Δt) from one symbolic column of :func:`modal_step_parameters`."""
+    return ca.reshape(p[: m * m], m, m), p[m * m : m * m + m], p[m * m + m]
+
+
+def modal_step_parameters(horizon: Horizon) -> np.ndarray:
+    """Per-step parameters in modal coordinates as columns (m² + m + 1, N).
+
+    The state of step i is ζ_i = [H_iᵀ y_i; H_iᵀ ẏ_i]; after the modal step it is carried
+    into the next step's coordinates by T_i = H_{i+1}ᵀ H_i⁻ᵀ (the only coupling of the modes).
+    """
+    H = horizon.H
+    columns = [
+        np.concatenate([(H[i + 1].T @ np.linalg.inv(H[i]).T).ravel(order="F"), f, [horizon.dt]])
+        for i, f in enumerate(horizon.modal_force)
     ]
     return np.stack(columns, axis=1)

@@ -161,14 +161,14 @@ def _format(row: dict) -> str:
 
 
 def _ratios(rows: list[dict]) -> list[dict]:
-    """reference median / fast median for each (family, m, N, start)."""
+    """reference median / solver median for every other solver and (family, m, N, start)."""
     out = []
     by_key = {(r["solver"], r["family"], r["m"], r["N"], r["start"]): r for r in rows}
     for (solver, family, m, N, start), row in by_key.items():
-        if solver != "fast" or ("reference", family, m, N, start) not in by_key:
+        if solver == "reference" or ("reference", family, m, N, start) not in by_key:
             continue
         ref = by_key[("reference", family, m, N, start)]
-        out.append({"family": family, "m": m, "N": N, "start": start,
+        out.append({"solver": solver, "family": family, "m": m, "N": N, "start": start,
                     "speedup_median": ref["median_ms"] / row["median_ms"]})
     return out
 
@@ -198,10 +198,10 @@ def cmd_bench(args) -> int:
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     problems = Path(args.problems) if args.problems else Path("tests/data/ocp_problems.json.gz")
     report = run_bench(args.quick, solvers, problems)
-    print("\nspeed-up (reference median / fast median):")
+    print("\nspeed-up (reference median / solver median):")
     for r in report["ratios"]:
-        print(f"  {r['family']:<12} m={r['m']:<2} N={r['N']:<4} {r['start']:<5} "
-              f"{r['speedup_median']:8.1f}×")
+        print(f"  {r['solver']:<10}{r['family']:<12} m={r['m']:<2} N={r['N']:<4} "
+              f"{r['start']:<5} {r['speedup_median']:8.1f}×")
     print("median time vs N (fitted exponent k in t ∝ N^k):")
     for r in report["scaling"]:
         print(f"  {r['solver']:<10} m={r['m']:<2} {r['start']:<5} k = {r['exponent']:.2f}")

@@ -1,0 +1,378 @@
+"""Compiled Newton kernels of the fast solver: exact second derivatives and a Riccati solve.
+
+The fast solver (:mod:`.fast`) takes exact Newton steps on the condensed problem, whose only
+variables are the scaled plan x_k = [v_k / v_ref,k; ξ_k] (k = 0..N−1, 2m each). Because the
+step of eq. 11, z_{k+1} = f_k(z_k, u_k), is affine in z_k, the Hessian of a terminal function
+λ_Nᵀ z_N(x) needs no state–state blocks, only per-step ones taken with the costates
+λ_k = A_kᵀ λ_{k+1}:
+
+    Huu_k = ∂²(λ_{k+1}ᵀ f_k)/∂x_k²,   Huz_k = ∂²(λ_{k+1}ᵀ f_k)/∂x_k ∂z_k      (2m × 2m each)
+
+and the Newton system is the linear–quadratic problem
+
+    minimise  Σ_k ½ δx_kᵀ (Huu_k + diag R_k) δx_k + δx_kᵀ Huz_k δz_k + r_kᵀ δx_k
+              + ½ δz_Nᵀ diag(P_N) δz_N + p_Nᵀ δz_N
+    s.t.      δz_{k+1} = A_k δz_k + B_k δx_k,  δz_0 = 0,
+
+solved by the Riccati recursion in O(N (2m)³) instead of O((2mN)³). R_k, r_k carry the
+cost and the barrier terms of the bounds; P_N, p_N the terminal box (see :mod:`.fast`).
+
+Two CasADi functions per (m, N), built from the one step expression of
+:mod:`.transcription`, generated as C and compiled like :mod:`.kernels` (cached, with the
+same fallback to CasADi's virtual machine):
+
+- ``derivatives``: (z_0, X, params, scale, λ_N) ↦ (z_N, A, B, Huu, Huz, g), g_k = B_kᵀλ_{k+1};
+- ``riccati``: (A, B, Huu, Huz, R, r, P_N, p_N) ↦ (δX, δz_N, pivots). ``pivots`` holds the
+  smallest Cholesky pivot of each step's reduced Hessian; one ≤ 0 means the Newton system
+  is not convex there and the caller must regularise (the factor then uses a floor).
+
+Layouts are CasADi's column-major: X, g, R, r are (2m, N); A, B, Huu, Huz are (2m, 2m·N)
+with step k in columns 2m·k .. 2m·k + 2m − 1.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..ocp import Horizon
+from .kernels import compile_function
+from .transcription import (
+    modal_step_expression,
+    modal_step_parameter_count,
+    modal_step_parameters,
+    split_modal_step_parameters,
+)
+
+#: floor of a Cholesky pivot (relative to the largest diagonal entry) so the factor stays finite
+_PIVOT_FLOOR = 1e-14
+
+
+def cholesky(M: ca.SX) -> tuple[list[list], ca.SX]:
+    """Unrolled Cholesky factor L (lower, as nested lists of SX) of symmetric M, and the
+    smallest pivot. A pivot ≤ 0 means M is not positive definite; it is floored so the
+    factor stays finite, and the caller decides from the returned pivot."""
+    n = M.shape[0]
+    floor = _PIVOT_FLOOR * ca.mmax(ca.fabs(ca.diag(M))) + 1e-300
+    L = [[ca.SX(0)] * n for _ in range(n)]
+    pivots = []
+    for j in range(n):
+        d = M[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), ca.SX(0))
+        pivots.append(d)
+        L[j][j] = ca.sqrt(ca.fmax(d, floor))
+        for i in range(j + 1, n):
+            L[i][j] = (M[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    return L, ca.mmin(ca.vertcat(*pivots))
+
+
+def forward_substitution(L, rhs: ca.SX) -> ca.SX:
+    """L⁻¹ rhs for a lower-triangular L (nested lists or an SX matrix)."""
+    n = rhs.shape[0]
+    columns = []
+    for c in range(rhs.shape[1]):
+        y = []
+        for i in range(n):
+            y.append((rhs[i, c] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i])
+        columns.append(ca.vertcat(*y))
+    return ca.horzcat(*columns)
+
+
+def backward_substitution(L, rhs: ca.SX) -> ca.SX:
+    """L⁻ᵀ rhs for a lower-triangular L."""
+    n = rhs.shape[0]
+    columns = []
+    for c in range(rhs.shape[1]):
+        x = [None] * n
+        for i in reversed(range(n)):
+            x[i] = (rhs[i, c] - sum((L[k][i] * x[k] for k in range(i + 1, n)), ca.SX(0))) \
+                / L[i][i]
+        columns.append(ca.vertcat(*x))
+    return ca.horzcat(*columns)
+
+
+def symmetric_product(A: ca.SX, B: ca.SX) -> ca.SX:
+    """AᵀB for a product known to be symmetric: the upper triangle, mirrored."""
+    n = A.shape[1]
+    out = ca.SX.zeros(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            out[i, j] = ca.dot(A[:, i], B[:, j])
+            out[j, i] = out[i, j]
+    return out
+
+
+def cholesky_solve(M: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Solve M X = rhs for symmetric positive definite M; returns (X, smallest pivot)."""
+    L, pivot = cholesky(M)
+    return backward_substitution(L, forward_substitution(L, rhs)), pivot
+
+
+def _lower_matrix(L) -> ca.SX:
+    n = len(L)
+    out = ca.SX.zeros(n, n)
+    for i in range(n):
+        for j in range(i + 1):
+            out[i, j] = L[i][j]
+    return out
+
+
+def _modal_step(m: int):
+    """Symbols of one step in scaled variables: ψ(ζ, x) before the basis change T."""
+    n = 2 * m
+    zeta, x = ca.SX.sym("zeta", n), ca.SX.sym("x", n)
+    p, scale = ca.SX.sym("p", modal_step_parameter_count(m)), ca.SX.sym("scale", n)
+    T, f, dt = split_modal_step_parameters(p, m)
+    u = x * scale
+    pos, rate = modal_step_expression(zeta[:m], zeta[m:], u[:m], u[m:], f, dt)
+    return zeta, x, p, scale, T, ca.vertcat(pos, rate)
+
+
+def _carry(T, vector):
+    """𝒯 ζ with 𝒯 = diag(T, T): positions and rates into the next step's coordinates."""
+    m = T.shape[0]
+    return ca.vertcat(ca.mtimes(T, vector[:m]), ca.mtimes(T, vector[m:]))
+
+
+def _carry_back(T, vector):
+    """𝒯ᵀ λ."""
+    m = T.shape[0]
+    return ca.vertcat(ca.mtimes(T.T, vector[:m]), ca.mtimes(T.T, vector[m:]))
+
+
+@lru_cache(maxsize=16)
+def _stage_functions(m: int) -> tuple[ca.Function, ca.Function]:
+    """(ζ, x, p, scale) ↦ (ζ′, Φ, Bψ) and (ζ, x, p, scale, λ′) ↦ (Huu, Huz, g), sparse."""
+    zeta, x, p, scale, T, psi = _modal_step(m)
+    forward = ca.Function(f"vicmpc_nstep_{m}", [zeta, x, p, scale],
+                          [_carry(T, psi), ca.jacobian(psi, zeta), ca.jacobian(psi, x)])
+    lam_next = ca.SX.sym("lam_next", 2 * m)
+    g = ca.gradient(ca.dot(_carry_back(T, lam_next), psi), x)
+    second = ca.Function(f"vicmpc_nhess_{m}", [zeta, x, p, scale, lam_next],
+                         [ca.jacobian(g, x), ca.jacobian(g, zeta), g])
+    return forward, second
+
+
+def _reverse_blocks(matrix, width: int):
+    return ca.horzcat(*ca.horzsplit(matrix, width)[::-1])
+
+
+def _terminal_map(M, m: int):
+    """𝓜 = diag(H_N⁻ᵀ, H_N⁻ᵀ): z_N = 𝓜 ζ_N (task coordinates from the last modal ones)."""
+    zero = ca.MX(m, m) if isinstance(M, ca.MX) else ca.SX(m, m)
+    return ca.vertcat(ca.horzcat(M, zero), ca.horzcat(zero, M))
+
+
+@lru_cache(maxsize=16)
+def _derivatives(m: int, N: int) -> ca.Function:
+    n = 2 * m
+    forward, second = _stage_functions(m)
+    lam, p_sym = ca.SX.sym("lam", n), ca.SX.sym("p", modal_step_parameter_count(m))
+    Phi_sym = ca.SX.sym("Phi", forward.sparsity_out(1))
+    T = split_modal_step_parameters(p_sym, m)[0]
+    costate = ca.Function(f"vicmpc_costate_{m}", [lam, p_sym, Phi_sym],
+                          [ca.mtimes(Phi_sym.T, _carry_back(T, lam))])
+
+    zeta0 = ca.MX.sym("zeta0", n)
+    X = ca.MX.sym("X", n, N)
+    params = ca.MX.sym("params", modal_step_parameter_count(m), N)
+    scales = ca.MX.sym("scales", n, N)
+    M = ca.MX.sym("M", m, m)
+    lam_N = ca.MX.sym("lam_N", n)  # in task coordinates
+    terminal = _terminal_map(M, m)
+    Zeta, Phi, Bpsi = forward.mapaccum(f"vicmpc_nfwd_{m}_{N}", N)(zeta0, X, params, scales)
+    lam_zeta_N = ca.mtimes(terminal.T, lam_N)
+    if N > 1:
+        Phi_blocks = ca.horzsplit(Phi, n)
+        param_blocks = ca.horzsplit(params, 1)
+        backward = costate.mapaccum(f"vicmpc_ncost_{m}_{N}", N - 1)
+        lam_back = backward(lam_zeta_N, ca.horzcat(*param_blocks[N - 1:0:-1]),
+                            ca.horzcat(*Phi_blocks[N - 1:0:-1]))
+        # column j of lam_back is λ_{N−1−j}; step k needs λ_{k+1}
+        lam_next = ca.horzcat(_reverse_blocks(lam_back, 1), lam_zeta_N)
+        Zeta_prev = ca.horzcat(zeta0, Zeta[:, : N - 1])
+    else:
+        lam_next, Zeta_prev = lam_zeta_N, zeta0
+    Huu, Huz, G = second.map(f"vicmpc_nhmap_{m}_{N}", "serial", N, [], [])(
+        Zeta_prev, X, params, scales, lam_next)
+    return ca.Function(
+        f"vicmpc_newton_derivatives_{m}_{N}", [zeta0, X, params, scales, M, lam_N],
+        [ca.mtimes(terminal, Zeta[:, -1]), Phi, Bpsi, Huu, Huz, G])
+
+
+def _transformed_cost_to_go(T, P):
+    """P̃ = 𝒯ᵀ P 𝒯 for symmetric P, block by block (two symmetric blocks, one general)."""
+    m = T.shape[0]
+    P11, P12, P22 = P[:m, :m], P[:m, m:], P[m:, m:]
+    A11 = symmetric_product(T, ca.mtimes(P11, T))
+    A22 = symmetric_product(T, ca.mtimes(P22, T))
+    A12 = ca.mtimes([T.T, P12, T])
+    return ca.vertcat(ca.horzcat(A11, A12), ca.horzcat(A12.T, A22))
+
+
+@lru_cache(maxsize=16)
+def _riccati_steps(m: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """One backward step that factors, one that only re-solves, and one forward step."""
+    n = 2 * m
+    forward, second = _stage_functions(m)
+    P, pv = ca.SX.sym("P", n, n), ca.SX.sym("p", n)
+    step_p = ca.SX.sym("step", modal_step_parameter_count(m))
+    T = split_modal_step_parameters(step_p, m)[0]
+    Phi, Bpsi = ca.SX.sym("Phi", forward.sparsity_out(1)), ca.SX.sym("B", forward.sparsity_out(2))
+    Huu, Huz = ca.SX.sym("Huu", second.sparsity_out(0)), ca.SX.sym("Huz", second.sparsity_out(1))
+    R, r = ca.SX.sym("R", n), ca.SX.sym("r", n)
+    P_t = _transformed_cost_to_go(T, P)
+    p_t = _carry_back(T, pv)
+    PB = ca.mtimes(P_t, Bpsi)
+    Ruu = ca.densify(Huu) + ca.diag(R) + symmetric_product(Bpsi, PB)
+    Ruz = ca.densify(Huz) + ca.mtimes(PB.T, Phi)
+    L, pivot = cholesky(Ruu)
+    W = forward_substitution(L, Ruz)  # L⁻¹ Ruz
+    w = forward_substitution(L, r + ca.mtimes(Bpsi.T, p_t))  # L⁻¹ ru
+    P_prev = symmetric_product(Phi, ca.mtimes(P_t, Phi)) - symmetric_product(W, W)
+    p_prev = ca.mtimes(Phi.T, p_t) - ca.mtimes(W.T, w)
+    factor = ca.Function(f"vicmpc_rback_{m}", [P, pv, step_p, Phi, Bpsi, Huu, Huz, R, r],
+                         [P_prev, p_prev, _lower_matrix(L), W, w, pivot])
+    L_sym, W_sym = ca.SX.sym("L", n, n), ca.SX.sym("W", n, n)
+    L_rows = [[L_sym[i, j] for j in range(n)] for i in range(n)]
+    w_re = forward_substitution(L_rows, r + ca.mtimes(Bpsi.T, p_t))
+    resolve = ca.Function(f"vicmpc_rresolve_{m}", [pv, step_p, Phi, Bpsi, L_sym, W_sym, r],
+                          [ca.mtimes(Phi.T, p_t) - ca.mtimes(W_sym.T, w_re), w_re])
+    dz, w_in = ca.SX.sym("dz", n), ca.SX.sym("w", n)
+    du = -backward_substitution(L_rows, ca.mtimes(W_sym, dz) + w_in)
+    forward_step = ca.Function(
+        f"vicmpc_rfwd_{m}", [dz, step_p, Phi, Bpsi, L_sym, W_sym, w_in],
+        [_carry(T, ca.mtimes(Phi, dz) + ca.mtimes(Bpsi, du)), du])
+    return factor, resolve, forward_step
+
+
+@lru_cache(maxsize=16)
+def _riccati(m: int, N: int) -> tuple[ca.Function, ca.Function]:
+    """(factor-and-solve, re-solve with the stored factors) over the horizon."""
+    n = 2 * m
+    forward, second = _stage_functions(m)
+    factor_step, resolve_step, forward_step = _riccati_steps(m)
+    params = ca.MX.sym("params", modal_step_parameter_count(m), N)
+    Phis = ca.MX.sym("Phi", ca.repmat(forward.sparsity_out(1), 1, N))
+    Bs = ca.MX.sym("B", ca.repmat(forward.sparsity_out(2), 1, N))
+    Huus = ca.MX.sym("Huu", ca.repmat(second.sparsity_out(0), 1, N))
+    Huzs = ca.MX.sym("Huz", ca.repmat(second.sparsity_out(1), 1, N))
+    Rs, rs = ca.MX.sym("R", n, N), ca.MX.sym("r", n, N)
+    Ls, Ws = ca.MX.sym("L", n, n * N), ca.MX.sym("W", n, n * N)
+    M = ca.MX.sym("M", m, m)
+    P_N, p_N = ca.MX.sym("P_N", n), ca.MX.sym("p_N", n)
+    terminal = _terminal_map(M, m)
+    rev = _reverse_blocks
+    _, _, L_rev, W_rev, w_rev, pivots_rev = factor_step.mapaccum(
+        f"vicmpc_rbwd_{m}_{N}", N, 2)(
+        ca.mtimes([terminal.T, ca.diag(P_N), terminal]), ca.mtimes(terminal.T, p_N),
+        rev(params, 1), rev(Phis, n), rev(Bs, n), rev(Huus, n), rev(Huzs, n), rev(Rs, 1),
+        rev(rs, 1))
+    L_fwd, W_fwd = rev(L_rev, n), rev(W_rev, n)
+    forward_chain = forward_step.mapaccum(f"vicmpc_rfwdN_{m}_{N}", N)
+    dZeta, dX = forward_chain(ca.DM.zeros(n), params, Phis, Bs, L_fwd, W_fwd, rev(w_rev, 1))
+    factor = ca.Function(
+        f"vicmpc_riccati_{m}_{N}", [params, Phis, Bs, Huus, Huzs, Rs, rs, M, P_N, p_N],
+        [dX, ca.mtimes(terminal, dZeta[:, -1]), rev(pivots_rev, 1), L_fwd, W_fwd])
+    _, w_rev2 = resolve_step.mapaccum(f"vicmpc_rrbwd_{m}_{N}", N, 1)(
+        ca.mtimes(terminal.T, p_N), rev(params, 1), rev(Phis, n), rev(Bs, n), rev(Ls, n),
+        rev(Ws, n), rev(rs, 1))
+    dZeta2, dX2 = forward_chain(ca.DM.zeros(n), params, Phis, Bs, Ls, Ws, rev(w_rev2, 1))
+    resolve = ca.Function(
+        f"vicmpc_riccati_resolve_{m}_{N}", [params, Phis, Bs, Ls, Ws, rs, M, p_N],
+        [dX2, ca.mtimes(terminal, dZeta2[:, -1])])
+    return factor, resolve
+
+
+@lru_cache(maxsize=32)
+def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
+    functions = (_derivatives(m, N), *_riccati(m, N))
+    if compiled:
+        functions = tuple(compile_function(f) or f for f in functions)
+    return functions
+
+
+class NewtonKernel:
+    """The functions of the module docstring for one (m, N), bound to numpy arrays.
+
+    Write the inputs into the attributes, call, read the outputs from the attributes. Per-step
+    vectors are numpy (N, 2m) in C order, which is CasADi's (2m, N); the sparse per-step
+    blocks (Φ, Bψ, Huu, Huz) are kept as CasADi's nonzeros and only passed between the two.
+    Everything the caller sees is in task coordinates: x, λ_N, P_N, p_N, z_N, δx, δz_N.
+    """
+
+    def __init__(self, m: int, N: int, compiled: bool = True):
+        self.m, self.N = m, N
+        n = 2 * m
+        derivatives, riccati, resolve = _compiled(m, N, compiled)
+        self.zeta0 = np.zeros(n)
+        self.x = np.zeros((N, n))
+        self.params = np.zeros((N, modal_step_parameter_count(m)))
+        self.scale = np.ones((N, n))
+        self.M = np.zeros((m, m))  # H_N⁻ᵀ, stored column-major (so as its transpose)
+        self.lam_N = np.zeros(n)
+        self.z_N = np.zeros(n)
+        self._blocks = [np.zeros(derivatives.nnz_out(i)) for i in range(1, 5)]
+        self.gradient = np.zeros((N, n))  #: g_k = B_kᵀ λ_{k+1} (the terminal term's gradient)
+        self.R = np.zeros((N, n))
+        self.r = np.zeros((N, n))
+        self.P_N = np.zeros(n)
+        self.p_N = np.zeros(n)
+        self.dx = np.zeros((N, n))
+        self.dz_N = np.zeros(n)
+        self.pivots = np.zeros(N)
+        self._factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))  # L_k, W_k = L_k⁻¹ Ruz_k
+        self._derivatives = self._bind(
+            derivatives, (self.zeta0, self.x, self.params, self.scale, self.M, self.lam_N),
+            (self.z_N, *self._blocks, self.gradient))
+        self._riccati = self._bind(
+            riccati, (self.params, *self._blocks, self.R, self.r, self.M, self.P_N, self.p_N),
+            (self.dx, self.dz_N, self.pivots, *self._factors))
+        self._resolve = self._bind(
+            resolve, (self.params, *self._blocks[:2], *self._factors, self.r, self.M, self.p_N),
+            (self.dx, self.dz_N))
+
+    @staticmethod
+    def _bind(function: ca.Function, inputs, outputs):
+        buffer, evaluate = function.buffer()
+        for index, array in enumerate(inputs):
+            buffer.set_arg(index, memoryview(array))
+        for index, array in enumerate(outputs):
+            buffer.set_res(index, memoryview(array))
+        return buffer, evaluate
+
+    def load(self, horizon: Horizon, scale: np.ndarray) -> None:
+        """Copy a horizon's initial state, per-step parameters and the variable scale (N, 2m)."""
+        m = self.m
+        H0, HN = horizon.H[0], horizon.H[-1]
+        z0 = horizon.problem.z0
+        self.zeta0[:] = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
+        self.params[:] = modal_step_parameters(horizon).T
+        self.M[:] = np.linalg.inv(HN)  # (H_N⁻ᵀ)ᵀ in C order is H_N⁻ᵀ in CasADi's order
+        self.scale[:] = scale
+
+    def derivatives(self) -> None:
+        """z_N, the per-step blocks and g at ``x`` with the terminal costate ``lam_N``."""
+        self._derivatives[1]()
+
+    def solve(self) -> float:
+        """Riccati solve of the Newton system into ``dx``, ``dz_N``; returns the least pivot.
+
+        Uses the blocks of the last :meth:`derivatives` call and ``R``, ``r``, ``P_N``, ``p_N``.
+        """
+        self._riccati[1]()
+        return float(self.pivots.min())
+
+    def resolve(self) -> None:
+        """Solve again with new ``r``, ``p_N`` and the factors of the last :meth:`solve`.
+
+        O(N (2m)²): the factorisation is reused (second-order corrections need only this).
+        """
+        self._resolve[1]()
+
+
+@lru_cache(maxsize=16)
+def newton_kernel(m: int, N: int, compiled: bool = True) -> NewtonKernel:
+    """The (cached) Newton kernel for task dimension m and N steps."""
+    return NewtonKernel(m, N, compiled)

@@ -1,0 +1,55 @@
+"""The interior-point backend against the reference, and on the 1-DoF scenario A."""
+
+import numpy as np
+import pytest
+
+from vicmpc.common.ocp import OcpProblem, predict, prepare, terminal_excess
+from vicmpc.common.solvers.interior import InteriorPointSolver
+from vicmpc.common.solvers.reference import ReferenceSolver
+
+from .test_ocp import fr3_like_problem
+
+
+@pytest.mark.parametrize("seed", [3, 6, 8])
+def test_interior_matches_reference_cost_and_meets_the_box(seed):
+    rng = np.random.default_rng(seed)
+    horizon = prepare(fr3_like_problem(rng, N=30, F=2 * rng.normal(size=6)))
+    reference = ReferenceSolver(max_wall_s=30.0).solve(horizon)
+    solver = InteriorPointSolver(max_wall_s=30.0)
+    solution = solver.solve(horizon)
+    assert reference.found and solution.found, solution.status
+    assert solution.cost <= 1.01 * reference.cost
+    assert np.all(terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1]) <= 0)
+    # warm from its own answer (multipliers included) it needs only a few iterations
+    again = solver.solve(horizon, solution)
+    assert again.found and again.iterations <= 8
+    assert again.cost <= solution.cost * (1 + 1e-4)
+
+
+def _scenario_a(t0: float, z0, N: int = 100) -> OcpProblem:
+    t = t0 + 10.0 * np.arange(N + 1) / N
+    return OcpProblem(Lambda=[[10.0]], z0=z0, F_ext=[0.0],
+                      K_ref=(12.0 + 10.0 * np.sin(t))[:, None, None], T=10.0, w=[1.0],
+                      eta=20.0, xi_ref=0.5 / np.sqrt(120.0), eps=[1e-3, 1e-3], t0=t0)
+
+
+def test_interior_solves_the_one_dof_scenario_in_closed_loop():
+    """Scenario A (N = 100, T = 10 s): a sequence warm-started from the shifted plan."""
+    solver, reference = InteriorPointSolver(max_wall_s=30.0), ReferenceSolver(max_wall_s=30.0)
+    z = np.array([4.0, 8.0])
+    previous = None
+    for j in range(4):
+        horizon = prepare(_scenario_a(0.1 * j, z))
+        solution = solver.solve(horizon, previous)
+        assert solution.found, solution.status
+        assert solution.cost <= 1.01 * reference.solve(horizon).cost
+        previous = solution
+        z = predict(horizon, solution.v, solution.xi)[1]
+
+
+def test_interior_wall_time_limit():
+    rng = np.random.default_rng(5)
+    horizon = prepare(fr3_like_problem(rng, N=30, F=2 * rng.normal(size=6)))
+    InteriorPointSolver().solve(horizon)  # build the kernels first
+    late = InteriorPointSolver(max_wall_s=1e-5).solve(horizon)
+    assert not late.found and "WallTime" in late.status
