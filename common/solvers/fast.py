@@ -20,8 +20,8 @@ Why it is fast (the problem's structure, measured against the reference in ``vic
 Status (measured, see the README): the subproblem uses the exact Hessian of the cost but not
 the curvature of the terminal constraint (Gauss–Newton), so convergence is linear. Warm
 closed-loop solves of the FR3 problems take a few iterations; cold solves up to ~150, and
-the 1-DoF scenario A (N = 100) converges too slowly to be used. It is therefore not the
-default.
+the 1-DoF scenario A (N = 100) converges too slowly to be used (:mod:`.interior` solves it,
+with exact Newton steps). It is therefore not the default.
 
 Scaling: v is optimised as a = v / v_ref (so every variable is O(1)) and each terminal row is
 divided by its ε (so the box is [−1, 1]).

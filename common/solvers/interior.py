@@ -96,8 +96,7 @@ class _Problem:
         median = float(np.median(weight[weight > 0])) if np.any(weight > 0) else 1.0
         self.weight = weight * settings.objective_curvature / (2.0 * median)
         self.centre = np.hstack([np.ones((N, m)), p.xi_ref])
-        self.rollout = rollout_kernel(m, N, compiled)
-        self.rollout.load(horizon)
+        self.rollout = rollout_kernel(m, N, compiled)  # loaded with this horizon by the caller
         self.newton = newton_kernel(m, N, compiled)
         self.newton.load(horizon, self.scale)
 
@@ -145,10 +144,12 @@ class InteriorPointSolver:
         """Solve the prepared problem, warm-started from the shifted previous plan if given."""
         start = time.perf_counter()
         p = horizon.problem
-        problem = _Problem(horizon, self.settings, self.compiled)
+        rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
+        rollout.load(horizon)
         reference = np.hstack([horizon.v_ref, p.xi_ref])
-        if np.all(np.abs(problem.rollout.final(reference) - horizon.target) <= p.eps):
+        if np.all(np.abs(rollout.final(reference) - horizon.target) <= p.eps):
             return self._result(horizon, reference, True, "Solve_Succeeded", 0, start, None)
+        problem = _Problem(horizon, self.settings, self.compiled)
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
         mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
         it = self._starting_point(horizon, problem, warm, previous, mu)
