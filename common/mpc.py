@@ -100,6 +100,10 @@ class MpcController:
         self.solves = 0
         self.failures = 0
 
+    def build(self, m: int) -> None:
+        """Build the solver for task dimension m and the configured N (before the first solve)."""
+        self.solver.build(m, self.settings.N)
+
     def solve(self, problem: OcpProblem) -> Solution:
         """Solve one problem, warm-started from the last found plan unless it is stale."""
         warm = self.last_found

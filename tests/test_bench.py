@@ -6,10 +6,12 @@ import pytest
 from vicmpc.common.ocp import predict, prepare
 from vicmpc.common.solvers import make_solver
 from vicmpc.services.supervisor.bench import (
+    _own_closed_loops,
     _ratios,
     _row,
     _scaling,
     _solve_all,
+    closed_loop,
     closed_loop_problems,
 )
 
@@ -42,3 +44,19 @@ def test_speedups_are_reported_for_every_solver_against_the_reference():
             for s, t in (("reference", 60.0), ("fast", 2.0), ("interior", 3.0))]
     speedups = {r["solver"]: r["speedup_median"] for r in _ratios(rows)}
     assert speedups == pytest.approx({"fast": 30.0, "interior": 20.0})
+
+
+def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_problems():
+    fast = make_solver("fast", max_wall_s=60.0)
+    loop = closed_loop(fast, 3, 10, 3)
+    first, plan = loop[0]
+    assert plan.found
+    assert np.allclose(loop[1][0].z0, predict(prepare(first), plan.v, plan.xi)[1], atol=1e-12)
+    instances = {"reference": make_solver("reference", max_wall_s=60.0), "fast": fast}
+    rows = _own_closed_loops(instances, 3, 10, 3, log=lambda _: None)
+    assert [(r["solver"], r["start"]) for r in rows] == [("fast", "own"),
+                                                           ("reference", "own-fast")]
+    assert all(r["problems"] == 3 for r in rows)
+    assert rows[1]["cost_ratio_median"] == 1.0
+    speedups = _ratios(rows)
+    assert [s["start"] for s in speedups] == ["own"]

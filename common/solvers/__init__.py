@@ -1,6 +1,6 @@
 """Solver backends for the OCP of eq. 12–13, one module per backend, one result type.
 
-Every backend has ``name`` and ``solve(horizon, warm=None) -> Solution``
+Every backend has ``name``, ``build(m, N)`` and ``solve(horizon, warm=None) -> Solution``
 (:class:`vicmpc.common.ocp.Solution`). Use :func:`make_solver` to pick one by name.
 """
 
@@ -16,6 +16,14 @@ class Solver(Protocol):
     """What the MPC needs of a backend."""
 
     name: str
+
+    def build(self, m: int, N: int) -> None:
+        """Build (and compile, once per machine) what solves of this shape need.
+
+        A solve builds on first use too, outside its wall-time limit; a service calls this
+        at start-up so that its first solve is not delayed.
+        """
+        ...
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve one prepared problem, optionally warm-started from the previous plan."""

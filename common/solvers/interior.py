@@ -116,10 +116,45 @@ class _Problem:
         return float(np.abs((z_N - self.target) / self.eps - self.slack(w)).sum())
 
     def barrier(self, w: np.ndarray, mu: float) -> float:
-        """φ_μ: the objective plus the log barriers of all bounds."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            logs = np.log(w - self.lower).sum() + np.log(self.upper - w).sum()
+        """φ_μ: the objective plus the log barriers of all bounds (w strictly inside)."""
+        logs = np.log(np.concatenate([w - self.lower, self.upper - w])).sum()
         return self.objective(w) - mu * logs
+
+
+class _KktError:
+    """Ipopt's scaled optimality error of the barrier problem at one iterate, as a function
+    of μ (μ = 0: of the NLP itself); the pieces are computed once."""
+
+    def __init__(self, problem: _Problem, it: _Iterate, grad_w: np.ndarray, c: np.ndarray):
+        dual_scale = max(1.0, (np.abs(it.zl).sum() + np.abs(it.zu).sum() + np.abs(it.y).sum())
+                         / (100.0 * (2 * it.zl.size + it.y.size)))
+        self.scale = dual_scale
+        self.stationarity = float(np.abs(grad_w - it.zl + it.zu).max())
+        self.products = np.concatenate([it.zl * (it.w - problem.lower),
+                                        it.zu * (problem.upper - it.w)])
+        self.feasibility = float(np.abs(c).max())
+
+    def __call__(self, mu: float) -> float:
+        complementarity = float(np.abs(self.products - mu).max())
+        return max(self.stationarity / self.scale, self.feasibility,
+                   complementarity / self.scale)
+
+
+class _Filter:
+    """The (θ, φ) pairs a trial point must not be dominated by (Wächter & Biegler 2006)."""
+
+    def __init__(self):
+        self._theta: list[float] = []
+        self._phi: list[float] = []
+
+    def add(self, theta: float, phi: float) -> None:
+        self._theta.append(theta)
+        self._phi.append(phi)
+
+    def dominates(self, theta: float, phi: float) -> bool:
+        if not self._theta:
+            return False
+        return bool(np.any((theta >= np.asarray(self._theta)) & (phi >= np.asarray(self._phi))))
 
 
 class InteriorPointSolver:
@@ -140,10 +175,16 @@ class InteriorPointSolver:
         self.compiled = compiled
         self._last: tuple[Solution, _Iterate] | None = None  # last plan, its final iterate
 
+    def build(self, m: int, N: int) -> None:
+        """Build and compile the kernels of this shape (cached; outside the wall-time limit)."""
+        rollout_kernel(m, N, self.compiled)
+        newton_kernel(m, N, self.compiled)
+
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve the prepared problem, warm-started from the shifted previous plan if given."""
-        start = time.perf_counter()
         p = horizon.problem
+        self.build(horizon.m, horizon.N)
+        start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
         rollout.load(horizon)
         reference = np.hstack([horizon.v_ref, p.xi_ref])
@@ -154,7 +195,7 @@ class InteriorPointSolver:
         mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
         it = self._starting_point(horizon, problem, warm, previous, mu)
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
-        filter_: list[tuple[float, float]] = []
+        filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
         delta = 0.0
         kernel = problem.newton
@@ -168,13 +209,13 @@ class InteriorPointSolver:
             c = (kernel.z_N - problem.target) / problem.eps - problem.slack(it.w)
             grad_cost = 2.0 * problem.weight * (problem.plan(it.w) - problem.centre)
             grad_w = np.concatenate([(grad_cost + kernel.gradient).ravel(), -it.y])
-            if self._kkt_error(problem, it, grad_w, c, 0.0) <= self.settings.tol:
+            kkt = _KktError(problem, it, grad_w, c)
+            if kkt(0.0) <= self.settings.tol:
                 status, converged = "Solve_Succeeded", True
                 break
-            while (mu > self.settings.tol / 10.0
-                   and self._kkt_error(problem, it, grad_w, c, mu) <= 10.0 * mu):
+            while mu > self.settings.tol / 10.0 and kkt(mu) <= 10.0 * mu:
                 mu = max(self.settings.tol / 10.0, min(0.2 * mu, mu**1.5))
-                filter_ = []
+                filter_ = _Filter()
             step, delta = self._newton_step(problem, it, grad_cost, c, mu, delta)
             theta = float(np.abs(c).sum())
             if theta_bounds is None:
@@ -208,17 +249,6 @@ class InteriorPointSolver:
             zl = np.maximum(shifted(previous.zl), 1e-3 * zl)
             zu = np.maximum(shifted(previous.zu), 1e-3 * zu)
         return _Iterate(w=w, y=y, zl=zl, zu=zu)
-
-    @staticmethod
-    def _kkt_error(problem, it, grad_w, c, mu) -> float:
-        """Ipopt's scaled optimality error of the barrier problem (μ = 0: of the NLP)."""
-        dual_scale = max(1.0, (np.abs(it.zl).sum() + np.abs(it.zu).sum()
-                               + np.abs(it.y).sum()) / (100.0 * (2 * it.zl.size + it.y.size)))
-        stationarity = np.abs(grad_w - it.zl + it.zu).max()
-        complementarity = max(np.abs(it.zl * (it.w - problem.lower) - mu).max(),
-                              np.abs(it.zu * (problem.upper - it.w) - mu).max())
-        return max(stationarity / dual_scale, float(np.abs(c).max()),
-                   complementarity / dual_scale)
 
     def _newton_step(self, problem, it, grad_cost, c, mu, delta_last):
         """The primal–dual Newton step (a dict of its pieces) and the δ used."""
@@ -261,15 +291,17 @@ class InteriorPointSolver:
         dw = step["dw"]
         slope = float(step["gradient"] @ dw)  # ∇φ_μ · d
 
+        distance = np.concatenate([step["d_lower"], step["d_upper"]])
+
         def primal_limit(d):
-            return min(_max_step(step["d_lower"], d, tau), _max_step(step["d_upper"], -d, tau))
+            return _max_step(distance, np.concatenate([d, -d]), tau)
 
         def acceptable(w, alpha):
             """(accepted, f-type): the filter's test (Wächter & Biegler 2006, §2.3)."""
             theta_t, phi_t = problem.violation(w), problem.barrier(w, mu)
             if not np.isfinite(phi_t) or theta_t > theta_max:
                 return False, False
-            if any(theta_t >= t and phi_t >= f for t, f in filter_):
+            if filter_.dominates(theta_t, phi_t):
                 return False, False
             if slope < 0.0 and alpha * (-slope) ** 2.3 > theta**1.1 and theta <= theta_min:
                 return phi_t <= phi + 1e-8 * alpha * slope, True
@@ -297,8 +329,9 @@ class InteriorPointSolver:
             w = it.w + alpha * dw
             accepted, f_type = acceptable(w, alpha)
         if not f_type:
-            filter_.append(((1.0 - 1e-5) * theta, phi - 1e-8 * theta))
-        alpha_dual = min(_max_step(it.zl, step["dzl"], tau), _max_step(it.zu, step["dzu"], tau))
+            filter_.add((1.0 - 1e-5) * theta, phi - 1e-8 * theta)
+        alpha_dual = _max_step(np.concatenate([it.zl, it.zu]),
+                               np.concatenate([step["dzl"], step["dzu"]]), tau)
         d_lower, d_upper = w - problem.lower, problem.upper - w
         # keep the bound multipliers within a factor of μ / distance (Ipopt's κ_Σ = 1e10)
         zl = np.clip(it.zl + alpha_dual * step["dzl"], mu / (1e10 * d_lower), 1e10 * mu / d_lower)

@@ -50,8 +50,9 @@ def step_function(m: int) -> ca.Function:
                        [z_next, ca.jacobian(z_next, z), ca.jacobian(z_next, u)])
 
 
-#: compiler flags (portable: no -march=native, so a cached artefact runs on any x86-64/arm64)
-_FLAGS = ("-O3", "-shared", "-fPIC")
+#: compiler flags: portable (no -march=native); -O3 compiled the long-horizon Riccati kernels
+#: 6× slower (25 s) for a 17 % faster kernel
+_FLAGS = ("-O2", "-shared", "-fPIC")
 
 
 def cache_dir() -> Path:

@@ -81,6 +81,10 @@ class ReferenceSolver:
         self.ipopt_options.update(options or {})
         self._solvers: dict[tuple[int, int], ca.Function] = {}
 
+    def build(self, m: int, N: int) -> None:
+        """Build the NLP of this shape (cached; excluded from the wall-time limit)."""
+        self._solver(m, N)
+
     def _solver(self, m: int, N: int) -> ca.Function:
         key = (m, N)
         if key not in self._solvers:

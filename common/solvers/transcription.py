@@ -49,13 +49,12 @@ def step_expression(z, v, xi, HT, HinvT, f, dt) -> ca.SX:
 
 def step_parameters(horizon: Horizon) -> np.ndarray:
     """Per-step parameters [vec(H_iᵀ); vec(H_i⁻ᵀ); f_i; Δt] as columns (m² + m² + m + 1, N)."""
-    H = horizon.H[: horizon.N]
+    N, m = horizon.N, horizon.m
+    H = horizon.H[:N]
     HinvT = np.linalg.inv(H).transpose(0, 2, 1)
-    columns = [
-        np.concatenate([h.T.ravel(order="F"), hit.ravel(order="F"), f, [horizon.dt]])
-        for h, hit, f in zip(H, HinvT, horizon.modal_force, strict=True)
-    ]
-    return np.stack(columns, axis=1)
+    # vec(·) is column-major: vec(Hᵀ) lists H's rows, i.e. H in C order
+    return np.hstack([H.reshape(N, m * m), HinvT.transpose(0, 2, 1).reshape(N, m * m),
+                      horizon.modal_force, np.full((N, 1), horizon.dt)]).T
 
 
 def modal_step_parameter_count(m: int) -> int:
@@ -74,9 +73,8 @@ def modal_step_parameters(horizon: Horizon) -> np.ndarray:
     The state of step i is ζ_i = [H_iᵀ y_i; H_iᵀ ẏ_i]; after the modal step it is carried
     into the next step's coordinates by T_i = H_{i+1}ᵀ H_i⁻ᵀ (the only coupling of the modes).
     """
+    N, m = horizon.N, horizon.m
     H = horizon.H
-    columns = [
-        np.concatenate([(H[i + 1].T @ np.linalg.inv(H[i]).T).ravel(order="F"), f, [horizon.dt]])
-        for i, f in enumerate(horizon.modal_force)
-    ]
-    return np.stack(columns, axis=1)
+    T = H[1:].transpose(0, 2, 1) @ np.linalg.inv(H[:N]).transpose(0, 2, 1)
+    return np.hstack([T.transpose(0, 2, 1).reshape(N, m * m), horizon.modal_force,
+                      np.full((N, 1), horizon.dt)]).T

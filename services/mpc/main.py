@@ -92,6 +92,7 @@ class MpcService:
         max_wall = self.args.max_wall or self.args.period or base.mpc.period
         self.scenario = make_scenario(scenario, solver=self.args.solver, max_wall_s=max_wall)
         self.controller = MpcController(self.scenario.mpc)
+        self.controller.build(self.scenario.task.m)  # compile before the first deadline
         self.kref = TimedSchedule(self.scenario.schedule)
         self.state_guard = P.SequenceGuard()
         self.kref_guard = P.SequenceGuard()

@@ -1,4 +1,4 @@
-"""``vicmpc bench mpc``: the reference and the fast solver side by side, in one process.
+"""``vicmpc bench mpc``: the solver backends side by side, in one process.
 
 Problem families, one per task dimension m, each a closed-loop sequence of OCPs for a grid of
 horizon lengths N (the first problem is the scenario's start; each next one starts one step
@@ -11,7 +11,11 @@ closed loop sampling every Δt would see):
 - m = 6: the FR3 at scenario B's start, scenario B's K_ref and initial error, T = 1 s.
 
 Every solver solves every problem cold (from the references) and warm (in sequence order,
-from its own previous plan shifted by one step). Cost ratios compare a solver's cost with the
+from its own previous plan shifted by one step). The fixed sequence follows the reference's
+plans, so another solver's warm start may not predict the next state (it found a different
+local optimum); rows with ``start = "own"`` therefore also run each solver in its own closed
+loop (its plan moves the state), with the reference solving the same problems warm as
+``start = "own-<solver>"``. Cost ratios compare a solver's cost with the
 reference's on the same problem and start ((c + 1e-9) / (c_ref + 1e-9), so two zero costs
 compare as 1); ``terminal_ok`` re-simulates each plan with the exact dynamics. With
 ``--problems FILE`` (default ``tests/data/ocp_problems.json.gz`` when present) the recorded
@@ -63,11 +67,11 @@ def _family(m: int):
             np.sqrt(0.5), scenario.mpc.eps)
 
 
-def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
-    """A closed-loop sequence of ``count`` problems (see the module docstring)."""
+def closed_loop(solver, m: int, N: int, count: int) -> list[tuple[OcpProblem, Solution]]:
+    """``count`` problems of family m, each starting one step Δt later from the state that
+    ``solver``'s plan predicts for it, with that solver's (warm-started) solutions."""
     Lambda, z0, K_ref, T, w, eta, xi_ref, eps = _family(m)
-    reference = make_solver("reference", max_wall_s=60.0)
-    problems, previous = [], None
+    out, previous = [], None
     dt = T / N
     for j in range(count):
         t0 = j * dt
@@ -75,15 +79,19 @@ def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
         H0 = previous.H[0] if previous is not None else None
         problem = OcpProblem(Lambda=Lambda, z0=z0, F_ext=np.zeros(m), K_ref=K, T=T, w=w,
                              eta=eta, xi_ref=xi_ref, eps=eps, H0=H0, t0=t0)
-        problems.append(problem)
         horizon = prepare(problem)
-        previous = reference.solve(horizon, previous)
-        if not previous.found:
-            previous = None
-            z0 = predict(horizon, horizon.v_ref, problem.xi_ref)[1]
-        else:
-            z0 = predict(horizon, previous.v, previous.xi)[1]
-    return problems
+        solution = solver.solve(horizon, previous)
+        out.append((problem, solution))
+        previous = solution if solution.found else None
+        plan = (solution.v, solution.xi) if solution.found else (horizon.v_ref, problem.xi_ref)
+        z0 = predict(horizon, *plan)[1]
+    return out
+
+
+def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
+    """The fixed sequence of family m: the closed loop of the reference solver."""
+    reference = make_solver("reference", max_wall_s=60.0)
+    return [problem for problem, _ in closed_loop(reference, m, N, count)]
 
 
 def load_recorded(path: Path) -> list[OcpProblem]:
@@ -92,16 +100,21 @@ def load_recorded(path: Path) -> list[OcpProblem]:
     return [OcpProblem.from_dict({k: v for k, v in d.items() if k != "scenario"}) for d in data]
 
 
+def _record(problem: OcpProblem, solution: Solution) -> tuple:
+    """(wall time, iterations, cost, found, terminal box met under the exact dynamics)."""
+    horizon = prepare(problem)
+    excess = terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1])
+    return (solution.wall_s, solution.iterations, solution.cost, solution.found,
+            bool(np.all(excess <= 1e-3 * problem.eps)))
+
+
 def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[tuple]:
     out, previous = [], None
     for problem in problems:
-        horizon = prepare(problem)
-        solution: Solution = solver.solve(horizon, previous if warm else None)
+        solution: Solution = solver.solve(prepare(problem), previous if warm else None)
         if warm:
             previous = solution if solution.found else None
-        excess = terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1])
-        out.append((solution.wall_s, solution.iterations, solution.cost, solution.found,
-                    bool(np.all(excess <= 1e-3 * problem.eps))))
+        out.append(_record(problem, solution))
     return out
 
 
@@ -147,13 +160,33 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
                 row = _row(name, family.split(" ")[0], m, N, start, results[name], reference)
                 rows.append(row)
                 log(_format(row))
+        if given is None and "reference" in instances:
+            rows += _own_closed_loops(instances, m, N, count, log)
     return {"machine": _machine(), "rows": rows, "scaling": _scaling(rows),
             "ratios": _ratios(rows)}
 
 
+def _own_closed_loops(instances: dict, m: int, N: int, count: int, log) -> list[dict]:
+    """Rows ``start = "own"``: each solver in its own closed loop (its plan moves the state, so
+    its warm start is consistent), against the reference warm on the same problems
+    (``start = "own-<solver>"``)."""
+    rows = []
+    for name, solver in instances.items():
+        if name == "reference":
+            continue
+        loop = closed_loop(solver, m, N, count)
+        own = [_record(problem, solution) for problem, solution in loop]
+        reference = _solve_all(instances["reference"], [p for p, _ in loop], warm=True)
+        for row in (_row(name, "closed-loop", m, N, "own", own, reference),
+                    _row("reference", "closed-loop", m, N, f"own-{name}", reference, reference)):
+            rows.append(row)
+            log(_format(row))
+    return rows
+
+
 def _format(row: dict) -> str:
     return (f"{row['solver']:<10}{row['family']:<12}m={row['m']:<2} N={row['N']:<4}"
-            f"{row['start']:<5} median {row['median_ms']:9.3f} ms  p90 {row['p90_ms']:9.3f}  "
+            f"{row['start']:<14} median {row['median_ms']:9.3f} ms  p90 {row['p90_ms']:9.3f}  "
             f"p99 {row['p99_ms']:9.3f}  max {row['max_ms']:9.3f}  "
             f"it {row['iterations_median']:5.0f}"
             f"  cost ratio {row['cost_ratio_median']:.4f}  no worse {row['no_worse_fraction']:.2f}"
@@ -165,9 +198,10 @@ def _ratios(rows: list[dict]) -> list[dict]:
     out = []
     by_key = {(r["solver"], r["family"], r["m"], r["N"], r["start"]): r for r in rows}
     for (solver, family, m, N, start), row in by_key.items():
-        if solver == "reference" or ("reference", family, m, N, start) not in by_key:
+        ref_start = f"own-{solver}" if start == "own" else start
+        if solver == "reference" or ("reference", family, m, N, ref_start) not in by_key:
             continue
-        ref = by_key[("reference", family, m, N, start)]
+        ref = by_key[("reference", family, m, N, ref_start)]
         out.append({"solver": solver, "family": family, "m": m, "N": N, "start": start,
                     "speedup_median": ref["median_ms"] / row["median_ms"]})
     return out
