@@ -399,11 +399,17 @@ def make_solution(
     solver: str,
     iterations: int,
     wall_s: float,
+    final_state=None,
 ) -> Solution:
-    """Assemble a :class:`Solution`, re-checking eq. 13 with the exact dynamics."""
+    """Assemble a :class:`Solution`, re-checking eq. 13 with the exact dynamics.
+
+    ``final_state`` is an optional callable (v, ξ) ↦ z_N that replaces :func:`predict` for
+    the check, e.g. a solver's compiled exact rollout (tested equal to :func:`predict`).
+    """
     finite = bool(np.all(np.isfinite(v)) and np.all(np.isfinite(xi)))
     if finite:
-        excess = terminal_excess(horizon, predict(horizon, v, xi)[-1])
+        z_N = final_state(v, xi) if final_state is not None else predict(horizon, v, xi)[-1]
+        excess = terminal_excess(horizon, z_N)
         objective = cost(horizon, v, xi)
     else:
         excess = np.full(2 * horizon.m, np.inf)

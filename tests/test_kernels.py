@@ -25,3 +25,15 @@ def test_final_state_and_sensitivity_match_prediction_and_finite_differences():
             e[i, j] = h
             numeric = (kernel.final(u + e).copy() - kernel.final(u - e).copy()) / (2 * h)
             assert np.allclose(G[:, i * 12 + j], numeric, rtol=1e-5, atol=1e-9 * np.abs(G).max())
+
+
+def test_plan_final_is_the_exact_prediction_and_a_copy():
+    rng = np.random.default_rng(12)
+    horizon = prepare(fr3_like_problem(rng, N=10, F=rng.normal(size=6)))
+    kernel = rollout_kernel(6, 10)
+    kernel.load(horizon)
+    v, xi = horizon.v_ref * 1.1, horizon.problem.xi_ref * 0.9
+    z = kernel.plan_final(v, xi)
+    assert np.allclose(z, predict(horizon, v, xi)[-1], rtol=1e-12, atol=1e-15)
+    kernel.final(np.hstack([horizon.v_ref, horizon.problem.xi_ref]))
+    assert np.allclose(z, predict(horizon, v, xi)[-1], rtol=1e-12, atol=1e-15)

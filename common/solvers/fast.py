@@ -166,4 +166,5 @@ class FastSolver:
             horizon, u[:, :m].copy(), u[:, m:].copy(),
             converged=converged and wall <= self.max_wall_s, status=status, solver=self.name,
             iterations=iterations, wall_s=wall,
+            final_state=rollout_kernel(m, horizon.N, self.compiled).plan_final,
         )

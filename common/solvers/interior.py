@@ -345,6 +345,7 @@ class InteriorPointSolver:
             horizon, u[:, :m].copy(), u[:, m:].copy(),
             converged=converged and wall <= self.max_wall_s, status=status, solver=self.name,
             iterations=iterations, wall_s=wall,
+            final_state=rollout_kernel(m, horizon.N, self.compiled).plan_final,
         )
         self._last = (solution, iterate) if iterate is not None else None
         return solution

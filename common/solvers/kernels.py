@@ -158,6 +158,11 @@ class RolloutKernel:
         self._final[1]()
         return self.z_final
 
+    def plan_final(self, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        """z_N for the plan (v, ξ), each (N, m), as a new array (for the exact check of
+        :func:`..ocp.make_solution`; the kernel must be loaded with the plan's horizon)."""
+        return self.final(np.hstack([v, xi])).copy()
+
     def sensitivity(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(z_N, ∂z_N/∂u) for the plan ``u``; G is (2m, N·2m) (views, overwritten later)."""
         self.u[:] = u
