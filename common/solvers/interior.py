@@ -51,7 +51,7 @@ class InteriorSettings:
         max_corrections: second-order corrections per iteration.
     """
 
-    tol: float = 1e-6
+    tol: float = 1e-8
     max_iter: int = 100
     mu_cold: float = 1e-1
     mu_warm: float = 1e-6
@@ -117,8 +117,10 @@ class _Problem:
 
     def barrier(self, w: np.ndarray, mu: float) -> float:
         """φ_μ: the objective plus the log barriers of all bounds (w strictly inside)."""
-        logs = np.log(np.concatenate([w - self.lower, self.upper - w])).sum()
-        return self.objective(w) - mu * logs
+        distance = np.concatenate([w - self.lower, self.upper - w])
+        if distance.min() <= 0.0:
+            return np.inf
+        return self.objective(w) - mu * float(np.log(distance).sum())
 
 
 class _KktError:
