@@ -78,3 +78,15 @@ def test_modelled_latency_delays_the_plan():
 def test_unknown_strategy():
     with pytest.raises(ScenarioError, match="unknown strategy"):
         run(make_scenario("paper-1dof"), "tank", duration=0.01)
+
+
+@pytest.mark.slow
+def test_scenario_b_with_the_interior_point_solver_tracks_like_the_reference():
+    """The same closed loop with ``--solver interior``: every solve found, the same error."""
+    reference = run(make_scenario("paper-fr3"), "mpc", duration=3.0).trace
+    interior = run(make_scenario("paper-fr3", solver="interior"), "mpc", duration=3.0).trace
+    assert np.all(interior["solve_found"])
+    late = interior["t"] > 2.0
+    error = np.linalg.norm(interior["x_err"][late, :3], axis=1)
+    assert error.max() < 5e-3
+    assert np.abs(error - np.linalg.norm(reference["x_err"][late, :3], axis=1)).max() < 1e-3

@@ -19,10 +19,12 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   Maratos effect, and a fraction τ to the boundary.
 - **Warm start** from the previous plan shifted to t_j, its terminal multipliers and a small μ.
 
-Status (measured with ``vicmpc bench mpc --solvers reference,fast,interior``): it solves the
-1-DoF scenario A, where the Gauss–Newton SQP of :mod:`.fast` stalls, but needs tens of
-iterations on the FR3 problems and is sensitive to the objective's scaling; it is
-selectable, not the default.
+Status (measured, see the README): in the closed loops of scenarios A, B and C
+(``vicmpc sim ... --solver interior``) it finds 99.7–100 % of the solves with the reference's
+tracking results, at medians of 0.1–2.5 ms; in the large transients of the benchmark's m = 6
+sequences it needs 8–30 iterations of ~0.5 ms (Riccati factorisation ~0.19 ms, second
+derivatives ~0.13 ms, the rest numpy). It is selectable, not the default, until it meets the
+fast-solver bar everywhere.
 """
 
 from __future__ import annotations
