@@ -22,7 +22,7 @@ import numpy as np
 
 from .diagonalisation import ModeTracker, damping, stiffness
 from .errors import ProblemError
-from .oscillator import transition_np
+from .oscillator import modal_step_np, transition_np
 
 
 @dataclass(frozen=True)
@@ -263,18 +263,17 @@ def prepare(problem: OcpProblem) -> Horizon:
 def predict(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
     """Exact prediction z_0..z_N (N+1, 2m) of eq. 10–11 for the plan (v, ξ), each (N, m)."""
     m, N, dt = horizon.m, horizon.N, horizon.dt
-    # the transitions of all steps at once; the steps themselves are small matrix products
-    p11, p12, p21, p22 = transition_np(v, xi, dt)
-    offset = horizon.modal_force / v
+    transitions = transition_np(v, xi, dt)  # all steps at once; the steps are small products
     H = horizon.H[:N]
     H_inv_T = np.linalg.inv(H).transpose(0, 2, 1)
     z = np.empty((N + 1, 2 * m))
     z[0] = horizon.problem.z0
     for i in range(N):
-        delta = H[i].T @ z[i, :m] - offset[i]
-        eta_rate = H[i].T @ z[i, m:]
-        z[i + 1, :m] = H_inv_T[i] @ (offset[i] + p11[i] * delta + p12[i] * eta_rate)
-        z[i + 1, m:] = H_inv_T[i] @ (p21[i] * delta + p22[i] * eta_rate)
+        eta, eta_rate = modal_step_np(
+            H[i].T @ z[i, :m], H[i].T @ z[i, m:], v[i], xi[i], horizon.modal_force[i], dt,
+            transition=tuple(entry[i] for entry in transitions))
+        z[i + 1, :m] = H_inv_T[i] @ eta
+        z[i + 1, m:] = H_inv_T[i] @ eta_rate
     return z
 
 

@@ -69,10 +69,15 @@ def transition_ca(v, xi, dt: float):
 
 
 def modal_step_np(
-    eta: np.ndarray, eta_rate: np.ndarray, v: np.ndarray, xi: np.ndarray, f: np.ndarray, dt: float
+    eta: np.ndarray, eta_rate: np.ndarray, v: np.ndarray, xi: np.ndarray, f: np.ndarray,
+    dt: float, transition: tuple[np.ndarray, ...] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Advance modal positions η and rates η̇ by dt under constant modal force f (all (m,))."""
-    p11, p12, p21, p22 = transition_np(v, xi, dt)
+    """Advance modal positions η and rates η̇ by dt under constant modal force f (all (m,)).
+
+    ``transition``: Φ's entries from :func:`transition_np` if already computed (e.g. for all
+    steps of a horizon at once).
+    """
+    p11, p12, p21, p22 = transition if transition is not None else transition_np(v, xi, dt)
     offset = f / v
     delta = eta - offset
     return offset + p11 * delta + p12 * eta_rate, p21 * delta + p22 * eta_rate

@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from vicmpc.common.ocp import prepare
-from vicmpc.common.solvers.riccati import cholesky_solve, newton_kernel
+from vicmpc.common.solvers.riccati import (
+    backward_substitution,
+    cholesky,
+    forward_substitution,
+    newton_kernel,
+    symmetric_product,
+)
 from vicmpc.common.solvers.transcription import (
     split_step_parameters,
     step_expression,
@@ -82,15 +88,18 @@ def test_a_non_convex_system_reports_a_non_positive_pivot():
     assert np.all(np.isfinite(kernel.dx))
 
 
-def test_cholesky_solve_symbolic():
+def test_unrolled_cholesky_substitutions_and_symmetric_product():
     rng = np.random.default_rng(23)
     A = rng.normal(size=(5, 5))
     M = A @ A.T + 5 * np.eye(5)
     b = rng.normal(size=(5, 2))
     S, B = ca.SX.sym("S", 5, 5), ca.SX.sym("B", 5, 2)
-    X, pivot = cholesky_solve(S, B)
-    x, p = ca.Function("f", [S, B], [X, pivot])(M, b)
+    L, pivot = cholesky(S)
+    X = backward_substitution(L, forward_substitution(L, B))
+    f = ca.Function("f", [S, B], [X, pivot, symmetric_product(B.T, B.T)])
+    x, p, BBt = f(M, b)
     assert np.allclose(np.array(x), np.linalg.solve(M, b), rtol=1e-12)
     assert float(p) > 0.0
-    _, p = ca.Function("f", [S, B], [X, pivot])(-M, b)
+    assert np.allclose(np.array(BBt), b @ b.T, rtol=1e-12)
+    _, p, _ = f(-M, b)
     assert float(p) < 0.0

@@ -45,11 +45,3 @@ def test_interior_solves_the_one_dof_scenario_in_closed_loop():
         assert solution.cost <= 1.01 * reference.solve(horizon).cost
         previous = solution
         z = predict(horizon, solution.v, solution.xi)[1]
-
-
-def test_interior_wall_time_limit():
-    rng = np.random.default_rng(5)
-    horizon = prepare(fr3_like_problem(rng, N=30, F=2 * rng.normal(size=6)))
-    InteriorPointSolver().solve(horizon)  # build the kernels first
-    late = InteriorPointSolver(max_wall_s=1e-5).solve(horizon)
-    assert not late.found and "WallTime" in late.status

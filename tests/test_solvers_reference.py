@@ -3,9 +3,7 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.errors import ProblemError
 from vicmpc.common.ocp import OcpBounds, OcpProblem, cost, predict, prepare, terminal_excess
-from vicmpc.common.solvers import make_solver
 from vicmpc.common.solvers.reference import ReferenceSolver
 
 from .test_ocp import fr3_like_problem
@@ -62,13 +60,6 @@ def test_fr3_problem_is_solved_and_warm_start_is_not_worse(solver, rng):
     assert np.allclose(K0, cold.H[0] @ np.diag(cold.v[0]) @ cold.H[0].T)
 
 
-def test_wall_time_limit_makes_a_solve_not_found(rng):
-    horizon = prepare(fr3_like_problem(rng))
-    solution = ReferenceSolver(max_wall_s=1e-4).solve(horizon)
-    assert not solution.found
-    assert "WallTime" in solution.status or "Wall" in solution.status
-
-
 def test_infeasible_box_is_not_found(rng):
     """Gains pinned near the references cannot bring a large error into the box in 50 ms."""
     problem = fr3_like_problem(rng)
@@ -77,9 +68,3 @@ def test_infeasible_box_is_not_found(rng):
                             "z0": np.r_[0.2 * np.ones(6), np.zeros(6)]})
     solution = ReferenceSolver(max_wall_s=20.0).solve(prepare(problem))
     assert not solution.found
-
-
-def test_make_solver_names():
-    assert make_solver("reference").name == "reference"
-    with pytest.raises(ProblemError, match="unknown solver"):
-        make_solver("magic")

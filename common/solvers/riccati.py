@@ -103,12 +103,6 @@ def symmetric_product(A: ca.SX, B: ca.SX) -> ca.SX:
     return out
 
 
-def cholesky_solve(M: ca.SX, rhs: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """Solve M X = rhs for symmetric positive definite M; returns (X, smallest pivot)."""
-    L, pivot = cholesky(M)
-    return backward_substitution(L, forward_substitution(L, rhs)), pivot
-
-
 def _lower_matrix(L) -> ca.SX:
     n = len(L)
     out = ca.SX.zeros(n, n)
