@@ -51,6 +51,8 @@ class InteriorSettings:
         bound_push: how far a starting point is moved inside its bounds (relative).
         objective_curvature: the objective is scaled so that its median curvature is this.
         max_corrections: second-order corrections per iteration.
+        warm_duals: warm-start the bound multipliers too (shifted like the plan), not only
+            the terminal multipliers.
     """
 
     tol: float = 1e-8
