@@ -51,7 +51,7 @@ def step_function(m: int) -> ca.Function:
 
 
 #: compiler flags: portable (no -march=native); -O3 compiled the long-horizon Riccati kernels
-#: 6× slower (25 s) for a 17 % faster kernel
+#: 6× slower (25 s) for a kernel at most 17 % faster (that was -O3 -march=native)
 _FLAGS = ("-O2", "-shared", "-fPIC")
 
 
