@@ -7,7 +7,8 @@ Why it is fast (the problem's structure, measured against the reference in ``vic
   a variable. The terminal state z_N and its Jacobian ∂z_N/∂(v, ξ) (2m rows) come from a
   compiled forward/backward chain (:mod:`.kernels`), ~0.1 ms for m = 6, N = 30.
 - **The references first.** If v_ref, ξ_ref already meet the terminal box they are the global
-  optimum (the cost is zero there and positive elsewhere): one rollout decides it.
+  optimum (the cost is zero there and positive elsewhere): one rollout decides it
+  (:func:`.condensed.references_meet_box`).
 - **Exact, separable cost.** Eq. 12 is a diagonal quadratic in (v, ξ); only the terminal box
   eq. 13 is nonlinear. Each SQP subproblem is a QP with a diagonal Hessian and 2m general rows,
   solved in its 2m-dimensional dual (:mod:`.dual_qp`) instead of over the 2mN primal variables.
@@ -33,7 +34,8 @@ import time
 
 import numpy as np
 
-from ..ocp import Horizon, Solution, initial_guess, make_solution
+from ..ocp import Horizon, Solution, initial_guess
+from .condensed import finish, references_meet_box, scaled_plan
 from .dual_qp import solve_dual_qp
 from .kernels import rollout_kernel
 
@@ -80,26 +82,17 @@ class FastSolver:
         def violation(r):
             return float(np.sum(np.maximum(r - 1.0, 0.0) + np.maximum(-1.0 - r, 0.0)))
 
-        # the references themselves meet the box: they are the global optimum (cost 0)
-        reference = np.hstack([horizon.v_ref, p.xi_ref])
-        if violation(residual(kernel.final(reference))) <= self.tol:
-            return self._result(horizon, reference, True, "Solve_Succeeded", 0, start)
+        if references_meet_box(kernel, horizon):
+            return self._result(horizon, np.hstack([horizon.v_ref, p.xi_ref]), True,
+                                "Solve_Succeeded", 0, start)
 
+        plan = scaled_plan(horizon)
         v0, xi0 = initial_guess(horizon, warm)
-        v_ref = horizon.v_ref
-        xi_ref = p.xi_ref
-        # scaled variables per step: x[i] = [v_i / v_ref,i, ξ_i]  (N, 2m)
-        x = np.hstack([v0 / v_ref, xi0])
-        lower = np.hstack([np.full((N, m), p.bounds.v_min_ratio), np.full((N, m), p.bounds.xi_min)])
-        upper = np.hstack([np.full((N, m), p.bounds.v_max_ratio), np.full((N, m), p.bounds.xi_max)])
-        x = np.clip(x, lower, upper).ravel()
-        lower, upper = lower.ravel(), upper.ravel()
-        w2 = np.broadcast_to(p.w**2, (N, m))
-        weight = np.hstack([w2 * v_ref**2, np.full((N, m), p.eta)]).ravel()
-        centre = np.hstack([np.ones((N, m)), xi_ref]).ravel()
+        x = np.clip(np.hstack([v0 / horizon.v_ref, xi0]), plan.lower, plan.upper).ravel()
+        lower, upper = plan.lower.ravel(), plan.upper.ravel()
+        weight, centre, scale = plan.weight.ravel(), plan.centre.ravel(), plan.scale.ravel()
         q = 2.0 * weight
         q = np.maximum(q, 1e-9 * q.max())
-        scale = np.hstack([v_ref, np.ones((N, m))]).ravel()
 
         def unscale(x):
             return (x * scale).reshape(N, 2 * m)
@@ -160,11 +153,6 @@ class FastSolver:
         return self._result(horizon, unscale(x), converged, status, iterations, start)
 
     def _result(self, horizon, u, converged, status, iterations, start) -> Solution:
-        wall = time.perf_counter() - start
-        m = horizon.m
-        return make_solution(
-            horizon, u[:, :m].copy(), u[:, m:].copy(),
-            converged=converged and wall <= self.max_wall_s, status=status, solver=self.name,
-            iterations=iterations, wall_s=wall,
-            final_state=rollout_kernel(m, horizon.N, self.compiled).plan_final,
-        )
+        return finish(horizon, u, solver=self.name, converged=converged, status=status,
+                      iterations=iterations, start=start, max_wall_s=self.max_wall_s,
+                      compiled=self.compiled)

@@ -3,7 +3,8 @@
 The method (a compact relative of Ipopt that knows the problem's structure):
 
 - **The references first.** If v_ref, ξ_ref already meet the terminal box they are the global
-  optimum (the cost is zero there and positive elsewhere): one rollout decides it.
+  optimum (the cost is zero there and positive elsewhere): one rollout decides it
+  (:func:`.condensed.references_meet_box`).
 - **Single shooting with the exact step.** The variables are only the scaled plan
   x_k = [v_k / v_ref,k; ξ_k] (2mN); the state follows from the exact modal step, so every
   iterate satisfies eq. 11 and only the terminal box eq. 13 is a nonlinear constraint, written
@@ -34,7 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..ocp import Horizon, Solution, initial_guess, make_solution, plan_shift, shift_rows
+from ..ocp import Horizon, Solution, initial_guess, plan_shift, shift_rows
+from .condensed import finish, references_meet_box, scaled_plan
 from .kernels import rollout_kernel
 from .riccati import newton_kernel
 
@@ -84,22 +86,17 @@ class _Problem:
     """
 
     def __init__(self, horizon: Horizon, settings: InteriorSettings, compiled: bool):
-        p, m, N = horizon.problem, horizon.m, horizon.N
+        m, N = horizon.m, horizon.N
+        plan = scaled_plan(horizon)
         self.shape = (N, 2 * m)
         self.nx = 2 * m * N
-        self.eps, self.target = p.eps, horizon.target
-        self.scale = np.hstack([horizon.v_ref, np.ones((N, m))])
-        self.lower = np.concatenate([
-            np.hstack([np.full((N, m), p.bounds.v_min_ratio),
-                       np.full((N, m), p.bounds.xi_min)]).ravel(), -np.ones(2 * m)])
-        self.upper = np.concatenate([
-            np.hstack([np.full((N, m), p.bounds.v_max_ratio),
-                       np.full((N, m), p.bounds.xi_max)]).ravel(), np.ones(2 * m)])
-        weight = np.hstack([np.broadcast_to(p.w**2, (N, m)) * horizon.v_ref**2,
-                            np.full((N, m), p.eta)])
-        median = float(np.median(weight[weight > 0])) if np.any(weight > 0) else 1.0
-        self.weight = weight * settings.objective_curvature / (2.0 * median)
-        self.centre = np.hstack([np.ones((N, m)), p.xi_ref])
+        self.eps, self.target = horizon.problem.eps, horizon.target
+        self.scale, self.centre = plan.scale, plan.centre
+        self.lower = np.concatenate([plan.lower.ravel(), -np.ones(2 * m)])
+        self.upper = np.concatenate([plan.upper.ravel(), np.ones(2 * m)])
+        positive = plan.weight[plan.weight > 0]
+        median = float(np.median(positive)) if positive.size else 1.0
+        self.weight = plan.weight * settings.objective_curvature / (2.0 * median)
         self.rollout = rollout_kernel(m, N, compiled)  # loaded with this horizon by the caller
         self.newton = newton_kernel(m, N, compiled)
         self.newton.load(horizon, self.scale)
@@ -188,14 +185,13 @@ class InteriorPointSolver:
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve the prepared problem, warm-started from the shifted previous plan if given."""
-        p = horizon.problem
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
         rollout.load(horizon)
-        reference = np.hstack([horizon.v_ref, p.xi_ref])
-        if np.all(np.abs(rollout.final(reference) - horizon.target) <= p.eps):
-            return self._result(horizon, reference, True, "Solve_Succeeded", 0, start, None)
+        if references_meet_box(rollout, horizon):
+            return self._result(horizon, np.hstack([horizon.v_ref, horizon.problem.xi_ref]),
+                                True, "Solve_Succeeded", 0, start, None)
         problem = _Problem(horizon, self.settings, self.compiled)
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
         mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
@@ -345,14 +341,9 @@ class InteriorPointSolver:
         return _Iterate(w=w, y=it.y + alpha * step["dy"], zl=zl, zu=zu)
 
     def _result(self, horizon, u, converged, status, iterations, start, iterate) -> Solution:
-        wall = time.perf_counter() - start
-        m = horizon.m
-        solution = make_solution(
-            horizon, u[:, :m].copy(), u[:, m:].copy(),
-            converged=converged and wall <= self.max_wall_s, status=status, solver=self.name,
-            iterations=iterations, wall_s=wall,
-            final_state=rollout_kernel(m, horizon.N, self.compiled).plan_final,
-        )
+        solution = finish(horizon, u, solver=self.name, converged=converged, status=status,
+                          iterations=iterations, start=start, max_wall_s=self.max_wall_s,
+                          compiled=self.compiled)
         self._last = (solution, iterate) if iterate is not None else None
         return solution
 

@@ -120,6 +120,20 @@ def _functions(m: int, N: int, compiled: bool) -> tuple[ca.Function, ca.Function
     return final, sensitivity
 
 
+def bind(function: ca.Function, inputs, outputs) -> tuple:
+    """Bind ``function``'s arguments and results to preallocated numpy arrays (zero copy).
+
+    Returns (buffer, evaluate): call ``evaluate()`` after writing the inputs in place; keep
+    the buffer alive with it. Each array's memory must be CasADi's column-major layout.
+    """
+    buffer, evaluate = function.buffer()
+    for index, array in enumerate(inputs):
+        buffer.set_arg(index, memoryview(array))
+    for index, array in enumerate(outputs):
+        buffer.set_res(index, memoryview(array))
+    return buffer, evaluate
+
+
 class RolloutKernel:
     """z_N and ∂z_N/∂u for one (m, N), evaluated in place on preallocated arrays.
 
@@ -136,16 +150,9 @@ class RolloutKernel:
         self.params = np.zeros((N, step_parameter_count(m)))
         self.z_final = np.zeros(n2)
         self._G_transposed = np.zeros((N * n2, n2))
-        self._final = self._bind(final, [self.z_final])
-        self._sensitivity = self._bind(sensitivity, [self.z_final, self._G_transposed])
-
-    def _bind(self, function: ca.Function, results: list[np.ndarray]):
-        buffer, evaluate = function.buffer()
-        for index, array in enumerate((self.z0, self.u, self.params)):
-            buffer.set_arg(index, memoryview(array))
-        for index, array in enumerate(results):
-            buffer.set_res(index, memoryview(array))
-        return buffer, evaluate  # keep the buffer alive with the callable
+        inputs = (self.z0, self.u, self.params)
+        self._final = bind(final, inputs, (self.z_final,))
+        self._sensitivity = bind(sensitivity, inputs, (self.z_final, self._G_transposed))
 
     def load(self, horizon: Horizon) -> None:
         """Copy a horizon's z_0 and per-step parameters into the kernel's inputs."""

@@ -1,33 +1,36 @@
-"""Compiled Newton kernels of the fast solver: exact second derivatives and a Riccati solve.
+"""Compiled Newton kernels of the interior-point backend: second derivatives and a Riccati solve.
 
-The fast solver (:mod:`.fast`) takes exact Newton steps on the condensed problem, whose only
-variables are the scaled plan x_k = [v_k / v_ref,k; ξ_k] (k = 0..N−1, 2m each). Because the
-step of eq. 11, z_{k+1} = f_k(z_k, u_k), is affine in z_k, the Hessian of a terminal function
-λ_Nᵀ z_N(x) needs no state–state blocks, only per-step ones taken with the costates
-λ_k = A_kᵀ λ_{k+1}:
+The interior-point backend (:mod:`.interior`) takes exact Newton steps on the condensed
+problem, whose only variables are the scaled plan x_k = [v_k / v_ref,k; ξ_k] (k = 0..N−1, 2m
+each). The state is kept in the modal coordinates of each step, ζ_k = [H_kᵀ y_k; H_kᵀ ẏ_k]:
+one step is ζ_{k+1} = 𝒯_k ψ_k(ζ_k, x_k) with ψ_k the m independent exact oscillator steps
+(eq. 10–11) and 𝒯_k = diag(T_k, T_k), T_k = H_{k+1}ᵀ H_k⁻ᵀ, the only coupling of the modes.
+So Φ_k = ∂ψ_k/∂ζ_k and Bψ_k = ∂ψ_k/∂x_k are sparse (2×2 blocks per mode). Because ψ_k is
+affine in ζ_k, the Hessian of a terminal function λ_Nᵀ z_N(x) has no state–state blocks,
+only per-step ones taken with the costates λ_k = Φ_kᵀ 𝒯_kᵀ λ_{k+1}:
 
-    Huu_k = ∂²(λ_{k+1}ᵀ f_k)/∂x_k²,   Huz_k = ∂²(λ_{k+1}ᵀ f_k)/∂x_k ∂z_k      (2m × 2m each)
+    Huu_k = ∂²(λ_{k+1}ᵀ 𝒯_k ψ_k)/∂x_k²,   Huz_k = ∂²(λ_{k+1}ᵀ 𝒯_k ψ_k)/∂x_k ∂ζ_k,
 
 and the Newton system is the linear–quadratic problem
 
-    minimise  Σ_k ½ δx_kᵀ (Huu_k + diag R_k) δx_k + δx_kᵀ Huz_k δz_k + r_kᵀ δx_k
+    minimise  Σ_k ½ δx_kᵀ (Huu_k + diag R_k) δx_k + δx_kᵀ Huz_k δζ_k + r_kᵀ δx_k
               + ½ δz_Nᵀ diag(P_N) δz_N + p_Nᵀ δz_N
-    s.t.      δz_{k+1} = A_k δz_k + B_k δx_k,  δz_0 = 0,
+    s.t.      δζ_{k+1} = 𝒯_k (Φ_k δζ_k + Bψ_k δx_k),  δζ_0 = 0,  δz_N = 𝓜 δζ_N,
 
-solved by the Riccati recursion in O(N (2m)³) instead of O((2mN)³). R_k, r_k carry the
-cost and the barrier terms of the bounds; P_N, p_N the terminal box (see :mod:`.fast`).
+solved by the Riccati recursion in O(N (2m)³) instead of O((2mN)³); 𝓜 = diag(H_N⁻ᵀ, H_N⁻ᵀ).
+R_k, r_k carry the cost and the barriers of the bounds, P_N, p_N the terminal box.
 
-Two CasADi functions per (m, N), built from the one step expression of
-:mod:`.transcription`, generated as C and compiled like :mod:`.kernels` (cached, with the
-same fallback to CasADi's virtual machine):
+Three CasADi functions per (m, N), generated as C and compiled like :mod:`.kernels` (cached,
+with the same fallback to CasADi's virtual machine):
 
-- ``derivatives``: (z_0, X, params, scale, λ_N) ↦ (z_N, A, B, Huu, Huz, g), g_k = B_kᵀλ_{k+1};
-- ``riccati``: (A, B, Huu, Huz, R, r, P_N, p_N) ↦ (δX, δz_N, pivots). ``pivots`` holds the
-  smallest Cholesky pivot of each step's reduced Hessian; one ≤ 0 means the Newton system
-  is not convex there and the caller must regularise (the factor then uses a floor).
+- derivatives: (ζ_0, X, params, scale, 𝓜, λ_N) ↦ (z_N, Φ, Bψ, Huu, Huz, g), g_k = ∂(λ_Nᵀz_N)/∂x_k;
+- factor: (params, Φ, Bψ, Huu, Huz, R, r, 𝓜, P_N, p_N) ↦ (δX, δz_N, pivots, L, W): per step the
+  Cholesky factor L_k of the reduced Hessian and W_k = L_k⁻¹ Ruz_k; ``pivots`` holds each
+  step's smallest pivot, one ≤ 0 means the system is not convex (the factor then uses a
+  floor) and the caller must regularise;
+- resolve: the same solve for new r, p_N with the stored L, W, in O(N (2m)²).
 
-Layouts are CasADi's column-major: X, g, R, r are (2m, N); A, B, Huu, Huz are (2m, 2m·N)
-with step k in columns 2m·k .. 2m·k + 2m − 1.
+:class:`NewtonKernel` binds them to numpy arrays; its interface is in task coordinates.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
-from .kernels import compile_function
+from .kernels import bind, compile_function
 from .transcription import (
     modal_step_expression,
     modal_step_parameter_count,
@@ -152,10 +155,9 @@ def _reverse_blocks(matrix, width: int):
     return ca.horzcat(*ca.horzsplit(matrix, width)[::-1])
 
 
-def _terminal_map(M, m: int):
+def _terminal_map(M):
     """𝓜 = diag(H_N⁻ᵀ, H_N⁻ᵀ): z_N = 𝓜 ζ_N (task coordinates from the last modal ones)."""
-    zero = ca.MX(m, m) if isinstance(M, ca.MX) else ca.SX(m, m)
-    return ca.vertcat(ca.horzcat(M, zero), ca.horzcat(zero, M))
+    return ca.diagcat(M, M)
 
 
 @lru_cache(maxsize=16)
@@ -174,7 +176,7 @@ def _derivatives(m: int, N: int) -> ca.Function:
     scales = ca.MX.sym("scales", n, N)
     M = ca.MX.sym("M", m, m)
     lam_N = ca.MX.sym("lam_N", n)  # in task coordinates
-    terminal = _terminal_map(M, m)
+    terminal = _terminal_map(M)
     Zeta, Phi, Bpsi = forward.mapaccum(f"vicmpc_nfwd_{m}_{N}", N)(zeta0, X, params, scales)
     lam_zeta_N = ca.mtimes(terminal.T, lam_N)
     if N > 1:
@@ -256,7 +258,7 @@ def _riccati(m: int, N: int) -> tuple[ca.Function, ca.Function]:
     Ls, Ws = ca.MX.sym("L", n, n * N), ca.MX.sym("W", n, n * N)
     M = ca.MX.sym("M", m, m)
     P_N, p_N = ca.MX.sym("P_N", n), ca.MX.sym("p_N", n)
-    terminal = _terminal_map(M, m)
+    terminal = _terminal_map(M)
     rev = _reverse_blocks
     _, _, L_rev, W_rev, w_rev, pivots_rev = factor_step.mapaccum(
         f"vicmpc_rbwd_{m}_{N}", N, 2)(
@@ -317,24 +319,15 @@ class NewtonKernel:
         self.dz_N = np.zeros(n)
         self.pivots = np.zeros(N)
         self._factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))  # L_k, W_k = L_k⁻¹ Ruz_k
-        self._derivatives = self._bind(
+        self._derivatives = bind(
             derivatives, (self.zeta0, self.x, self.params, self.scale, self.M, self.lam_N),
             (self.z_N, *self._blocks, self.gradient))
-        self._riccati = self._bind(
+        self._riccati = bind(
             riccati, (self.params, *self._blocks, self.R, self.r, self.M, self.P_N, self.p_N),
             (self.dx, self.dz_N, self.pivots, *self._factors))
-        self._resolve = self._bind(
+        self._resolve = bind(
             resolve, (self.params, *self._blocks[:2], *self._factors, self.r, self.M, self.p_N),
             (self.dx, self.dz_N))
-
-    @staticmethod
-    def _bind(function: ca.Function, inputs, outputs):
-        buffer, evaluate = function.buffer()
-        for index, array in enumerate(inputs):
-            buffer.set_arg(index, memoryview(array))
-        for index, array in enumerate(outputs):
-            buffer.set_res(index, memoryview(array))
-        return buffer, evaluate
 
     def load(self, horizon: Horizon, scale: np.ndarray) -> None:
         """Copy a horizon's initial state, per-step parameters and the variable scale (N, 2m)."""

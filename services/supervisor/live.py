@@ -338,17 +338,23 @@ class Recorder:
         self.last_seq: int | None = None
         self.missing = 0
         self.rejected = 0
+        self.received = 0
 
-    def poll(self) -> int:
-        """Drain what arrived; returns the number of samples read."""
-        count = 0
-        while (sample := self.state.try_recv()) is not None:
-            count += 1
+    def _drain(self, subscriber, name: str):
+        """Decoded messages that arrived on ``subscriber`` (a bad one is counted, skipped)."""
+        while (sample := subscriber.try_recv()) is not None:
+            self.received += 1
             try:
-                msg = P.decode("state", sample.payload.to_bytes())
+                msg = P.decode(name, sample.payload.to_bytes())
             except P.ProtocolError:
                 self.rejected += 1
                 continue
+            yield msg
+
+    def poll(self) -> int:
+        """Drain what arrived; returns the number of samples read."""
+        before = self.received
+        for msg in self._drain(self.state, "state"):
             if self.last_seq is not None and msg["seq"] > self.last_seq + 1:
                 self.missing += msg["seq"] - self.last_seq - 1
             self.last_seq = msg["seq"]
@@ -362,16 +368,10 @@ class Recorder:
                 if msg["gain_source"] in SOURCES else 0
             self.trace.add_tick(msg)
             self.t = msg["t"]
-        while (sample := self.gains.try_recv()) is not None:
-            count += 1
-            try:
-                msg = P.decode("gains", sample.payload.to_bytes())
-            except P.ProtocolError:
-                self.rejected += 1
-                continue
+        for msg in self._drain(self.gains, "gains"):
             self.trace.add_solve(msg["t0"], msg["wall_s"], msg["found"], msg["cost"],
                                  msg["iterations"], msg["status"])
-        return count
+        return self.received - before
 
 
 def write_run(trace: dict, info: dict, out: Path, plots: bool = True) -> dict:
