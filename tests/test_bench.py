@@ -57,6 +57,8 @@ def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_pr
     assert [(r["solver"], r["start"]) for r in rows] == [("fast", "own"),
                                                            ("reference", "own-fast")]
     assert all(r["problems"] == 3 for r in rows)
-    assert rows[1]["cost_ratio_median"] == 1.0
+    # the fast solver's own loop stays feasible, and the reference solved those problems too
+    assert rows[0]["found_fraction"] == 1.0 and rows[0]["terminal_ok_fraction"] == 1.0
+    assert rows[1]["found_fraction"] == 1.0 and rows[0]["no_worse_fraction"] == 1.0
     speedups = _ratios(rows)
-    assert [s["start"] for s in speedups] == ["own"]
+    assert [s["start"] for s in speedups] == ["own"] and speedups[0]["speedup_median"] > 0
