@@ -45,7 +45,10 @@ def scaled_plan(horizon: Horizon) -> ScaledPlan:
     b = p.bounds
 
     def per_step(v_part, xi_part):
-        return np.hstack([np.broadcast_to(v_part, (N, m)), np.broadcast_to(xi_part, (N, m))])
+        out = np.empty((N, 2 * m))
+        out[:, :m] = v_part
+        out[:, m:] = xi_part
+        return out
 
     return ScaledPlan(
         scale=per_step(horizon.v_ref, 1.0),

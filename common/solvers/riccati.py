@@ -43,6 +43,7 @@ import numpy as np
 from ..ocp import Horizon
 from .kernels import bind, compile_function
 from .transcription import (
+    inverse_bases,
     modal_step_expression,
     modal_step_parameter_count,
     modal_step_parameters,
@@ -336,7 +337,7 @@ class NewtonKernel:
         z0 = horizon.problem.z0
         self.zeta0[:] = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
         self.params[:] = modal_step_parameters(horizon).T
-        self.M[:] = np.linalg.inv(HN)  # (H_N⁻ᵀ)ᵀ in C order is H_N⁻ᵀ in CasADi's order
+        self.M[:] = inverse_bases(horizon, HN)  # (H_N⁻ᵀ)ᵀ = H_N⁻¹ in C order is H_N⁻ᵀ in CasADi's
         self.scale[:] = scale
 
     def derivatives(self) -> None:

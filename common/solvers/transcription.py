@@ -47,14 +47,23 @@ def step_expression(z, v, xi, HT, HinvT, f, dt) -> ca.SX:
     return ca.vertcat(ca.mtimes(HinvT, pos), ca.mtimes(HinvT, rate))
 
 
+def inverse_bases(horizon: Horizon, H: np.ndarray) -> np.ndarray:
+    """H_i⁻¹ for a stack of the horizon's bases (…, m, m): Λ = H_i H_iᵀ gives H_i⁻¹ = H_iᵀ Λ⁻¹,
+    one inverse of Λ instead of one per step."""
+    return np.swapaxes(H, -1, -2) @ np.linalg.inv(horizon.problem.Lambda)
+
+
 def step_parameters(horizon: Horizon) -> np.ndarray:
     """Per-step parameters [vec(H_iᵀ); vec(H_i⁻ᵀ); f_i; Δt] as columns (m² + m² + m + 1, N)."""
     N, m = horizon.N, horizon.m
     H = horizon.H[:N]
-    HinvT = np.linalg.inv(H).transpose(0, 2, 1)
-    # vec(·) is column-major: vec(Hᵀ) lists H's rows, i.e. H in C order
-    return np.hstack([H.reshape(N, m * m), HinvT.transpose(0, 2, 1).reshape(N, m * m),
-                      horizon.modal_force, np.full((N, 1), horizon.dt)]).T
+    out = np.empty((N, step_parameter_count(m)))
+    # vec(·) is column-major: vec(Hᵀ) lists H in C order, vec(H⁻ᵀ) lists H⁻¹ in C order
+    out[:, : m * m] = H.reshape(N, m * m)
+    out[:, m * m : 2 * m * m] = inverse_bases(horizon, H).reshape(N, m * m)
+    out[:, 2 * m * m : 2 * m * m + m] = horizon.modal_force
+    out[:, -1] = horizon.dt
+    return out.T
 
 
 def modal_step_parameter_count(m: int) -> int:
@@ -75,6 +84,9 @@ def modal_step_parameters(horizon: Horizon) -> np.ndarray:
     """
     N, m = horizon.N, horizon.m
     H = horizon.H
-    T = H[1:].transpose(0, 2, 1) @ np.linalg.inv(H[:N]).transpose(0, 2, 1)
-    return np.hstack([T.transpose(0, 2, 1).reshape(N, m * m), horizon.modal_force,
-                      np.full((N, 1), horizon.dt)]).T
+    out = np.empty((N, modal_step_parameter_count(m)))
+    # vec(T_i) (column-major) lists T_iᵀ = H_i⁻¹ H_{i+1} in C order
+    out[:, : m * m] = (inverse_bases(horizon, H[:N]) @ H[1:]).reshape(N, m * m)
+    out[:, m * m : m * m + m] = horizon.modal_force
+    out[:, -1] = horizon.dt
+    return out.T
