@@ -124,8 +124,18 @@ def bind(function: ca.Function, inputs, outputs) -> tuple:
     """Bind ``function``'s arguments and results to preallocated numpy arrays (zero copy).
 
     Returns (buffer, evaluate): call ``evaluate()`` after writing the inputs in place; keep
-    the buffer alive with it. Each array's memory must be CasADi's column-major layout.
+    the buffer alive with it. Each array's memory must be CasADi's column-major layout, and
+    the arrays must outlive the buffer (it keeps raw pointers, not references).
     """
+    for kind, arrays, count, nnz in (("input", inputs, function.n_in(), function.nnz_in),
+                                     ("output", outputs, function.n_out(), function.nnz_out)):
+        if len(arrays) != count:
+            raise ValueError(f"{function.name()} has {count} {kind}s, {len(arrays)} given")
+        for index, array in enumerate(arrays):
+            if array.size != nnz(index) or array.dtype != np.float64 \
+                    or not array.flags.c_contiguous:
+                raise ValueError(f"{function.name()} {kind} {index} needs {nnz(index)} "
+                                 f"contiguous float64, got {array.shape} {array.dtype}")
     buffer, evaluate = function.buffer()
     for index, array in enumerate(inputs):
         buffer.set_arg(index, memoryview(array))

@@ -282,12 +282,42 @@ def _riccati(m: int, N: int) -> tuple[ca.Function, ca.Function]:
     return factor, resolve
 
 
+def newton_functions(m: int, N: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The symbolic (derivatives, factor, resolve) functions of the module docstring."""
+    return (_derivatives(m, N), *_riccati(m, N))
+
+
+@lru_cache(maxsize=16)
+def final_state_function(m: int, N: int) -> ca.Function:
+    """(ζ_0, X, params, scale, 𝓜) ↦ z_N: the exact rollout in modal coordinates."""
+    zeta, x, p, scale, T, psi = _modal_step(m)
+    step = ca.Function(f"vicmpc_mstep_{m}", [zeta, x, p, scale], [_carry(T, psi)])
+    n = 2 * m
+    zeta0, X = ca.MX.sym("zeta0", n), ca.MX.sym("X", n, N)
+    params = ca.MX.sym("params", modal_step_parameter_count(m), N)
+    scales, M = ca.MX.sym("scales", n, N), ca.MX.sym("M", m, m)
+    Zeta = step.mapaccum(f"vicmpc_mfinal_{m}_{N}", N)(zeta0, X, params, scales)
+    return ca.Function(f"vicmpc_modal_final_{m}_{N}", [zeta0, X, params, scales, M],
+                       [ca.mtimes(_terminal_map(M), Zeta[:, -1])])
+
+
 @lru_cache(maxsize=32)
 def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
-    functions = (_derivatives(m, N), *_riccati(m, N))
+    functions = newton_functions(m, N)
     if compiled:
         functions = tuple(compile_function(f) or f for f in functions)
     return functions
+
+
+def modal_data(horizon: Horizon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ζ_0, per-step parameters (N, m² + m + 1), 𝓜's block H_N⁻ᵀ in CasADi's order) of a
+    horizon, as the kernels take them."""
+    m = horizon.m
+    H0 = horizon.H[0]
+    z0 = horizon.problem.z0
+    zeta0 = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
+    # (H_N⁻ᵀ)ᵀ = H_N⁻¹ in C order is H_N⁻ᵀ in CasADi's column-major order
+    return zeta0, modal_step_parameters(horizon).T, inverse_bases(horizon, horizon.H[-1])
 
 
 class NewtonKernel:
@@ -310,7 +340,7 @@ class NewtonKernel:
         self.M = np.zeros((m, m))  # H_N⁻ᵀ, stored column-major (so as its transpose)
         self.lam_N = np.zeros(n)
         self.z_N = np.zeros(n)
-        self._blocks = [np.zeros(derivatives.nnz_out(i)) for i in range(1, 5)]
+        self.blocks = [np.zeros(derivatives.nnz_out(i)) for i in range(1, 5)]
         self.gradient = np.zeros((N, n))  #: g_k = B_kᵀ λ_{k+1} (the terminal term's gradient)
         self.R = np.zeros((N, n))
         self.r = np.zeros((N, n))
@@ -319,25 +349,20 @@ class NewtonKernel:
         self.dx = np.zeros((N, n))
         self.dz_N = np.zeros(n)
         self.pivots = np.zeros(N)
-        self._factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))  # L_k, W_k = L_k⁻¹ Ruz_k
+        self.factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))  # L_k, W_k = L_k⁻¹ Ruz_k
         self._derivatives = bind(
             derivatives, (self.zeta0, self.x, self.params, self.scale, self.M, self.lam_N),
-            (self.z_N, *self._blocks, self.gradient))
+            (self.z_N, *self.blocks, self.gradient))
         self._riccati = bind(
-            riccati, (self.params, *self._blocks, self.R, self.r, self.M, self.P_N, self.p_N),
-            (self.dx, self.dz_N, self.pivots, *self._factors))
+            riccati, (self.params, *self.blocks, self.R, self.r, self.M, self.P_N, self.p_N),
+            (self.dx, self.dz_N, self.pivots, *self.factors))
         self._resolve = bind(
-            resolve, (self.params, *self._blocks[:2], *self._factors, self.r, self.M, self.p_N),
+            resolve, (self.params, *self.blocks[:2], *self.factors, self.r, self.M, self.p_N),
             (self.dx, self.dz_N))
 
     def load(self, horizon: Horizon, scale: np.ndarray) -> None:
         """Copy a horizon's initial state, per-step parameters and the variable scale (N, 2m)."""
-        m = self.m
-        H0, HN = horizon.H[0], horizon.H[-1]
-        z0 = horizon.problem.z0
-        self.zeta0[:] = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
-        self.params[:] = modal_step_parameters(horizon).T
-        self.M[:] = inverse_bases(horizon, HN)  # (H_N⁻ᵀ)ᵀ = H_N⁻¹ in C order is H_N⁻ᵀ in CasADi's
+        self.zeta0[:], self.params[:], self.M[:] = modal_data(horizon)
         self.scale[:] = scale
 
     def derivatives(self) -> None:

@@ -1,0 +1,253 @@
+"""One interior-point iteration of :mod:`.interior` as three compiled functions.
+
+The interior-point backend spends most of an iteration on a few dozen operations on vectors
+of length 2mN + 2m (the scaled plan and the terminal slacks): the KKT error, the barrier
+terms of the Newton system, the step of every multiplier, the fraction to the boundary, the
+barrier function at a trial point. Done one numpy call at a time they cost more than the
+Riccati recursion itself, so they are written once in CasADi symbols, composed with the
+Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compile_function`):
+
+- ``evaluate``: (w, y, z_L, z_U) ↦ the per-step derivative blocks, the terminal residual
+  c = (z_N − target)/ε − s and the scalars of the KKT error;
+- ``newton``: (μ, δ, τ) ↦ the primal–dual Newton step (d_w, d_y, d_zL, d_zU) by the Riccati
+  recursion, its least pivot, the slope ∇φ_μ·d_w and the largest primal and dual steps
+  allowed by the fraction to the boundary τ;
+- ``trial``: a trial point w ↦ (φ_μ(w), θ(w) = ‖c(w)‖₁, c(w)) with the exact rollout.
+
+The notation is that of :mod:`.interior`: w = [x; s] with x the scaled plan (N, 2m) in C
+order (which is CasADi's column-major (2m, N)), bounds l ≤ w ≤ u, multipliers z_L, z_U of
+the bounds and y of the terminal rows; the objective is Σ weight (x − centre)².
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..ocp import Horizon
+from .kernels import bind, compile_function
+from .riccati import final_state_function, modal_data, newton_functions
+from .transcription import modal_step_parameter_count
+
+#: the scalars of :attr:`IterationKernel.kkt`, in order
+KKT_FIELDS = ("stationarity", "feasibility", "theta", "product_min", "product_max",
+              "product_sum", "multiplier_sum", "objective")
+#: the scalars of :attr:`IterationKernel.step_info`, in order
+STEP_FIELDS = ("pivot", "slope", "alpha_primal", "alpha_dual")
+
+
+def _fraction_to_boundary(distance, step, tau):
+    """Largest α ≤ 1 with distance + α·step ≥ (1 − τ)·distance (distance > 0)."""
+    fastest = ca.mmax(-ca.fmin(step, 0) / distance)
+    return ca.if_else(fastest <= tau, 1.0, tau / fastest)
+
+
+class _Symbols:
+    """The inputs shared by the three functions, for one (m, N)."""
+
+    def __init__(self, m: int, N: int):
+        n = 2 * m
+        self.m, self.N, self.n, self.nx = m, N, n, n * N
+        nw = self.nx + n
+        self.zeta0 = ca.MX.sym("zeta0", n)
+        self.params = ca.MX.sym("params", modal_step_parameter_count(m), N)
+        self.scales = ca.MX.sym("scales", n, N)
+        self.M = ca.MX.sym("M", m, m)
+        self.lower, self.upper = ca.MX.sym("lower", nw), ca.MX.sym("upper", nw)
+        self.weight, self.centre = ca.MX.sym("weight", self.nx), ca.MX.sym("centre", self.nx)
+        self.target, self.eps = ca.MX.sym("target", n), ca.MX.sym("eps", n)
+        self.w, self.y = ca.MX.sym("w", nw), ca.MX.sym("y", n)
+        self.zl, self.zu = ca.MX.sym("zl", nw), ca.MX.sym("zu", nw)
+
+    def data(self) -> list:
+        """The per-solve data, in the order every function takes them."""
+        return [self.zeta0, self.params, self.scales, self.M, self.lower, self.upper,
+                self.weight, self.centre, self.target, self.eps]
+
+    def plan(self, w):
+        return ca.reshape(w[: self.nx], self.n, self.N)
+
+    def objective(self, w):
+        d = w[: self.nx] - self.centre
+        return ca.dot(d, self.weight * d)
+
+
+@lru_cache(maxsize=16)
+def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
+    S = _Symbols(m, N)
+    derivatives, factor, resolve = newton_functions(m, N)
+    nx = S.nx
+    x, s = S.w[:nx], S.w[nx:]
+    d_lower, d_upper = S.w - S.lower, S.upper - S.w
+
+    # evaluate: derivatives at (x, λ_N = y/ε), residual and KKT scalars
+    z_N, Phi, Bpsi, Huu, Huz, G = derivatives(S.zeta0, S.plan(S.w), S.params, S.scales, S.M,
+                                              S.y / S.eps)
+    c = (z_N - S.target) / S.eps - s
+    grad_cost = 2.0 * S.weight * (x - S.centre)
+    dual_residual = S.zu - S.zl + ca.vertcat(grad_cost + ca.vec(G), -S.y)
+    lower_products, upper_products = S.zl * d_lower, S.zu * d_upper
+    kkt = ca.vertcat(
+        ca.mmax(ca.fabs(dual_residual)), ca.mmax(ca.fabs(c)), ca.sum1(ca.fabs(c)),
+        ca.fmin(ca.mmin(lower_products), ca.mmin(upper_products)),
+        ca.fmax(ca.mmax(lower_products), ca.mmax(upper_products)),
+        ca.sum1(lower_products) + ca.sum1(upper_products),
+        ca.sum1(S.zl) + ca.sum1(S.zu) + ca.sum1(ca.fabs(S.y)),
+        S.objective(S.w))
+    state = [S.w, S.y, S.zl, S.zu]
+    evaluate = ca.Function(f"vicmpc_ip_evaluate_{m}_{N}", S.data() + state,
+                           [Phi, Bpsi, Huu, Huz, c, kkt])
+
+    # newton: the barrier terms of the Newton system, the Riccati solve, all directions
+    Phi_in = ca.MX.sym("Phi", Phi.sparsity())
+    B_in = ca.MX.sym("B", Bpsi.sparsity())
+    Huu_in, Huz_in = ca.MX.sym("Huu", Huu.sparsity()), ca.MX.sym("Huz", Huz.sparsity())
+    L_in, W_in = ca.MX.sym("L", S.n, S.n * N), ca.MX.sym("W", S.n, S.n * N)
+    c_in = ca.MX.sym("c", S.n)
+    mu, delta, tau = ca.MX.sym("mu"), ca.MX.sym("delta"), ca.MX.sym("tau")
+    sigma_lower, sigma_upper = S.zl / d_lower, S.zu / d_upper
+    sigma = sigma_lower + sigma_upper
+    barrier_gradient = mu / d_upper - mu / d_lower
+    sigma_s, r_s = sigma[nx:], barrier_gradient[nx:] - S.y
+    r = grad_cost + barrier_gradient[:nx]
+    R = 2.0 * S.weight + sigma[:nx] + delta
+    P_N, p_N = sigma_s / S.eps**2, (S.y + sigma_s * c_in + r_s) / S.eps
+
+    def directions(dX, dz_N):
+        """All directions and step scalars from the Riccati solution (δX, δz_N)."""
+        dw = ca.vertcat(ca.vec(dX), dz_N / S.eps + c_in)
+        dzl = mu / d_lower - S.zl - sigma_lower * dw
+        dzu = mu / d_upper - S.zu + sigma_upper * dw
+        slope = ca.dot(ca.vertcat(r, r_s + S.y), dw)
+        alpha_primal = ca.fmin(_fraction_to_boundary(d_lower, dw, tau),
+                               _fraction_to_boundary(d_upper, -dw, tau))
+        alpha_dual = ca.fmin(_fraction_to_boundary(S.zl, dzl, tau),
+                             _fraction_to_boundary(S.zu, dzu, tau))
+        return [dw, sigma_s * dw[nx:] + r_s, dzl, dzu], [slope, alpha_primal, alpha_dual]
+
+    dX, dz_N, pivots, L, W = factor(
+        S.params, Phi_in, B_in, Huu_in, Huz_in, ca.reshape(R, S.n, N), ca.reshape(r, S.n, N),
+        S.M, P_N, p_N)
+    moves, scalars = directions(dX, dz_N)
+    blocks = [Phi_in, B_in, Huu_in, Huz_in]
+    system_inputs = S.data() + state + blocks + [c_in, mu, delta, tau]
+    newton = ca.Function(f"vicmpc_ip_newton_{m}_{N}", system_inputs,
+                         moves + [L, W, ca.vertcat(ca.mmin(pivots), *scalars)])
+    dX, dz_N = resolve(S.params, Phi_in, B_in, L_in, W_in, ca.reshape(r, S.n, N), S.M, p_N)
+    moves, scalars = directions(dX, dz_N)
+    again = ca.Function(f"vicmpc_ip_again_{m}_{N}", system_inputs + [L_in, W_in],
+                        moves + [ca.vertcat(0.0, *scalars)])
+
+    # trial: barrier function and constraint violation at a trial point
+    final = final_state_function(m, N)
+    product = d_lower * d_upper  # log d_l + log d_u; ≤ 0 exactly when w is outside
+    inside = ca.mmin(product) > 0
+    phi = ca.if_else(inside, S.objective(S.w) - mu * ca.sum1(ca.log(ca.fmax(product, 1e-300))),
+                     np.inf)
+    z_trial = final(S.zeta0, S.plan(S.w), S.params, S.scales, S.M)
+    c_trial = (z_trial - S.target) / S.eps - s
+    trial = ca.Function(f"vicmpc_ip_trial_{m}_{N}", S.data() + [S.w, mu],
+                        [ca.vertcat(phi, ca.sum1(ca.fabs(c_trial))), c_trial])
+    return evaluate, newton, again, trial
+
+
+@lru_cache(maxsize=32)
+def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
+    functions = _functions(m, N)
+    if compiled:
+        functions = tuple(compile_function(f) or f for f in functions)
+    return functions
+
+
+class IterationKernel:
+    """The functions of the module docstring for one (m, N), bound to numpy arrays.
+
+    :meth:`load` writes a horizon's data; write the iterate into ``w``, ``y``, ``zl``,
+    ``zu`` and call :meth:`evaluate`, then :meth:`newton` (as often as the inertia
+    correction needs), :meth:`again` for the same system with another μ or residual (the
+    factors are reused), and :meth:`trial` for each trial point written into ``w_trial``.
+    The directions (``dw``, ``dy``, ``dzl``, ``dzu``) are overwritten by every solve.
+    """
+
+    def __init__(self, m: int, N: int, compiled: bool = True):
+        self.m, self.N = m, N
+        n, nx = 2 * m, 2 * m * N
+        nw = nx + n
+        evaluate, newton, again, trial = _compiled(m, N, compiled)
+        self.zeta0, self.M = np.zeros(n), np.zeros((m, m))
+        self.params = np.zeros((N, modal_step_parameter_count(m)))
+        self.scale = np.ones((N, n))
+        self.lower, self.upper = np.zeros(nw), np.zeros(nw)
+        self.weight, self.centre = np.zeros(nx), np.zeros(nx)
+        self.target, self.eps = np.zeros(n), np.ones(n)
+        data = (self.zeta0, self.params, self.scale, self.M, self.lower, self.upper,
+                self.weight, self.centre, self.target, self.eps)
+        # per-step blocks (Φ, Bψ, Huu, Huz) as CasADi nonzeros, and the Riccati factors
+        # (kept as attributes: the bound buffers hold raw pointers, not references)
+        self.blocks = blocks = tuple(np.zeros(evaluate.nnz_out(i)) for i in range(4))
+        self.factors = factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))
+        self.w, self.y = np.zeros(nw), np.zeros(n)
+        self.zl, self.zu = np.ones(nw), np.ones(nw)
+        state = (self.w, self.y, self.zl, self.zu)
+        self.c = np.zeros(n)  #: terminal residual at the evaluated iterate
+        self.c_again = np.zeros(n)  #: residual for :meth:`again`
+        self.kkt = np.zeros(len(KKT_FIELDS))
+        self._evaluate = bind(evaluate, data + state, (*blocks, self.c, self.kkt))
+        self.mu, self.delta, self.tau = np.zeros(1), np.zeros(1), np.zeros(1)
+        self.dw, self.dy = np.zeros(nw), np.zeros(n)
+        self.dzl, self.dzu = np.zeros(nw), np.zeros(nw)
+        self.step_info = np.zeros(len(STEP_FIELDS))
+        moves = (self.dw, self.dy, self.dzl, self.dzu)
+        scalars = (self.mu, self.delta, self.tau)
+        self._newton = bind(newton, data + state + (*blocks, self.c) + scalars,
+                            moves + (*factors, self.step_info))
+        self._again = bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
+                           moves + (self.step_info,))
+        self.w_trial = np.zeros(nw)
+        self.trial_values = np.zeros(2)
+        self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
+        self._trial = bind(trial, data + (self.w_trial, self.mu),
+                           (self.trial_values, self.c_trial))
+
+    def load(self, horizon: Horizon, scale: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+             weight: np.ndarray, centre: np.ndarray) -> None:
+        """A horizon's data: z_0, the steps and the variable scale (N, 2m), and the bounds
+        and cost of the scaled problem (flat, in the order of w)."""
+        self.zeta0[:], self.params[:], self.M[:] = modal_data(horizon)
+        self.scale[:] = scale
+        self.lower[:], self.upper[:] = lower, upper
+        self.weight[:], self.centre[:] = weight, centre
+        self.target[:], self.eps[:] = horizon.target, horizon.problem.eps
+
+    def evaluate(self) -> None:
+        """Derivative blocks, ``c`` and ``kkt`` at (``w``, ``y``, ``zl``, ``zu``)."""
+        self._evaluate[1]()
+
+    def newton(self, mu: float, delta: float, tau: float) -> float:
+        """Factor and solve the Newton system with barrier parameter μ and regularisation δ
+        at the last evaluated iterate; the step scalars use the fraction to the boundary τ.
+        Returns the least Riccati pivot (≤ 0: not convex, regularise)."""
+        self.mu[0], self.delta[0], self.tau[0] = mu, delta, tau
+        self._newton[1]()
+        return float(self.step_info[0])
+
+    def again(self, mu: float, tau: float, c: np.ndarray) -> None:
+        """Solve the last factored system again for another μ or terminal residual ``c``
+        (O(N (2m)²)); δ stays that of the last :meth:`newton`."""
+        self.mu[0], self.tau[0] = mu, tau
+        self.c_again[:] = c
+        self._again[1]()
+
+    def trial(self, mu: float) -> tuple[float, float]:
+        """(φ_μ, θ) at ``w_trial``; φ_μ = inf outside the bounds."""
+        self.mu[0] = mu
+        self._trial[1]()
+        return float(self.trial_values[0]), float(self.trial_values[1])
+
+
+@lru_cache(maxsize=16)
+def iteration_kernel(m: int, N: int, compiled: bool = True) -> IterationKernel:
+    """The (cached) iteration kernel for task dimension m and N steps."""
+    return IterationKernel(m, N, compiled)
