@@ -65,7 +65,6 @@ class InteriorSettings:
     objective_curvature: float = 10.0
     max_corrections: int = 4
     warm_duals: bool = True
-    adaptive_mu: bool = False
 
 
 @dataclass
@@ -132,16 +131,12 @@ class _KktError:
         (self.stationarity, self.feasibility, _, self.product_min, self.product_max,
          self.product_sum, multiplier_sum, _) = (float(value) for value in kkt)
         self.scale = max(1.0, multiplier_sum / (100.0 * (2 * n_bounds + n_multipliers)))
-        self.n_bounds = n_bounds
 
     def __call__(self, mu: float) -> float:
         complementarity = max(self.product_max - mu, mu - self.product_min)
         return max(self.stationarity / self.scale, self.feasibility,
                    complementarity / self.scale)
 
-    @property
-    def average_complementarity(self) -> float:
-        return self.product_sum / (2 * self.n_bounds)
 
 
 class _Filter:
@@ -198,8 +193,6 @@ class InteriorPointSolver:
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
         delta = 0.0
-        # Mehrotra's probing of μ on warm starts until the problem turns non-convex or stalls
-        free, history, mu_start = self.settings.adaptive_mu and previous is not None, [], mu
         for iterations in range(1, self.settings.max_iter + 1):
             if time.perf_counter() - start > self.max_wall_s:
                 status = "Maximum_WallTime_Exceeded"
@@ -211,20 +204,10 @@ class InteriorPointSolver:
             if error <= tol:
                 status, converged = "Solve_Succeeded", True
                 break
-            if free and (delta > 0.0 or (len(history) >= 4 and error > 0.9 * history[-4])):
-                free, mu, filter_ = False, mu_start, _Filter()  # the monotone mode
-            if free:
-                history.append(error)
-                mu_next, delta = self._probe_mu(kernel, it, kkt, delta)
-                if mu_next != mu:
-                    filter_ = _Filter()
-                mu = mu_next
-                kernel.again(mu, max(0.99, 1.0 - mu), kernel.c)
-            else:
-                while mu > tol / 10.0 and kkt(mu) <= 10.0 * mu:
-                    mu = max(tol / 10.0, min(0.2 * mu, mu**1.5))
-                    filter_ = _Filter()
-                delta = self._factor(kernel, mu, delta)
+            while mu > tol / 10.0 and kkt(mu) <= 10.0 * mu:
+                mu = max(tol / 10.0, min(0.2 * mu, mu**1.5))
+                filter_ = _Filter()
+            delta = self._factor(kernel, mu, delta)
             theta = float(kernel.kkt[2])
             if theta_bounds is None:
                 theta_bounds = (1e4 * max(1.0, theta), 1e-4 * max(1.0, theta))
@@ -260,28 +243,18 @@ class InteriorPointSolver:
 
     @staticmethod
     def _factor(kernel, mu: float, delta_last: float) -> float:
-        """Factor and solve the Newton system, with Ipopt's inertia correction: δ = 0 first
-        unless the last iteration needed one, then δ grows until every pivot is positive.
+        """Factor and solve the Newton system, with an inertia correction in the manner of
+        Ipopt's: δ = δ_last / 3 first (0 if the last iteration needed none), then, while a
+        pivot fails, δ grows by at least what the failed pivot lacks (and at least × 2).
         Returns the δ used."""
         tau = max(0.99, 1.0 - mu)
         delta = delta_last / 3.0 if delta_last > 1e-8 else 0.0
-        while not kernel.newton(mu, delta, tau) > 0.0 and delta <= 1e20:  # NaN: regularise
-            delta = max(delta_last / 3.0, 1e-8) if delta == 0.0 else 8.0 * delta
-        return delta
-
-    def _probe_mu(self, kernel, it, kkt: _KktError, delta_last: float) -> tuple[float, float]:
-        """Mehrotra's probing: factor, take the affine (μ = 0) step to the boundary,
-        μ = σ μ_avg with σ = (μ_aff / μ_avg)³. Leaves the factors in the kernel; returns
-        (μ, δ)."""
-        delta = self._factor(kernel, 0.0, delta_last)
-        _, _, alpha_p, alpha_d = kernel.step_info
-        d_lower, d_upper = it.w - kernel.lower, kernel.upper - it.w
-        mu_avg = kkt.average_complementarity
-        mu_aff = (float((it.zl + alpha_d * kernel.dzl) @ (d_lower + alpha_p * kernel.dw))
-                  + float((it.zu + alpha_d * kernel.dzu) @ (d_upper - alpha_p * kernel.dw))
-                  ) / (2 * it.w.size)
-        sigma = min(1.0, (max(mu_aff, 0.0) / mu_avg) ** 3)
-        return max(self.settings.tol / 10.0, sigma * mu_avg), delta
+        while True:
+            pivot = kernel.newton(mu, delta, tau)
+            if pivot > 0.0 or delta > 1e20:
+                return delta
+            lacking = 1.25 * -pivot if np.isfinite(pivot) else 7.0 * delta
+            delta = max(2.0 * delta, delta + lacking, 1e-8)
 
     def _line_search(self, problem, it, theta, mu, filter_, theta_bounds) -> _Iterate:
         """Filter line search with second-order corrections on the kernel's last step;

@@ -134,7 +134,7 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
     blocks = [Phi_in, B_in, Huu_in, Huz_in]
     system_inputs = S.data() + state + blocks + [c_in, mu, delta, tau]
     newton = ca.Function(f"vicmpc_ip_newton_{m}_{N}", system_inputs,
-                         moves + [L, W, ca.vertcat(ca.mmin(pivots), *scalars)])
+                         moves + [L, W, pivots, ca.vertcat(ca.mmin(pivots), *scalars)])
     dX, dz_N = resolve(S.params, Phi_in, B_in, L_in, W_in, ca.reshape(r, S.n, N), S.M, p_N)
     moves, scalars = directions(dX, dz_N)
     again = ca.Function(f"vicmpc_ip_again_{m}_{N}", system_inputs + [L_in, W_in],
@@ -199,10 +199,11 @@ class IterationKernel:
         self.dw, self.dy = np.zeros(nw), np.zeros(n)
         self.dzl, self.dzu = np.zeros(nw), np.zeros(nw)
         self.step_info = np.zeros(len(STEP_FIELDS))
+        self.pivots = np.zeros(N)  #: each step's least Cholesky pivot (last :meth:`newton`)
         moves = (self.dw, self.dy, self.dzl, self.dzu)
         scalars = (self.mu, self.delta, self.tau)
         self._newton = bind(newton, data + state + (*blocks, self.c) + scalars,
-                            moves + (*factors, self.step_info))
+                            moves + (*factors, self.pivots, self.step_info))
         self._again = bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
                            moves + (self.step_info,))
         self.w_trial = np.zeros(nw)
@@ -228,10 +229,16 @@ class IterationKernel:
     def newton(self, mu: float, delta: float, tau: float) -> float:
         """Factor and solve the Newton system with barrier parameter μ and regularisation δ
         at the last evaluated iterate; the step scalars use the fraction to the boundary τ.
-        Returns the least Riccati pivot (≤ 0: not convex, regularise)."""
+
+        Returns the least pivot if every pivot is positive (the system is convex), else the
+        least pivot of the first step the backward recursion failed at (≤ 0 or NaN; the
+        steps before it were factored from that one's floored factor, so theirs mean
+        nothing). Adding δ' ≥ −pivot to δ raises that pivot above 0 (a Schur complement
+        of H + δ'I is ⪰ that of H plus δ'I)."""
         self.mu[0], self.delta[0], self.tau[0] = mu, delta, tau
         self._newton[1]()
-        return float(self.step_info[0])
+        failed = np.flatnonzero(~(self.pivots > 0.0))
+        return float(self.step_info[0]) if failed.size == 0 else float(self.pivots[failed[-1]])
 
     def again(self, mu: float, tau: float, c: np.ndarray) -> None:
         """Solve the last factored system again for another μ or terminal residual ``c``

@@ -26,8 +26,8 @@ with the same fallback to CasADi's virtual machine):
 - derivatives: (ζ_0, X, params, scale, 𝓜, λ_N) ↦ (z_N, Φ, Bψ, Huu, Huz, g), g_k = ∂(λ_Nᵀz_N)/∂x_k;
 - factor: (params, Φ, Bψ, Huu, Huz, R, r, 𝓜, P_N, p_N) ↦ (δX, δz_N, pivots, L, W): per step the
   Cholesky factor L_k of the reduced Hessian and W_k = L_k⁻¹ Ruz_k; ``pivots`` holds each
-  step's smallest pivot, one ≤ 0 means the system is not convex (the factor then uses a
-  floor) and the caller must regularise;
+  step's pivot (:func:`cholesky`), one ≤ 0 means the system is not convex (the factor then
+  uses a floor) and the caller must regularise;
 - resolve: the same solve for new r, p_N with the stored L, W, in O(N (2m)²).
 
 :class:`NewtonKernel` binds them to numpy arrays; its interface is in task coordinates.
@@ -55,9 +55,10 @@ _PIVOT_FLOOR = 1e-14
 
 
 def cholesky(M: ca.SX) -> tuple[list[list], ca.SX]:
-    """Unrolled Cholesky factor L (lower, as nested lists of SX) of symmetric M, and the
-    smallest pivot. A pivot ≤ 0 means M is not positive definite; it is floored so the
-    factor stays finite, and the caller decides from the returned pivot."""
+    """Unrolled Cholesky factor L (lower, as nested lists of SX) of symmetric M, and a
+    pivot: the smallest if all are positive, else the first that is not (≤ 0 or NaN: M is
+    not positive definite). A failed pivot is floored so the factor stays finite; the
+    pivots after it mean nothing, the first one says how far M is from definite."""
     n = M.shape[0]
     floor = _PIVOT_FLOOR * ca.mmax(ca.fabs(ca.diag(M))) + 1e-300
     L = [[ca.SX(0)] * n for _ in range(n)]
@@ -68,7 +69,12 @@ def cholesky(M: ca.SX) -> tuple[list[list], ca.SX]:
         L[j][j] = ca.sqrt(ca.fmax(d, floor))
         for i in range(j + 1, n):
             L[i][j] = (M[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
-    return L, ca.mmin(ca.vertcat(*pivots))
+    first_failed, failed = ca.SX(0), ca.SX(0)
+    for d in pivots:
+        bad = ca.logic_not(d > 0)
+        first_failed = ca.if_else(failed, first_failed, ca.if_else(bad, d, 0))
+        failed = ca.logic_or(failed, bad)
+    return L, ca.if_else(failed, first_failed, ca.mmin(ca.vertcat(*pivots)))
 
 
 def forward_substitution(L, rhs: ca.SX) -> ca.SX:
