@@ -13,7 +13,7 @@ import numpy as np
 
 from .ocp import OcpBounds, OcpProblem, Solution, prepare
 from .schedules import TimedSchedule
-from .solvers import make_solver
+from .solvers import DEFAULT_SOLVER, make_solver
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class MpcSettings:
     xi_ref: np.ndarray
     eps: np.ndarray
     bounds: OcpBounds = field(default_factory=OcpBounds)
-    solver: str = "reference"
+    solver: str = DEFAULT_SOLVER
     max_wall_s: float = 1.0
     hold_first: bool = False
     cold_after_failures: int = 2

@@ -41,9 +41,9 @@ def test_rows_compare_against_the_reference_and_fit_the_growth():
 
 def test_speedups_are_reported_for_every_solver_against_the_reference():
     rows = [{"solver": s, "family": "f", "m": 6, "N": 30, "start": "warm", "median_ms": t}
-            for s, t in (("reference", 60.0), ("fast", 2.0), ("interior", 3.0))]
+            for s, t in (("reference", 60.0), ("fast", 2.0), ("candidate", 3.0))]
     speedups = {r["solver"]: r["speedup_median"] for r in _ratios(rows)}
-    assert speedups == pytest.approx({"fast": 30.0, "interior": 20.0})
+    assert speedups == pytest.approx({"fast": 30.0, "candidate": 20.0})
 
 
 def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_problems():
@@ -56,7 +56,7 @@ def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_pr
     rows = _own_closed_loops(instances, 3, 10, 3, log=lambda _: None)
     assert [(r["solver"], r["start"]) for r in rows] == [("fast", "own"),
                                                            ("reference", "own-fast")]
-    assert all(r["problems"] == 3 for r in rows)
+    assert all(r["problems"] == 3 for r in rows)  # 4 solved, the cold first not reported
     # the fast solver's own loop stays feasible, and the reference solved those problems too
     assert rows[0]["found_fraction"] == 1.0 and rows[0]["terminal_ok_fraction"] == 1.0
     assert rows[1]["found_fraction"] == 1.0 and rows[0]["no_worse_fraction"] == 1.0

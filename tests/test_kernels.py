@@ -1,4 +1,4 @@
-"""The compiled rollout kernels equal the exact prediction and its derivatives."""
+"""The compiled rollout kernel equals the exact prediction; buffers are checked when bound."""
 
 import numpy as np
 
@@ -8,7 +8,7 @@ from vicmpc.common.solvers.kernels import rollout_kernel
 from .test_ocp import fr3_like_problem
 
 
-def test_final_state_and_sensitivity_match_prediction_and_finite_differences():
+def test_final_state_matches_the_exact_prediction():
     rng = np.random.default_rng(11)
     horizon = prepare(fr3_like_problem(rng, N=10, F=rng.normal(size=6)))
     for compiled in (True, False):
@@ -17,14 +17,6 @@ def test_final_state_and_sensitivity_match_prediction_and_finite_differences():
         u = np.hstack([horizon.v_ref, horizon.problem.xi_ref]) * rng.uniform(0.8, 1.2, (10, 12))
         z_exact = predict(horizon, u[:, :6], u[:, 6:])[-1]
         assert np.allclose(kernel.final(u), z_exact, rtol=1e-12, atol=1e-15)
-        z, G = (a.copy() for a in kernel.sensitivity(u))
-        assert np.allclose(z, z_exact, rtol=1e-12, atol=1e-15)
-        for i, j in ((0, 0), (4, 7), (9, 11)):
-            h = 1e-6 * abs(u[i, j])
-            e = np.zeros_like(u)
-            e[i, j] = h
-            numeric = (kernel.final(u + e).copy() - kernel.final(u - e).copy()) / (2 * h)
-            assert np.allclose(G[:, i * 12 + j], numeric, rtol=1e-5, atol=1e-9 * np.abs(G).max())
 
 
 def test_plan_final_is_the_exact_prediction_and_a_copy():

@@ -1,5 +1,5 @@
-"""What every backend behind make_solver shares: names, the build step, the wall-time limit,
-and (for the fast backends) the recorded closed-loop set of the fast-solver issue."""
+"""What every backend behind make_solver shares: names, the build step, the wall-time limit;
+and the fast backend on the fixed set of problems recorded from closed loops of B and C."""
 
 from pathlib import Path
 
@@ -8,7 +8,7 @@ import pytest
 
 from vicmpc.common.errors import ProblemError
 from vicmpc.common.ocp import predict, prepare, terminal_excess
-from vicmpc.common.solvers import SOLVER_NAMES, make_solver
+from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver
 
 from .test_ocp import fr3_like_problem
 
@@ -34,9 +34,12 @@ def test_wall_time_limit_makes_a_solve_not_found(name):
 RECORDED = Path(__file__).parent / "data" / "ocp_problems.json.gz"
 
 
+def test_the_default_is_the_fast_backend():
+    assert DEFAULT_SOLVER == "fast" and make_solver().name == "fast"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["fast", "interior"])
-def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference(name):
+def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference():
     """The fixed set recorded from scenarios B and C: cost ≤ 1.01 × the reference's (plus
     1e-8 for two zero costs) on ≥ 95 %, and the terminal box met under exact dynamics."""
     from vicmpc.services.supervisor.bench import load_recorded
@@ -44,7 +47,7 @@ def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference(na
     problems = load_recorded(RECORDED)
     assert len(problems) >= 50
     reference = make_solver("reference", max_wall_s=30.0)
-    solver = make_solver(name, max_wall_s=30.0)
+    solver = make_solver("fast", max_wall_s=30.0)
     no_worse = 0
     for problem in problems:
         horizon = prepare(problem)

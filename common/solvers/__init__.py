@@ -30,23 +30,21 @@ class Solver(Protocol):
         ...
 
 
-SOLVER_NAMES = ("fast", "interior", "reference")
+SOLVER_NAMES = ("fast", "reference")
+#: the backend services and commands use unless told otherwise
+DEFAULT_SOLVER = "fast"
 
 
-def make_solver(name: str = "reference", *, max_wall_s: float = 1.0) -> Solver:
+def make_solver(name: str = DEFAULT_SOLVER, *, max_wall_s: float = 1.0) -> Solver:
     """A solver backend by name.
 
     Args:
-        name: ``"fast"`` (structure-exploiting Gauss–Newton SQP), ``"interior"`` (interior
-            point with exact Newton steps by a Riccati recursion) or ``"reference"``
-            (CasADi + Ipopt, the paper's formulation).
+        name: ``"fast"`` (:mod:`.interior`: an interior point with exact Newton steps by a
+            Riccati recursion, compiled kernels) or ``"reference"`` (:mod:`.reference`:
+            CasADi + Ipopt on the paper's formulation).
         max_wall_s: hard wall-time limit of one solve in [s]; a later answer is not found.
     """
     if name == "fast":
-        from .fast import FastSolver
-
-        return FastSolver(max_wall_s=max_wall_s)
-    if name == "interior":
         from .interior import InteriorPointSolver
 
         return InteriorPointSolver(max_wall_s=max_wall_s)

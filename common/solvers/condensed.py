@@ -1,6 +1,6 @@
-"""What the single-shooting backends (:mod:`.fast`, :mod:`.interior`) share.
+"""The single-shooting form of eq. 12–13 that the fast backend (:mod:`.interior`) solves.
 
-Both optimise only the plan, in scaled variables x_k = [v_k / v_ref,k; ξ_k] (so every
+It optimises only the plan, in scaled variables x_k = [v_k / v_ref,k; ξ_k] (so every
 variable is O(1)), with the state given by the exact compiled rollout (:mod:`.kernels`):
 
 - :func:`scaled_plan`: the scale, bounds, cost weights and centre of eq. 12 in x;

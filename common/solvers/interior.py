@@ -1,4 +1,5 @@
-"""The interior-point backend: exact Newton steps by a Riccati recursion, for eq. 12–13.
+"""The fast backend (``--solver fast``): an interior point for eq. 12–13 whose exact Newton
+steps are solved by a Riccati recursion.
 
 The method (a compact relative of Ipopt that knows the problem's structure):
 
@@ -18,14 +19,16 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   regularised by δI as in Ipopt's inertia correction.
 - **Filter line search** (Wächter & Biegler 2006) with second-order corrections against the
   Maratos effect, and a fraction τ to the boundary.
-- **Warm start** from the previous plan shifted to t_j, its terminal multipliers and a small μ.
+- **Warm start** from the previous plan shifted to t_j, its multipliers and a small μ.
+- **Compiled iterations.** One iteration is three calls of compiled code
+  (:mod:`.iteration`: derivatives and KKT error; the Newton step; a trial point), with the
+  control flow (μ update, inertia correction, filter) here.
 
-Status (measured, see the README): in the closed loops of scenarios A, B and C
-(``vicmpc sim ... --solver interior``) it finds 99.7–100 % of the solves with the reference's
-tracking results, at medians of 0.1–2.5 ms; in the large transients of the benchmark's m = 6
-sequences it needs 8–30 iterations of ~0.5 ms (Riccati factorisation ~0.19 ms, second
-derivatives ~0.13 ms, the rest numpy). It is selectable, not the default, until it meets the
-fast-solver bar everywhere.
+Measured (``vicmpc bench mpc``, the README's table): in its own closed loop of scenario B's
+start (m = 6, N = 30) a median of a few milliseconds, ~10× fewer iterations than the
+reference's Ipopt on the paper's formulation and no worse costs; the terminal box is met
+under the exact dynamics. What bounds an iteration (~0.3–0.5 ms) is the arithmetic of the
+Riccati factorisation and of the exact second derivatives.
 """
 
 from __future__ import annotations
@@ -161,7 +164,7 @@ class InteriorPointSolver:
         compiled: use compiled kernels (falls back to CasADi's virtual machine).
     """
 
-    name = "interior"
+    name = "fast"
 
     def __init__(self, max_wall_s: float = 1.0, settings: InteriorSettings | None = None,
                  compiled: bool = True):
@@ -176,7 +179,10 @@ class InteriorPointSolver:
         iteration_kernel(m, N, self.compiled)
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
-        """Solve the prepared problem, warm-started from the shifted previous plan if given."""
+        """Solve the prepared problem, warm-started from the shifted previous plan if given.
+
+        A warm start that does not converge within ``max_iter`` is retried once from the
+        references (a cold start), within the same wall-time limit."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
@@ -185,10 +191,21 @@ class InteriorPointSolver:
             return self._result(horizon, np.hstack([horizon.v_ref, horizon.problem.xi_ref]),
                                 True, "Solve_Succeeded", 0, start, None)
         problem = _Problem(horizon, self.settings, self.compiled)
-        kernel, tol = problem.kernel, self.settings.tol
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
-        mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
-        it = self._starting_point(horizon, problem, rollout, warm, previous, mu)
+        it, converged, status, iterations = self._iterate(
+            problem, self._starting_point(horizon, problem, rollout, warm, previous), start)
+        if not converged and warm is not None and status == "Maximum_Iterations_Exceeded":
+            it, converged, status, more = self._iterate(
+                problem, self._starting_point(horizon, problem, rollout, None, None), start)
+            iterations += more
+        return self._result(horizon, problem.plan(it.w) * problem.scale, converged, status,
+                            iterations, start, it)
+
+    def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float):
+        """Interior-point iterations from an iterate and its μ; returns (last iterate,
+        converged, status, iterations)."""
+        it, mu = begin
+        kernel, tol = problem.kernel, self.settings.tol
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
@@ -200,8 +217,7 @@ class InteriorPointSolver:
             kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = it.w, it.y, it.zl, it.zu
             kernel.evaluate()
             kkt = _KktError(kernel.kkt, it.w.size, it.y.size)
-            error = kkt(0.0)
-            if error <= tol:
+            if kkt(0.0) <= tol:
                 status, converged = "Solve_Succeeded", True
                 break
             while mu > tol / 10.0 and kkt(mu) <= 10.0 * mu:
@@ -212,12 +228,13 @@ class InteriorPointSolver:
             if theta_bounds is None:
                 theta_bounds = (1e4 * max(1.0, theta), 1e-4 * max(1.0, theta))
             it = self._line_search(problem, it, theta, mu, filter_, theta_bounds)
-        return self._result(horizon, problem.plan(it.w) * problem.scale, converged, status,
-                            iterations, start, it)
+        return it, converged, status, iterations
 
-    def _starting_point(self, horizon, problem, rollout, warm, previous, mu) -> _Iterate:
+    def _starting_point(self, horizon, problem, rollout, warm, previous
+                        ) -> tuple[_Iterate, float]:
         """The shifted plan (or the references) strictly inside the bounds; the previous
-        solve's multipliers shifted alike, else μ / distance."""
+        solve's multipliers shifted alike, else μ / distance; and the initial μ."""
+        mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
         push = self.settings.bound_push
         v0, xi0 = initial_guess(horizon, warm)
         x = np.hstack([v0 / horizon.v_ref, xi0])
@@ -228,7 +245,7 @@ class InteriorPointSolver:
         w = np.clip(w, lower + margin, upper - margin)
         zl, zu = mu / (w - lower), mu / (upper - w)
         if previous is None:
-            return _Iterate(w=w, y=np.zeros(problem.eps.size), zl=zl, zu=zu)
+            return _Iterate(w=w, y=np.zeros(problem.eps.size), zl=zl, zu=zu), mu
         y = previous.y.copy()
         if self.settings.warm_duals:
             shift = plan_shift(horizon, warm)
@@ -239,7 +256,7 @@ class InteriorPointSolver:
 
             zl = np.maximum(shifted(previous.zl), 1e-3 * zl)
             zu = np.maximum(shifted(previous.zu), 1e-3 * zu)
-        return _Iterate(w=w, y=y, zl=zl, zu=zu)
+        return _Iterate(w=w, y=y, zl=zl, zu=zu), mu
 
     @staticmethod
     def _factor(kernel, mu: float, delta_last: float) -> float:

@@ -60,7 +60,7 @@ def step_parameters(horizon: Horizon) -> np.ndarray:
     out = np.empty((N, step_parameter_count(m)))
     # vec(·) is column-major: vec(Hᵀ) lists H in C order, vec(H⁻ᵀ) lists H⁻¹ in C order
     out[:, : m * m] = H.reshape(N, m * m)
-    out[:, m * m : 2 * m * m] = inverse_bases(horizon, H).reshape(N, m * m)
+    out[:, m * m : 2 * m * m] = np.linalg.inv(H).reshape(N, m * m)
     out[:, 2 * m * m : 2 * m * m + m] = horizon.modal_force
     out[:, -1] = horizon.dt
     return out.T

@@ -3,9 +3,11 @@
 Subscribes to the latest state and to K_ref schedules, solves eq. 12–13 with
 :class:`vicmpc.common.mpc.MpcController` and publishes the whole plan on ``gains``.
 
-- ``realtime`` clock: by default a solve starts as soon as the previous one is done and a new
-  state has arrived ("as fast as it can"); ``--period S`` spaces solve starts instead. Each
-  solve uses the newest state sample.
+- ``realtime`` clock: solve starts are spaced by ``--period`` (10 ms: 100 Hz, well inside the
+  paper's 80 ms); a solve that takes longer starts the next one as soon as it is
+  done and a new state has arrived; ``--period 0`` solves back to back. Each solve uses the
+  newest state sample. The fast solver needs ~0.1–5 ms, so the period leaves the second
+  core to the loop.
 - ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
   same trace on any machine.
 
@@ -33,7 +35,7 @@ from vicmpc.common.errors import ProblemError, ScheduleError
 from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.scenarios import SCENARIOS, make_scenario
 from vicmpc.common.schedules import TimedSchedule
-from vicmpc.common.solvers import SOLVER_NAMES
+from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES
 
 from ..loop.main import RingStats
 from ..transport import (
@@ -89,7 +91,7 @@ class MpcService:
 
     def reset(self, scenario: str) -> None:
         base = make_scenario(scenario)
-        max_wall = self.args.max_wall or self.args.period or base.mpc.period
+        max_wall = self.args.max_wall or base.mpc.period
         self.scenario = make_scenario(scenario, solver=self.args.solver, max_wall_s=max_wall)
         self.controller = MpcController(self.scenario.mpc)
         self.controller.build(self.scenario.task.m)  # compile before the first deadline
@@ -185,7 +187,7 @@ class MpcService:
         controller = self.controller
         data = {
             "scenario": self.scenario.name, "solver": self.args.solver, "clock": self.args.clock,
-            "period": self.args.period if self.args.period is not None else "asap",
+            "period": self.args.period,
             "max_wall_s": self.scenario.mpc.max_wall_s,
             "solve_ms": self.wall.summary(scale=1e3), "counts": dict(self.counts),
             "consecutive_failures": controller.consecutive_failures,
@@ -198,7 +200,7 @@ class MpcService:
                                      sender=self.sender, service="mpc", data=data))
 
     def run(self) -> None:
-        period = self.args.period if self.args.period is not None else 0.0
+        period = self.args.period
         next_status = time.monotonic()
         next_solve = time.monotonic()
         while not self.shutdown:
@@ -239,12 +241,13 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vicmpc-mpc", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
     p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
-    p.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
-    p.add_argument("--period", type=float, default=None,
-                   help="seconds between solve starts (default: as fast as it can)")
+    p.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
+    p.add_argument("--period", type=float, default=0.01,
+                   help="seconds between solve starts (default 0.01: 100 Hz; a longer solve "
+                        "starts the next one at once; 0: as fast as it can)")
     p.add_argument("--max-wall", type=float, default=None,
-                   help="per-solve deadline [s] (default: --period, else the scenario's "
-                        "MPC period, 80 ms; sim clock: 10 s)")
+                   help="per-solve deadline [s] (default: the scenario's MPC period, 80 ms; "
+                        "sim clock: 10 s)")
     p.add_argument("--hang-limit", type=float, default=30.0,
                    help="exit if one solve exceeds this many seconds")
     p.add_argument("--status-period", type=float, default=0.5)

@@ -11,12 +11,13 @@ closed loop sampling every Δt would see):
 - m = 6: the FR3 at scenario B's start, scenario B's K_ref and initial error, T = 1 s.
 
 Every solver solves every problem cold (from the references) and warm (in sequence order,
-from its own previous plan shifted by one step). The fixed sequence follows the reference's
-plans, so another solver's warm start may not predict the next state (it found a different
-local optimum); rows with ``start = "own"`` therefore also run each solver in its own closed
-loop (its plan moves the state), with the reference solving the same problems warm as
-``start = "own-<solver>"``. Cost ratios compare a solver's cost with the
-reference's on the same problem and start ((c + 1e-9) / (c_ref + 1e-9), so two zero costs
+from its own previous plan shifted by one step; the first problem of a sequence has no
+previous plan, so the warm rows report the problems after it). The fixed sequence follows
+the reference's plans, so another solver's warm start may not predict the next state (it
+found a different local optimum); rows with ``start = "own"`` therefore also run each
+solver in its own closed loop (its plan moves the state), with the reference solving the
+same problems warm as ``start = "own-<solver>"``. Cost ratios compare a solver's cost with
+the reference's on the same problem and start ((c + 1e-9) / (c_ref + 1e-9), so two zero costs
 compare as 1); ``terminal_ok`` re-simulates each plan with the exact dynamics. With
 ``--problems FILE`` (default ``tests/data/ocp_problems.json.gz`` when present) the recorded
 closed-loop problems are solved too (rows with ``family = recorded``).
@@ -140,7 +141,7 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
               log=print) -> dict:
     grid_m = (1, 6) if quick else GRID_M
     grid_n = (10, 30) if quick else GRID_N
-    count = 5 if quick else 20
+    count = 5 if quick else 20  # warm-started problems per sequence (after its cold first)
     instances = {name: make_solver(name, max_wall_s=60.0) for name in solvers}
     rows = []
     families = [(f"closed-loop m={m}", m, N, None) for m in grid_m for N in grid_n]
@@ -149,11 +150,12 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
         for N in sorted({p.N for p in recorded}):
             families.append(("recorded", 6, N, [p for p in recorded if p.N == N]))
     for family, m, N, given in families:
-        problems = given if given is not None else closed_loop_problems(m, N, count)
+        problems = given if given is not None else closed_loop_problems(m, N, count + 1)
         for solver in instances.values():  # the first call builds (and compiles) per shape
             _solve_all(solver, problems[:1], warm=False)
         for start in ("cold", "warm"):
-            results = {name: _solve_all(solver, problems, warm=start == "warm")
+            results = {name: _warm_part(_solve_all(solver, problems, warm=start == "warm"),
+                                        start == "warm")
                        for name, solver in instances.items()}
             reference = results.get("reference", next(iter(results.values())))
             for name in solvers:
@@ -166,6 +168,12 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
             "ratios": _ratios(rows)}
 
 
+def _warm_part(results: list, warm: bool) -> list:
+    """A warm-started sequence's records without its first, which had no previous plan (it is
+    a cold solve; the cold rows measure those)."""
+    return results[1:] if warm and len(results) > 1 else results
+
+
 def _own_closed_loops(instances: dict, m: int, N: int, count: int, log) -> list[dict]:
     """Rows ``start = "own"``: each solver in its own closed loop (its plan moves the state, so
     its warm start is consistent), against the reference warm on the same problems
@@ -174,9 +182,10 @@ def _own_closed_loops(instances: dict, m: int, N: int, count: int, log) -> list[
     for name, solver in instances.items():
         if name == "reference":
             continue
-        loop = closed_loop(solver, m, N, count)
-        own = [_record(problem, solution) for problem, solution in loop]
-        reference = _solve_all(instances["reference"], [p for p, _ in loop], warm=True)
+        loop = closed_loop(solver, m, N, count + 1)
+        own = _warm_part([_record(problem, solution) for problem, solution in loop], True)
+        reference = _warm_part(
+            _solve_all(instances["reference"], [p for p, _ in loop], warm=True), True)
         for row in (_row(name, "closed-loop", m, N, "own", own, reference),
                     _row("reference", "closed-loop", m, N, f"own-{name}", reference, reference)):
             rows.append(row)

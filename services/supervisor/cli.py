@@ -25,7 +25,7 @@ from vicmpc.common.metrics import summarise
 from vicmpc.common.ocp import OcpProblem, prepare
 from vicmpc.common.scenarios import SCENARIOS, make_scenario
 from vicmpc.common.simulator import STRATEGIES, run
-from vicmpc.common.solvers import SOLVER_NAMES, make_solver
+from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver
 from vicmpc.common.trace import check_trace
 
 from ..transport import add_zenoh_arguments
@@ -146,7 +146,7 @@ def _live_parsers(sub) -> None:
     up.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
     up.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
     up.add_argument("--strategy", choices=STRATEGIES, default="mpc")
-    up.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
+    up.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
     up.add_argument("--friction", choices=("on", "off"), default=None)
     up.add_argument("--run-dir", default="runs/live", help="pid file and logs")
     up.set_defaults(func=live.cmd_up, timeout=60.0)
@@ -249,7 +249,7 @@ def parser() -> argparse.ArgumentParser:
 
     solve = sub.add_parser("solve", help="solve one OCP from PROBLEM.json, print JSON")
     solve.add_argument("problem")
-    solve.add_argument("--solver", choices=SOLVER_NAMES, default="reference")
+    solve.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
     solve.add_argument("--max-wall", type=float, default=10.0, help="wall-time limit [s]")
     solve.set_defaults(func=cmd_solve)
 
@@ -260,7 +260,7 @@ def parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     mpc = bench_sub.add_parser("mpc", help="the solvers side by side, cold and warm")
     mpc.add_argument("--quick", action="store_true", help="a smaller grid (under a minute)")
-    mpc.add_argument("--solvers", default="reference,fast,interior",
+    mpc.add_argument("--solvers", default="reference,fast",
                      help="comma-separated backends (the reference is the yardstick)")
     mpc.add_argument("--json", help="write the rows (and scaling, machine) as JSON")
     mpc.add_argument("--rows-only", action="store_true", help="--json writes only the rows")
