@@ -73,23 +73,15 @@ class InteriorSettings:
 @dataclass
 class _Iterate:
     """Primal w = [x.ravel(); s] (2mN + 2m), terminal multipliers y (2m,), and the
-    multipliers zl, zu of w's lower and upper bounds."""
+    multipliers zl, zu of w's lower and upper bounds; ``phi`` is φ_μ(w) for the barrier
+    parameter ``mu`` it was computed with (the line search reuses it)."""
 
     w: np.ndarray
     y: np.ndarray
     zl: np.ndarray
     zu: np.ndarray
-
-
-@dataclass
-class _Iterate:
-    """Primal w = [x.ravel(); s] (2mN + 2m), terminal multipliers y (2m,), and the
-    multipliers zl, zu of w's lower and upper bounds."""
-
-    w: np.ndarray
-    y: np.ndarray
-    zl: np.ndarray
-    zu: np.ndarray
+    phi: float | None = None
+    mu: float | None = None
 
 
 class _Problem:
@@ -282,8 +274,11 @@ class InteriorPointSolver:
         slope, alpha_max, alpha_dual = (float(v) for v in kernel.step_info[1:])
         dw, dy = kernel.dw.copy(), kernel.dy.copy()
         dzl, dzu = kernel.dzl.copy(), kernel.dzu.copy()
-        kernel.w_trial[:] = it.w
-        phi = kernel.trial(mu)[0]
+        if it.phi is not None and it.mu == mu:
+            phi = it.phi
+        else:
+            kernel.w_trial[:] = it.w
+            phi = kernel.trial(mu)[0]
 
         def acceptable(alpha):
             """(accepted, f-type) of ``kernel.w_trial``: the filter's test (Wächter &
@@ -321,7 +316,8 @@ class InteriorPointSolver:
         # keep the bound multipliers within a factor of μ / distance (Ipopt's κ_Σ = 1e10)
         zl = _within(it.zl + alpha_dual * dzl, mu / (w - problem.lower))
         zu = _within(it.zu + alpha_dual * dzu, mu / (problem.upper - w))
-        return _Iterate(w=w, y=it.y + alpha * dy, zl=zl, zu=zu)
+        accepted_phi = float(kernel.trial_values[0]) if accepted else None
+        return _Iterate(w=w, y=it.y + alpha * dy, zl=zl, zu=zu, phi=accepted_phi, mu=mu)
 
     def _result(self, horizon, u, converged, status, iterations, start, iterate) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,
