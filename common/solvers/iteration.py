@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
-from .kernels import bind, compile_function
+from .kernels import bind, compile_functions
 from .riccati import final_state_function, modal_data, newton_functions
 from .transcription import modal_step_parameter_count
 
@@ -155,10 +155,7 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
 
 @lru_cache(maxsize=32)
 def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
-    functions = _functions(m, N)
-    if compiled:
-        functions = tuple(compile_function(f) or f for f in functions)
-    return functions
+    return compile_functions(_functions(m, N), compiled)
 
 
 class IterationKernel:

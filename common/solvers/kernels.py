@@ -82,6 +82,14 @@ def compile_function(function: ca.Function) -> ca.Function | None:
     return ca.external(function.name(), str(library))
 
 
+def compile_functions(functions, compiled: bool = True) -> tuple[ca.Function, ...]:
+    """Each function compiled (:func:`compile_function`, falling back to itself), or all as
+    they are when ``compiled`` is false."""
+    if not compiled:
+        return tuple(functions)
+    return tuple(compile_function(f) or f for f in functions)
+
+
 @lru_cache(maxsize=16)
 def _final_function(m: int, N: int, compiled: bool) -> ca.Function:
     """(z_0, U, params) ↦ z_N: the N exact steps chained by ``mapaccum``."""
@@ -93,7 +101,7 @@ def _final_function(m: int, N: int, compiled: bool) -> ca.Function:
     params = ca.MX.sym("params", step_parameter_count(m), N)
     final = ca.Function(f"vicmpc_final_{m}_{N}_mx", [z0, U, params],
                         [forward(z0, U, params)[:, -1]])
-    return (compile_function(final) or final) if compiled else final
+    return compile_functions([final], compiled)[0]
 
 
 def bind(function: ca.Function, inputs, outputs) -> tuple:

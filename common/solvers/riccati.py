@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
-from .kernels import bind, compile_function
+from .kernels import bind, compile_functions
 from .transcription import (
     inverse_bases,
     modal_step_expression,
@@ -309,10 +309,7 @@ def final_state_function(m: int, N: int) -> ca.Function:
 
 @lru_cache(maxsize=32)
 def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
-    functions = newton_functions(m, N)
-    if compiled:
-        functions = tuple(compile_function(f) or f for f in functions)
-    return functions
+    return compile_functions(newton_functions(m, N), compiled)
 
 
 def modal_data(horizon: Horizon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
