@@ -51,21 +51,52 @@ def transition_np(v: np.ndarray, xi: np.ndarray, dt: float) -> tuple[np.ndarray,
     return C + a * S, S, -v * S, C - a * S
 
 
-def transition_ca(v, xi, dt: float):
-    """CasADi version of :func:`transition_np` for scalar symbols v, ξ."""
+#: the regimes of :func:`transition_regime_ca`, in the order of :func:`regime_index_ca`
+REGIMES = ("oscillatory", "overdamped", "series")
+
+
+def _regime_parts(v, xi, dt):
     a = xi * ca.sqrt(v)
-    d = a * a - v
-    decay = ca.exp(-a * dt)
-    w_osc = ca.sqrt(ca.fmax(-d, 1e-300))
-    w_over = ca.sqrt(ca.fmax(d, 1e-300))
-    c_osc, s_osc = decay * ca.cos(w_osc * dt), decay * ca.sin(w_osc * dt) / w_osc
-    e_fast, e_slow = ca.exp((-a - w_over) * dt), ca.exp((-a + w_over) * dt)
-    c_over, s_over = 0.5 * (e_slow + e_fast), 0.5 * (e_slow - e_fast) / w_over
+    return a, a * a - v, ca.exp(-a * dt)
+
+
+def _regime_CS(regime: str, a, d, decay, dt):
+    if regime == "oscillatory":
+        w = ca.sqrt(ca.fmax(-d, 1e-300))
+        return decay * ca.cos(w * dt), decay * ca.sin(w * dt) / w
+    if regime == "overdamped":
+        w = ca.sqrt(ca.fmax(d, 1e-300))
+        e_fast, e_slow = ca.exp((-a - w) * dt), ca.exp((-a + w) * dt)
+        return 0.5 * (e_slow + e_fast), 0.5 * (e_slow - e_fast) / w
     c_ser, s_ser = _series(d, dt)
+    return decay * c_ser, decay * s_ser
+
+
+def transition_ca(v, xi, dt: float):
+    """CasADi version of :func:`transition_np` for scalar symbols v, ξ (all three regimes
+    evaluated, the right one selected)."""
+    a, d, decay = _regime_parts(v, xi, dt)
+    (c_osc, s_osc), (c_over, s_over), (c_ser, s_ser) = (
+        _regime_CS(regime, a, d, decay, dt) for regime in REGIMES)
     near = ca.fabs(d * dt * dt) < _SERIES_LIMIT
-    C = ca.if_else(near, decay * c_ser, ca.if_else(d < 0, c_osc, c_over))
-    S = ca.if_else(near, decay * s_ser, ca.if_else(d < 0, s_osc, s_over))
+    C = ca.if_else(near, c_ser, ca.if_else(d < 0, c_osc, c_over))
+    S = ca.if_else(near, s_ser, ca.if_else(d < 0, s_osc, s_over))
     return C + a * S, S, -v * S, C - a * S
+
+
+def transition_regime_ca(v, xi, dt, regime: str):
+    """:func:`transition_ca` with the formula of one regime only (valid where
+    :func:`regime_index_ca` selects it): a third of the expression, for code that picks the
+    regime at run time."""
+    a, d, decay = _regime_parts(v, xi, dt)
+    C, S = _regime_CS(regime, a, d, decay, dt)
+    return C + a * S, S, -v * S, C - a * S
+
+
+def regime_index_ca(v, xi, dt):
+    """Index into :data:`REGIMES` of the formula :func:`transition_ca` uses at (v, ξ, Δt)."""
+    _, d, _ = _regime_parts(v, xi, dt)
+    return ca.if_else(ca.fabs(d * dt * dt) < _SERIES_LIMIT, 2, ca.if_else(d < 0, 0, 1))
 
 
 def modal_step_np(

@@ -20,10 +20,14 @@ and the Newton system is the linear–quadratic problem
 solved by the Riccati recursion in O(N (2m)³) instead of O((2mN)³); 𝓜 = diag(H_N⁻ᵀ, H_N⁻ᵀ).
 R_k, r_k carry the cost and the barriers of the bounds, P_N, p_N the terminal box.
 
-Three CasADi functions per (m, N), generated as C and compiled like :mod:`.kernels` (cached,
-with the same fallback to CasADi's virtual machine):
+Three CasADi functions per (m, N) (and the rollout :func:`final_state_function`), generated
+as C and compiled like :mod:`.kernels` (cached, with the same fallback to CasADi's virtual
+machine):
 
 - derivatives: (ζ_0, X, params, scale, 𝓜, λ_N) ↦ (z_N, Φ, Bψ, Huu, Huz, g), g_k = ∂(λ_Nᵀz_N)/∂x_k;
+  each mode's exact step switches at run time to the formula of its regime (under-, over- or
+  near-critically damped) instead of evaluating all three (:func:`_switched_stage_functions`,
+  equal to the three-branch :func:`_stage_functions`);
 - factor: (params, Φ, Bψ, Huu, Huz, R, r, 𝓜, P_N, p_N) ↦ (δX, δz_N, pivots, L, W): per step the
   Cholesky factor L_k of the reduced Hessian and W_k = L_k⁻¹ Ruz_k; ``pivots`` holds each
   step's pivot (:func:`cholesky`), one ≤ 0 means the system is not convex (the factor then
@@ -41,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
+from ..oscillator import REGIMES, regime_index_ca, transition_regime_ca
 from .kernels import bind, compile_functions
 from .transcription import (
     inverse_bases,
@@ -158,6 +163,90 @@ def _stage_functions(m: int) -> tuple[ca.Function, ca.Function]:
     return forward, second
 
 
+@lru_cache(maxsize=4)
+def _mode_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
+    """One mode's step and its derivatives, as switches over the transition's regimes.
+
+    Each switch evaluates the formula of one regime only (:func:`transition_regime_ca`),
+    chosen at run time by its first argument (:func:`regime_index_ca`), instead of all three
+    as :func:`transition_ca` does: a third of the arithmetic of :func:`_stage_functions`.
+    step: (η, η̇, x_v, x_ξ, f, Δt, s_v, s_ξ) ↦ ψ (2);
+    forward: the same ↦ (ψ (2), vec Φ_i (4), vec Bψ_i (4));
+    second: (…, λ_pos, λ_rate) ↦ (vec Huu_i (4), vec Huz_i (4), g_i (2)).
+    """
+    eta, eta_rate, xv, xxi, f, dt, sv, sxi, lam_pos, lam_rate = (
+        ca.SX.sym(name) for name in ("eta", "eta_rate", "xv", "xxi", "f", "dt", "sv", "sxi",
+                                     "lam_pos", "lam_rate"))
+    zeta, x = ca.vertcat(eta, eta_rate), ca.vertcat(xv, xxi)
+    inputs = [eta, eta_rate, xv, xxi, f, dt, sv, sxi]
+    values, forwards, seconds = [], [], []
+    for regime in REGIMES:
+        v, xi = xv * sv, xxi * sxi
+        p11, p12, p21, p22 = transition_regime_ca(v, xi, dt, regime)
+        offset = f / v
+        psi = ca.vertcat(offset + p11 * (eta - offset) + p12 * eta_rate,
+                         p21 * (eta - offset) + p22 * eta_rate)
+        g = ca.gradient(lam_pos * psi[0] + lam_rate * psi[1], x)
+        values.append(ca.Function(f"vicmpc_mode_step_{regime}", inputs, [psi]))
+        forwards.append(ca.Function(f"vicmpc_mode_fwd_{regime}", inputs,
+                                    [psi, ca.vec(ca.densify(ca.jacobian(psi, zeta))),
+                                     ca.vec(ca.densify(ca.jacobian(psi, x)))]))
+        seconds.append(ca.Function(f"vicmpc_mode_hess_{regime}",
+                                   inputs + [lam_pos, lam_rate],
+                                   [ca.vec(ca.densify(ca.jacobian(g, x))),
+                                    ca.vec(ca.densify(ca.jacobian(g, zeta))), g]))
+    return tuple(ca.Function.conditional(f"vicmpc_mode_{kind}", functions[:2], functions[2])
+                 for kind, functions in (("step", values), ("fwd", forwards),
+                                         ("hess", seconds)))
+
+
+def _gather(sparsity: ca.Sparsity, m: int) -> list[int]:
+    """For each nonzero of a per-step block with 2×2 blocks per mode (rows and columns
+    [mode quantities 0..m−1; second quantities 0..m−1]), its index in the modes' stacked
+    column-major 2×2 blocks."""
+    rows, cols = sparsity.get_triplet()
+    return [4 * (r % m) + 2 * (c // m) + r // m for r, c in zip(rows, cols, strict=True)]
+
+
+@lru_cache(maxsize=16)
+def _switched_stage_functions(m: int) -> tuple[ca.Function, ca.Function]:
+    """:func:`_stage_functions` (same inputs, outputs and sparsity) with each mode's regime
+    chosen at run time (:func:`_mode_functions`)."""
+    n = 2 * m
+    reference_forward, reference_second = _stage_functions(m)
+    _, mode_forward, mode_second = _mode_functions()
+    zeta, x = ca.MX.sym("zeta", n), ca.MX.sym("x", n)
+    p, scale = ca.MX.sym("p", modal_step_parameter_count(m)), ca.MX.sym("scale", n)
+    lam_next = ca.MX.sym("lam_next", n)
+    T, f, dt = split_modal_step_parameters(p, m)
+    lam = _carry_back(T, lam_next)
+    psi, Phi, Bpsi, Huu, Huz, g = ([] for _ in range(6))
+    for i in range(m):
+        args = [zeta[i], zeta[m + i], x[i], x[m + i], f[i], dt, scale[i], scale[m + i]]
+        regime = regime_index_ca(x[i] * scale[i], x[m + i] * scale[m + i], dt)
+        psi_i, Phi_i, B_i = mode_forward(regime, *args)
+        Huu_i, Huz_i, g_i = mode_second(regime, *args, lam[i], lam[m + i])
+        for out, value in zip((psi, Phi, Bpsi, Huu, Huz, g), (psi_i, Phi_i, B_i, Huu_i, Huz_i,
+                                                              g_i), strict=True):
+            out.append(value)
+
+    def block(parts, sparsity):
+        return ca.MX(sparsity, ca.vertcat(*parts)[_gather(sparsity, m)])
+
+    def halves(parts):  # [first quantity of each mode; second quantity of each mode]
+        return ca.vertcat(*[q[0] for q in parts], *[q[1] for q in parts])
+
+    forward = ca.Function(
+        f"vicmpc_nstep_switched_{m}", [zeta, x, p, scale],
+        [_carry(T, halves(psi)), block(Phi, reference_forward.sparsity_out(1)),
+         block(Bpsi, reference_forward.sparsity_out(2))])
+    second = ca.Function(
+        f"vicmpc_nhess_switched_{m}", [zeta, x, p, scale, lam_next],
+        [block(Huu, reference_second.sparsity_out(0)),
+         block(Huz, reference_second.sparsity_out(1)), halves(g)])
+    return forward, second
+
+
 def _reverse_blocks(matrix, width: int):
     return ca.horzcat(*ca.horzsplit(matrix, width)[::-1])
 
@@ -170,7 +259,7 @@ def _terminal_map(M):
 @lru_cache(maxsize=16)
 def _derivatives(m: int, N: int) -> ca.Function:
     n = 2 * m
-    forward, second = _stage_functions(m)
+    forward, second = _switched_stage_functions(m)
     lam, p_sym = ca.SX.sym("lam", n), ca.SX.sym("p", modal_step_parameter_count(m))
     Phi_sym = ca.SX.sym("Phi", forward.sparsity_out(1))
     T = split_modal_step_parameters(p_sym, m)[0]
@@ -295,10 +384,18 @@ def newton_functions(m: int, N: int) -> tuple[ca.Function, ca.Function, ca.Funct
 
 @lru_cache(maxsize=16)
 def final_state_function(m: int, N: int) -> ca.Function:
-    """(ζ_0, X, params, scale, 𝓜) ↦ z_N: the exact rollout in modal coordinates."""
-    zeta, x, p, scale, T, psi = _modal_step(m)
-    step = ca.Function(f"vicmpc_mstep_{m}", [zeta, x, p, scale], [_carry(T, psi)])
+    """(ζ_0, X, params, scale, 𝓜) ↦ z_N: the exact rollout in modal coordinates, each mode's
+    regime chosen at run time."""
     n = 2 * m
+    mode_step = _mode_functions()[0]
+    zeta, x = ca.MX.sym("zeta", n), ca.MX.sym("x", n)
+    p, scale = ca.MX.sym("p", modal_step_parameter_count(m)), ca.MX.sym("scale", n)
+    T, f, dt = split_modal_step_parameters(p, m)
+    psi = [mode_step(regime_index_ca(x[i] * scale[i], x[m + i] * scale[m + i], dt),
+                     zeta[i], zeta[m + i], x[i], x[m + i], f[i], dt, scale[i], scale[m + i])
+           for i in range(m)]
+    next_zeta = _carry(T, ca.vertcat(*[q[0] for q in psi], *[q[1] for q in psi]))
+    step = ca.Function(f"vicmpc_mstep_{m}", [zeta, x, p, scale], [next_zeta])
     zeta0, X = ca.MX.sym("zeta0", n), ca.MX.sym("X", n, N)
     params = ca.MX.sym("params", modal_step_parameter_count(m), N)
     scales, M = ca.MX.sym("scales", n, N), ca.MX.sym("M", m, m)
