@@ -25,10 +25,10 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   control flow (μ update, inertia correction, filter) here.
 
 Measured (``vicmpc bench mpc``, the README's table): in its own closed loop of scenario B's
-start (m = 6, N = 30) a median of a few milliseconds, ~10× fewer iterations than the
-reference's Ipopt on the paper's formulation and no worse costs; the terminal box is met
-under the exact dynamics. What bounds an iteration (~0.3–0.5 ms) is the arithmetic of the
-Riccati factorisation and of the exact second derivatives.
+start (m = 6, N = 30) a median of a few milliseconds, 2× (N = 30) to 10× (N = 100) fewer
+iterations than the reference's Ipopt on the paper's formulation and no worse costs; the
+terminal box is met under the exact dynamics. What bounds an iteration (~0.35 ms) is the
+arithmetic of the Riccati factorisation (scalar generated code, ~9 500 operations a step).
 """
 
 from __future__ import annotations
