@@ -86,7 +86,6 @@ def test_evaluate_gives_the_residual_and_the_kkt_scalars(setup):
     assert values["theta"] == pytest.approx(np.abs(expected["c"]).sum())
     assert values["product_min"] == pytest.approx(products.min())
     assert values["product_max"] == pytest.approx(products.max())
-    assert values["product_sum"] == pytest.approx(products.sum())
     assert values["multiplier_sum"] == pytest.approx(zl.sum() + zu.sum() + np.abs(kernel.y).sum())
     nx = weight.size
     assert values["objective"] == pytest.approx(weight @ (w[:nx] - centre) ** 2)

@@ -120,18 +120,17 @@ class _Problem:
 
 class _KktError:
     """Ipopt's scaled optimality error of the barrier problem, as a function of μ (μ = 0: of
-    the NLP itself), from the kernel's scalars at the evaluated iterate."""
+    the NLP itself), from the kernel's scalars at the evaluated iterate; ``theta`` = ‖c‖₁."""
 
     def __init__(self, kkt: np.ndarray, n_bounds: int, n_multipliers: int):
-        (self.stationarity, self.feasibility, _, self.product_min, self.product_max,
-         self.product_sum, multiplier_sum, _) = (float(value) for value in kkt)
+        (self.stationarity, self.feasibility, self.theta, self.product_min, self.product_max,
+         multiplier_sum, _) = (float(value) for value in kkt)
         self.scale = max(1.0, multiplier_sum / (100.0 * (2 * n_bounds + n_multipliers)))
 
     def __call__(self, mu: float) -> float:
         complementarity = max(self.product_max - mu, mu - self.product_min)
         return max(self.stationarity / self.scale, self.feasibility,
                    complementarity / self.scale)
-
 
 
 class _Filter:
@@ -216,10 +215,9 @@ class InteriorPointSolver:
                 mu = max(tol / 10.0, min(0.2 * mu, mu**1.5))
                 filter_ = _Filter()
             delta = self._factor(kernel, mu, delta)
-            theta = float(kernel.kkt[2])
             if theta_bounds is None:
-                theta_bounds = (1e4 * max(1.0, theta), 1e-4 * max(1.0, theta))
-            it = self._line_search(problem, it, theta, mu, filter_, theta_bounds)
+                theta_bounds = (1e4 * max(1.0, kkt.theta), 1e-4 * max(1.0, kkt.theta))
+            it = self._line_search(problem, it, kkt.theta, mu, filter_, theta_bounds)
         return it, converged, status, iterations
 
     def _starting_point(self, horizon, problem, rollout, warm, previous

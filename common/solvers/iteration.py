@@ -33,7 +33,7 @@ from .transcription import modal_step_parameter_count
 
 #: the scalars of :attr:`IterationKernel.kkt`, in order
 KKT_FIELDS = ("stationarity", "feasibility", "theta", "product_min", "product_max",
-              "product_sum", "multiplier_sum", "objective")
+              "multiplier_sum", "objective")
 #: the scalars of :attr:`IterationKernel.step_info`, in order
 STEP_FIELDS = ("pivot", "slope", "alpha_primal", "alpha_dual")
 
@@ -93,7 +93,6 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
         ca.mmax(ca.fabs(dual_residual)), ca.mmax(ca.fabs(c)), ca.sum1(ca.fabs(c)),
         ca.fmin(ca.mmin(lower_products), ca.mmin(upper_products)),
         ca.fmax(ca.mmax(lower_products), ca.mmax(upper_products)),
-        ca.sum1(lower_products) + ca.sum1(upper_products),
         ca.sum1(S.zl) + ca.sum1(S.zu) + ca.sum1(ca.fabs(S.y)),
         S.objective(S.w))
     state = [S.w, S.y, S.zl, S.zu]
