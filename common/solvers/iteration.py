@@ -5,13 +5,15 @@ of length 2mN + 2m (the scaled plan and the terminal slacks): the KKT error, the
 terms of the Newton system, the step of every multiplier, the fraction to the boundary, the
 barrier function at a trial point. Done one numpy call at a time they cost more than the
 Riccati recursion itself, so they are written once in CasADi symbols, composed with the
-Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compile_function`):
+Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compile_functions`):
 
 - ``evaluate``: (w, y, z_L, z_U) ↦ the per-step derivative blocks, the terminal residual
   c = (z_N − target)/ε − s and the scalars of the KKT error;
 - ``newton``: (μ, δ, τ) ↦ the primal–dual Newton step (d_w, d_y, d_zL, d_zU) by the Riccati
-  recursion, its least pivot, the slope ∇φ_μ·d_w and the largest primal and dual steps
-  allowed by the fraction to the boundary τ;
+  recursion, its pivots, the slope ∇φ_μ·d_w and the largest primal and dual steps allowed by
+  the fraction to the boundary τ;
+- ``again``: the same from the stored factors for another μ or terminal residual (the
+  second-order corrections), O(N (2m)²);
 - ``trial``: a trial point w ↦ (φ_μ(w), θ(w) = ‖c(w)‖₁, c(w)) with the exact rollout.
 
 The notation is that of :mod:`.interior`: w = [x; s] with x the scaled plan (N, 2m) in C
@@ -195,7 +197,7 @@ class IterationKernel:
         self.dw, self.dy = np.zeros(nw), np.zeros(n)
         self.dzl, self.dzu = np.zeros(nw), np.zeros(nw)
         self.step_info = np.zeros(len(STEP_FIELDS))
-        self.pivots = np.zeros(N)  #: each step's least Cholesky pivot (last :meth:`newton`)
+        self.pivots = np.zeros(N)  #: each step's pivot (:func:`.riccati.cholesky`)
         moves = (self.dw, self.dy, self.dzl, self.dzu)
         scalars = (self.mu, self.delta, self.tau)
         self._newton = bind(newton, data + state + (*blocks, self.c) + scalars,
