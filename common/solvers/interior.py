@@ -61,7 +61,7 @@ class InteriorSettings:
     """
 
     tol: float = 1e-8
-    max_iter: int = 100
+    max_iter: int = 200
     mu_cold: float = 1e-1
     mu_warm: float = 1e-6
     bound_push: float = 1e-2
