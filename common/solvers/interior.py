@@ -50,7 +50,9 @@ class InteriorSettings:
 
     Attributes:
         tol: convergence tolerance on the scaled KKT conditions (the box is [−1, 1]).
-        max_iter: iteration cap.
+        max_iter: iteration cap of a start from the references.
+        max_iter_warm: iteration cap of a warm start (one that needs more is retried from the
+            references: a warm start that far from converging is usually stuck).
         mu_cold: initial barrier parameter from the references.
         mu_warm: initial barrier parameter from a shifted previous plan.
         bound_push: how far a starting point is moved inside its bounds (relative).
@@ -62,6 +64,7 @@ class InteriorSettings:
 
     tol: float = 1e-8
     max_iter: int = 200
+    max_iter_warm: int = 50
     mu_cold: float = 1e-1
     mu_warm: float = 1e-6
     bound_push: float = 1e-2
@@ -172,8 +175,8 @@ class InteriorPointSolver:
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve the prepared problem, warm-started from the shifted previous plan if given.
 
-        A warm start that does not converge within ``max_iter`` is retried once from the
-        references (a cold start), within the same wall-time limit."""
+        A warm start that does not converge within ``max_iter_warm`` iterations is retried
+        once from the references (a cold start), within the same wall-time limit."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
@@ -183,25 +186,28 @@ class InteriorPointSolver:
                                 True, "Solve_Succeeded", 0, start, None)
         problem = _Problem(horizon, self.settings, self.compiled)
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
+        cap = self.settings.max_iter_warm if warm is not None else self.settings.max_iter
         it, converged, status, iterations = self._iterate(
-            problem, self._starting_point(horizon, problem, rollout, warm, previous), start)
+            problem, self._starting_point(horizon, problem, rollout, warm, previous), start, cap)
         if not converged and warm is not None and status == "Maximum_Iterations_Exceeded":
             it, converged, status, more = self._iterate(
-                problem, self._starting_point(horizon, problem, rollout, None, None), start)
+                problem, self._starting_point(horizon, problem, rollout, None, None), start,
+                self.settings.max_iter)
             iterations += more
         return self._result(horizon, problem.plan(it.w) * problem.scale, converged, status,
                             iterations, start, it)
 
-    def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float):
-        """Interior-point iterations from an iterate and its μ; returns (last iterate,
-        converged, status, iterations)."""
+    def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float,
+                 max_iter: int):
+        """At most ``max_iter`` interior-point iterations from an iterate and its μ; returns
+        (last iterate, converged, status, iterations)."""
         it, mu = begin
         kernel, tol = problem.kernel, self.settings.tol
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
         delta = 0.0
-        for iterations in range(1, self.settings.max_iter + 1):
+        for iterations in range(1, max_iter + 1):
             if time.perf_counter() - start > self.max_wall_s:
                 status = "Maximum_WallTime_Exceeded"
                 break
