@@ -7,8 +7,8 @@ from vicmpc.common.ocp import prepare
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import KKT_FIELDS, STEP_FIELDS, IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
-from vicmpc.common.solvers.riccati import newton_kernel
 
+from .newton_kernel import newton_kernel
 from .test_ocp import fr3_like_problem
 
 M_DIM, N_STEPS = 6, 8

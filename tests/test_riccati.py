@@ -9,7 +9,6 @@ from vicmpc.common.solvers.riccati import (
     backward_substitution,
     cholesky,
     forward_substitution,
-    newton_kernel,
     symmetric_product,
 )
 from vicmpc.common.solvers.transcription import (
@@ -18,6 +17,7 @@ from vicmpc.common.solvers.transcription import (
     step_parameters,
 )
 
+from .newton_kernel import newton_kernel
 from .test_ocp import fr3_like_problem
 
 

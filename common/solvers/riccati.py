@@ -34,7 +34,8 @@ machine):
   uses a floor) and the caller must regularise;
 - resolve: the same solve for new r, p_N with the stored L, W, in O(N (2m)²).
 
-:class:`NewtonKernel` binds them to numpy arrays; its interface is in task coordinates.
+:mod:`.iteration` composes them with the interior point's vector work and binds them to
+numpy arrays (:func:`modal_data` gives a horizon's inputs).
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ import numpy as np
 
 from ..ocp import Horizon
 from ..oscillator import REGIMES, regime_index_ca, transition_regime_ca
-from .kernels import bind, compile_functions
 from .transcription import (
     inverse_bases,
     modal_step_expression,
@@ -404,11 +404,6 @@ def final_state_function(m: int, N: int) -> ca.Function:
                        [ca.mtimes(_terminal_map(M), Zeta[:, -1])])
 
 
-@lru_cache(maxsize=32)
-def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
-    return compile_functions(newton_functions(m, N), compiled)
-
-
 def modal_data(horizon: Horizon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ζ_0, per-step parameters (N, m² + m + 1), 𝓜's block H_N⁻ᵀ in CasADi's order) of a
     horizon, as the kernels take them."""
@@ -418,74 +413,3 @@ def modal_data(horizon: Horizon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     zeta0 = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
     # (H_N⁻ᵀ)ᵀ = H_N⁻¹ in C order is H_N⁻ᵀ in CasADi's column-major order
     return zeta0, modal_step_parameters(horizon).T, inverse_bases(horizon, horizon.H[-1])
-
-
-class NewtonKernel:
-    """The functions of the module docstring for one (m, N), bound to numpy arrays.
-
-    Write the inputs into the attributes, call, read the outputs from the attributes. Per-step
-    vectors are numpy (N, 2m) in C order, which is CasADi's (2m, N); the sparse per-step
-    blocks (Φ, Bψ, Huu, Huz) are kept as CasADi's nonzeros and only passed between the two.
-    Everything the caller sees is in task coordinates: x, λ_N, P_N, p_N, z_N, δx, δz_N.
-    """
-
-    def __init__(self, m: int, N: int, compiled: bool = True):
-        self.m, self.N = m, N
-        n = 2 * m
-        derivatives, riccati, resolve = _compiled(m, N, compiled)
-        self.zeta0 = np.zeros(n)
-        self.x = np.zeros((N, n))
-        self.params = np.zeros((N, modal_step_parameter_count(m)))
-        self.scale = np.ones((N, n))
-        self.M = np.zeros((m, m))  # H_N⁻ᵀ, stored column-major (so as its transpose)
-        self.lam_N = np.zeros(n)
-        self.z_N = np.zeros(n)
-        self.blocks = [np.zeros(derivatives.nnz_out(i)) for i in range(1, 5)]
-        self.gradient = np.zeros((N, n))  #: g_k = B_kᵀ λ_{k+1} (the terminal term's gradient)
-        self.R = np.zeros((N, n))
-        self.r = np.zeros((N, n))
-        self.P_N = np.zeros(n)
-        self.p_N = np.zeros(n)
-        self.dx = np.zeros((N, n))
-        self.dz_N = np.zeros(n)
-        self.pivots = np.zeros(N)
-        self.factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))  # L_k, W_k = L_k⁻¹ Ruz_k
-        self._derivatives = bind(
-            derivatives, (self.zeta0, self.x, self.params, self.scale, self.M, self.lam_N),
-            (self.z_N, *self.blocks, self.gradient))
-        self._riccati = bind(
-            riccati, (self.params, *self.blocks, self.R, self.r, self.M, self.P_N, self.p_N),
-            (self.dx, self.dz_N, self.pivots, *self.factors))
-        self._resolve = bind(
-            resolve, (self.params, *self.blocks[:2], *self.factors, self.r, self.M, self.p_N),
-            (self.dx, self.dz_N))
-
-    def load(self, horizon: Horizon, scale: np.ndarray) -> None:
-        """Copy a horizon's initial state, per-step parameters and the variable scale (N, 2m)."""
-        self.zeta0[:], self.params[:], self.M[:] = modal_data(horizon)
-        self.scale[:] = scale
-
-    def derivatives(self) -> None:
-        """z_N, the per-step blocks and g at ``x`` with the terminal costate ``lam_N``."""
-        self._derivatives[1]()
-
-    def solve(self) -> float:
-        """Riccati solve of the Newton system into ``dx``, ``dz_N``; returns the least pivot.
-
-        Uses the blocks of the last :meth:`derivatives` call and ``R``, ``r``, ``P_N``, ``p_N``.
-        """
-        self._riccati[1]()
-        return float(self.pivots.min())
-
-    def resolve(self) -> None:
-        """Solve again with new ``r``, ``p_N`` and the factors of the last :meth:`solve`.
-
-        O(N (2m)²): the factorisation is reused (second-order corrections need only this).
-        """
-        self._resolve[1]()
-
-
-@lru_cache(maxsize=16)
-def newton_kernel(m: int, N: int, compiled: bool = True) -> NewtonKernel:
-    """The (cached) Newton kernel for task dimension m and N steps."""
-    return NewtonKernel(m, N, compiled)
