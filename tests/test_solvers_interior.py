@@ -45,3 +45,20 @@ def test_interior_solves_the_one_dof_scenario_in_closed_loop():
         assert solution.cost <= 1.01 * reference.solve(horizon).cost
         previous = solution
         z = predict(horizon, solution.v, solution.xi)[1]
+
+
+def test_a_warm_start_that_does_not_converge_is_retried_cold():
+    """Past ``max_iter_warm`` a warm start gives up and the solve starts again from the
+    references, within the same call: it ends where a cold solve ends."""
+    from vicmpc.common.solvers.interior import InteriorSettings
+
+    rng = np.random.default_rng(3)
+    horizon = prepare(fr3_like_problem(rng, N=30, F=2 * rng.normal(size=6)))
+    cold = InteriorPointSolver(max_wall_s=30.0).solve(horizon)
+    other = prepare(fr3_like_problem(np.random.default_rng(6), N=30, F=rng.normal(size=6)))
+    solver = InteriorPointSolver(max_wall_s=30.0, settings=InteriorSettings(max_iter_warm=1))
+    unrelated = solver.solve(other)  # a plan for another problem: a poor warm start
+    retried = solver.solve(horizon, unrelated)
+    assert cold.found and retried.found, retried.status
+    assert retried.iterations == 1 + cold.iterations
+    assert retried.cost == pytest.approx(cold.cost, rel=1e-9)
