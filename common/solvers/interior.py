@@ -27,8 +27,9 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 Measured (``vicmpc bench mpc``, the README's table): in its own closed loop of scenario B's
 start (m = 6, N = 30) a median of a few milliseconds, 2× (N = 30) to 10× (N = 100) fewer
 iterations than the reference's Ipopt on the paper's formulation and no worse costs; the
-terminal box is met under the exact dynamics. What bounds an iteration (~0.35 ms) is the
-arithmetic of the Riccati factorisation (scalar generated code, ~9 500 operations a step).
+terminal box is met under the exact dynamics. What bounds an iteration (0.5–0.7 ms, most
+of it in the compiled calls) is the arithmetic of the Riccati factorisation (scalar
+generated code, ~9 500 operations a step).
 """
 
 from __future__ import annotations

@@ -42,8 +42,8 @@ def _step_symbols(m: int):
     return z, u, p, z_next
 
 
-#: compiler flags: portable (no -march=native); -O3 compiled the long-horizon Riccati kernels
-#: 6× slower (25 s) for a kernel at most 17 % faster (that was -O3 -march=native)
+#: compiler flags: portable (no -march=native); -O3 on the Newton-step kernel took 51 s instead
+#: of 15 s to build for N = 100 and left the m = 6, N = 30 own loop's median within noise
 _FLAGS = ("-O2", "-shared", "-fPIC")
 
 
