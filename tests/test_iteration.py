@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from vicmpc.common.ocp import prepare
+from vicmpc.common.solvers import newton_c
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import KKT_FIELDS, STEP_FIELDS, IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
@@ -21,8 +22,15 @@ def _fraction_to_boundary(distance, step, tau):
     return min(1.0, float((tau * distance[falling] / -step[falling]).min()))
 
 
-@pytest.fixture(scope="module", params=[True, False], ids=["compiled", "casadi"])
+#: (compiled, native Newton step): newton.c, CasADi's generated C, CasADi's virtual machine
+KERNELS = {"native": (True, True), "generated": (True, False), "virtual": (False, False)}
+
+
+@pytest.fixture(scope="module", params=list(KERNELS))
 def setup(request):
+    compiled, native = KERNELS[request.param]
+    if native and not newton_c.available(M_DIM):
+        pytest.skip("no C compiler for newton.c")
     rng = np.random.default_rng(5)
     horizon = prepare(fr3_like_problem(rng, N=N_STEPS, F=rng.normal(size=M_DIM)))
     plan = scaled_plan(horizon)
@@ -30,7 +38,8 @@ def setup(request):
     lower = np.concatenate([plan.lower.ravel(), -np.ones(n)])
     upper = np.concatenate([plan.upper.ravel(), np.ones(n)])
     weight, centre = rng.uniform(0.5, 2.0, plan.weight.size), plan.centre.ravel()
-    kernel = IterationKernel(M_DIM, N_STEPS, request.param)
+    kernel = IterationKernel(M_DIM, N_STEPS, compiled, native)
+    assert kernel.native_newton == native
     kernel.load(horizon, plan.scale, lower, upper, weight, centre)
     x = np.hstack([rng.uniform(0.5, 2.0, (N_STEPS, M_DIM)),
                    rng.uniform(0.3, 1.2, (N_STEPS, M_DIM))])
@@ -38,7 +47,7 @@ def setup(request):
     kernel.y[:] = 1e-3 * rng.normal(size=n)  # small: the system is convex
     kernel.zl[:], kernel.zu[:] = rng.uniform(0.01, 1.0, (2, kernel.w.size))
     kernel.evaluate()
-    return horizon, plan, kernel, lower, upper, weight, centre, request.param
+    return horizon, plan, kernel, lower, upper, weight, centre, compiled
 
 
 def _numpy_newton(setup, mu, delta):

@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
+from . import newton_c
 from .kernels import bind, compile_functions
 from .riccati import final_state_function, modal_data, newton_functions
 from .transcription import modal_step_parameter_count
@@ -154,9 +155,15 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
     return evaluate, newton, again, trial
 
 
-@lru_cache(maxsize=32)
-def _compiled(m: int, N: int, compiled: bool) -> tuple[ca.Function, ...]:
-    return compile_functions(_functions(m, N), compiled)
+#: the names of :func:`_functions`' results, in order
+_NAMES = ("evaluate", "newton", "again", "trial")
+
+
+@lru_cache(maxsize=64)
+def _compiled(m: int, N: int, compiled: bool, names: tuple[str, ...]) -> tuple[ca.Function, ...]:
+    """The functions ``names`` of :func:`_functions`, compiled (only those are built)."""
+    functions = dict(zip(_NAMES, _functions(m, N), strict=True))
+    return compile_functions([functions[name] for name in names], compiled)
 
 
 class IterationKernel:
@@ -167,13 +174,16 @@ class IterationKernel:
     correction needs), :meth:`again` for the same system with another μ or residual (the
     factors are reused), and :meth:`trial` for each trial point written into ``w_trial``.
     The directions (``dw``, ``dy``, ``dzl``, ``dzu``) are overwritten by every solve.
+
+    With ``compiled`` and a C compiler, ``newton`` and ``again`` run the hand-written
+    :mod:`.newton_c` (``native_newton``, the default) instead of CasADi's generated code.
     """
 
-    def __init__(self, m: int, N: int, compiled: bool = True):
+    def __init__(self, m: int, N: int, compiled: bool = True, native_newton: bool = True):
         self.m, self.N = m, N
         n, nx = 2 * m, 2 * m * N
         nw = nx + n
-        evaluate, newton, again, trial = _compiled(m, N, compiled)
+        evaluate, trial = _compiled(m, N, compiled, ("evaluate", "trial"))
         self.zeta0, self.M = np.zeros(n), np.zeros((m, m))
         self.params = np.zeros((N, modal_step_parameter_count(m)))
         self.scale = np.ones((N, n))
@@ -200,10 +210,23 @@ class IterationKernel:
         self.pivots = np.zeros(N)  #: each step's pivot (:func:`.riccati.cholesky`)
         moves = (self.dw, self.dy, self.dzl, self.dzu)
         scalars = (self.mu, self.delta, self.tau)
-        self._newton = bind(newton, data + state + (*blocks, self.c) + scalars,
-                            moves + (*factors, self.pivots, self.step_info))
-        self._again = bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
-                           moves + (self.step_info,))
+        self.native_newton = compiled and native_newton and newton_c.available(m)
+        if self.native_newton:
+            def arrays(c):
+                return (self.params, self.M, self.lower, self.upper, self.weight, self.centre,
+                        self.eps, *state, *blocks, c, *scalars, *factors, self.pivots,
+                        *moves, self.step_info)
+
+            self._newton = newton_c.NewtonStep(m, N, arrays(self.c), factor=True)
+            self._again = newton_c.NewtonStep(m, N, arrays(self.c_again), factor=False)
+        else:
+            newton, again = _compiled(m, N, compiled, ("newton", "again"))
+            self._bindings = (
+                bind(newton, data + state + (*blocks, self.c) + scalars,
+                     moves + (*factors, self.pivots, self.step_info)),
+                bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
+                     moves + (self.step_info,)))
+            self._newton, self._again = (evaluate for _, evaluate in self._bindings)
         self.w_trial = np.zeros(nw)
         self.trial_values = np.zeros(2)
         self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
@@ -234,7 +257,7 @@ class IterationKernel:
         nothing). Adding δ' ≥ −pivot to δ raises that pivot above 0 (a Schur complement
         of H + δ'I is ⪰ that of H plus δ'I)."""
         self.mu[0], self.delta[0], self.tau[0] = mu, delta, tau
-        self._newton[1]()
+        self._newton()
         failed = np.flatnonzero(~(self.pivots > 0.0))
         return float(self.step_info[0]) if failed.size == 0 else float(self.pivots[failed[-1]])
 
@@ -243,7 +266,7 @@ class IterationKernel:
         (O(N (2m)²)); δ stays that of the last :meth:`newton`."""
         self.mu[0], self.tau[0] = mu, tau
         self.c_again[:] = c
-        self._again[1]()
+        self._again()
 
     def trial(self, mu: float) -> tuple[float, float]:
         """(φ_μ, θ) at ``w_trial``; φ_μ = inf outside the bounds."""
@@ -253,6 +276,7 @@ class IterationKernel:
 
 
 @lru_cache(maxsize=16)
-def iteration_kernel(m: int, N: int, compiled: bool = True) -> IterationKernel:
+def iteration_kernel(m: int, N: int, compiled: bool = True,
+                     native_newton: bool = True) -> IterationKernel:
     """The (cached) iteration kernel for task dimension m and N steps."""
-    return IterationKernel(m, N, compiled)
+    return IterationKernel(m, N, compiled, native_newton)

@@ -52,34 +52,48 @@ def cache_dir() -> Path:
     return Path(os.environ.get("VICMPC_CACHE", Path.home() / ".cache" / "vicmpc"))
 
 
-def compile_function(function: ca.Function) -> ca.Function | None:
-    """The function compiled to a shared library (cached), or None without a compiler."""
+def build_library(name: str, key: str, write_source, flags=_FLAGS) -> Path | None:
+    """A shared library built from C source (cached under :func:`cache_dir` by ``key``, a
+    string that determines the source), or None without a compiler or if compiling fails.
+
+    ``write_source(directory)`` writes the source into a temporary directory and returns the
+    file's path; the library is built next to the cache entry and renamed into place, so a
+    concurrent build never leaves a partial file.
+    """
     compiler = shutil.which(os.environ.get("CC", "gcc"))
     if compiler is None:
         return None
-    digest = hashlib.sha256(
-        (ca.__version__ + " ".join(_FLAGS) + function.serialize()).encode()).hexdigest()[:16]
-    library = cache_dir() / f"{function.name()}_{digest}.so"
-    if not library.exists():
-        try:
-            library.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory() as tmp:
-                source = f"{function.name()}.c"
-                generator = ca.CodeGenerator(source, {"with_header": False})
-                generator.add(function)
-                generator.generate(tmp + os.sep)
-                partial = library.with_suffix(f".{os.getpid()}.tmp")
-                subprocess.run(
-                    [compiler, *_FLAGS, "-o", str(partial),
-                     os.path.join(tmp, source), "-lm"],
-                    check=True, capture_output=True, timeout=600,
-                )
-                os.replace(partial, library)
-        except (OSError, subprocess.SubprocessError) as exc:
-            print(f"vicmpc: compiling {function.name()} failed ({exc}); using CasADi's "
-                  "virtual machine", file=sys.stderr)
-            return None
-    return ca.external(function.name(), str(library))
+    digest = hashlib.sha256((ca.__version__ + " ".join(flags) + key).encode()).hexdigest()[:16]
+    library = cache_dir() / f"{name}_{digest}.so"
+    if library.exists():
+        return library
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            source = write_source(tmp)
+            partial = library.with_suffix(f".{os.getpid()}.tmp")
+            subprocess.run([compiler, *flags, "-o", str(partial), str(source), "-lm"],
+                           check=True, capture_output=True, timeout=600)
+            os.replace(partial, library)
+    except (OSError, subprocess.SubprocessError) as exc:
+        print(f"vicmpc: compiling {name} failed ({exc}); using CasADi's virtual machine",
+              file=sys.stderr)
+        return None
+    return library
+
+
+def compile_function(function: ca.Function) -> ca.Function | None:
+    """The function compiled to a shared library (cached), or None without a compiler."""
+
+    def write_source(directory: str) -> str:
+        source = f"{function.name()}.c"
+        generator = ca.CodeGenerator(source, {"with_header": False})
+        generator.add(function)
+        generator.generate(directory + os.sep)
+        return os.path.join(directory, source)
+
+    library = build_library(function.name(), function.serialize(), write_source)
+    return None if library is None else ca.external(function.name(), str(library))
 
 
 def compile_functions(functions, compiled: bool = True) -> tuple[ca.Function, ...]:

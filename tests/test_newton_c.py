@@ -1,0 +1,114 @@
+"""newton.c computes the Newton step and its re-solve exactly as CasADi's generated code."""
+
+import numpy as np
+import pytest
+
+from vicmpc.common.ocp import OcpProblem, prepare
+from vicmpc.common.solvers import newton_c
+from vicmpc.common.solvers.condensed import scaled_plan
+from vicmpc.common.solvers.iteration import IterationKernel
+
+from .test_ocp import fr3_like_problem
+
+pytestmark = pytest.mark.skipif(not newton_c.available(6), reason="no C compiler")
+
+MOVES = ("dw", "dy", "dzl", "dzu")
+
+
+def _problem(rng, m: int, N: int) -> OcpProblem:
+    """An FR3-like problem for m = 6, else a random one of task dimension m."""
+    if m == 6:
+        return fr3_like_problem(rng, N=N, F=rng.normal(size=m))
+    A = np.eye(m) + 0.3 * rng.normal(size=(m, m))
+    t = np.arange(N + 1) / N
+    K_ref = np.array([np.diag(200 + 50 * np.sin(2 * s + np.arange(m))) for s in t])
+    return OcpProblem(Lambda=A @ A.T + 0.5 * np.eye(m), z0=0.01 * rng.normal(size=2 * m),
+                      F_ext=rng.normal(size=m), K_ref=K_ref, T=1.0, w=np.ones(m), eta=1400.0,
+                      xi_ref=np.sqrt(0.5), eps=1e-3 * np.ones(2 * m))
+
+
+def _kernels(m: int, N: int, costate: float, seed: int = 3):
+    """The native and the generated kernel loaded with the same problem and iterate; a large
+    ``costate`` (terminal multipliers) makes the Newton system non-convex."""
+    rng = np.random.default_rng(seed)
+    horizon = prepare(_problem(rng, m, N))
+    plan = scaled_plan(horizon)
+    n = 2 * m
+    lower = np.concatenate([plan.lower.ravel(), -np.ones(n)])
+    upper = np.concatenate([plan.upper.ravel(), np.ones(n)])
+    weight = rng.uniform(0.5, 2.0, plan.weight.size)
+    x = np.hstack([rng.uniform(0.5, 2.0, (N, m)), rng.uniform(0.3, 1.2, (N, m))])
+    w = np.concatenate([x.ravel(), rng.uniform(-0.9, 0.9, n)])
+    y = costate * rng.normal(size=n)
+    zl, zu = rng.uniform(0.01, 1.0, (2, w.size))
+    kernels = []
+    for native in (True, False):
+        kernel = IterationKernel(m, N, True, native)
+        assert kernel.native_newton == native
+        kernel.load(horizon, plan.scale, lower, upper, weight, plan.centre.ravel())
+        kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = w, y, zl, zu
+        kernel.evaluate()
+        kernels.append(kernel)
+    return kernels
+
+
+def _close(a, b, name):
+    assert np.allclose(a, b, rtol=1e-11, atol=1e-13 * max(1.0, np.abs(b).max())), name
+
+
+@pytest.mark.parametrize("mu, delta", [(1e-1, 0.0), (1e-6, 0.3)])
+def test_factor_and_solve_equal_the_generated_code(mu, delta):
+    native, generated = _kernels(6, 12, costate=1e-3)
+    pivots = [kernel.newton(mu, delta, 0.99) for kernel in (native, generated)]
+    assert pivots[0] > 0 and pivots[0] == pytest.approx(pivots[1], rel=1e-12)
+    for name in MOVES:
+        _close(getattr(native, name), getattr(generated, name), name)
+    _close(native.pivots, generated.pivots, "pivots")
+    _close(native.step_info, generated.step_info, "step_info")
+    for ours, theirs in zip(native.factors, generated.factors, strict=True):
+        _close(ours, theirs, "factors")
+
+
+def test_resolve_equals_the_generated_code():
+    native, generated = _kernels(6, 12, costate=1e-3)
+    for kernel in (native, generated):
+        kernel.newton(1e-4, 0.0, 0.99)
+        kernel.again(1e-2, 0.995, kernel.c + 0.05)
+    for name in MOVES:
+        _close(getattr(native, name), getattr(generated, name), name)
+    _close(native.step_info, generated.step_info, "step_info")
+    assert native.step_info[0] == 0.0  # a re-solve reports no pivot
+
+
+def test_a_non_convex_system_reports_the_same_failed_pivot():
+    native, generated = _kernels(6, 12, costate=1e3)
+    pivots = [kernel.newton(1e-3, 0.0, 0.99) for kernel in (native, generated)]
+    assert pivots[0] <= 0.0
+    assert pivots[0] == pytest.approx(pivots[1], rel=1e-9)
+    failed = np.flatnonzero(~(generated.pivots > 0.0))[-1]  # first in the backward recursion
+    _close(native.pivots[failed:], generated.pivots[failed:], "pivots from the failure on")
+    # the inertia correction's δ makes it convex for both
+    delta = 2.0 * -pivots[0]
+    while native.newton(1e-3, delta, 0.99) <= 0.0:
+        delta *= 2.0
+    assert generated.newton(1e-3, delta, 0.99) > 0.0
+    for name in MOVES:
+        _close(getattr(native, name), getattr(generated, name), name)
+
+
+@pytest.mark.parametrize("m", [1, 3])
+def test_other_task_dimensions(m):
+    native, generated = _kernels(m, 7, costate=1e-3, seed=m)
+    for kernel in (native, generated):
+        kernel.newton(1e-2, 0.0, 0.99)
+    for name in MOVES:
+        _close(getattr(native, name), getattr(generated, name), name)
+
+
+def test_arrays_of_the_wrong_type_are_refused():
+    arrays = [np.zeros(4) for _ in range(27)]
+    arrays[3] = np.zeros(4, dtype=np.float32)
+    with pytest.raises(ValueError, match="argument 3 .* float64"):
+        newton_c.NewtonStep(6, 2, arrays, factor=True)
+    with pytest.raises(ValueError, match="takes 28 arrays"):
+        newton_c.NewtonStep(6, 2, arrays[:-1], factor=True)
