@@ -120,17 +120,51 @@ def test_newton_equals_the_numpy_step(setup, mu, delta):
     assert info["alpha_dual"] == pytest.approx(alpha_dual, rel=1e-9)
 
 
+MOVES = ("dw", "dy", "dzl", "dzu")
+
+
 def test_again_reuses_the_factors_for_another_mu_and_residual(setup):
     kernel = setup[2]
     kernel.newton(1e-6, 0.5, 0.99)
+    step = {name: getattr(kernel, name).copy() for name in MOVES}
     kernel.again(1e-2, 0.99, kernel.c)  # the system's matrix does not depend on μ
-    again = {name: getattr(kernel, name).copy() for name in ("dw", "dy", "dzl", "dzu")}
+    for name, value in step.items():  # the Newton step is kept apart from the correction
+        assert np.array_equal(value, getattr(kernel, name)), name
+    again = dict(zip(MOVES, (move.copy() for move in kernel.correction), strict=True))
+    again_alphas = kernel.correction_info[2:].copy()
     kernel.newton(1e-2, 0.5, 0.99)
     for name, value in again.items():
         assert np.allclose(value, getattr(kernel, name), rtol=1e-9, atol=1e-12), name
+    assert np.allclose(again_alphas, kernel.step_info[2:], rtol=1e-9)
     # a corrected residual moves only the terminal part of the system
     kernel.again(1e-2, 0.99, kernel.c + 0.1)
-    assert not np.allclose(kernel.dw, again["dw"])
+    assert not np.allclose(kernel.correction[0], again["dw"])
+
+
+def test_accept_moves_the_iterate_and_keeps_the_multipliers_near_central(setup):
+    kernel = setup[2]
+    saved = [a.copy() for a in (kernel.w, kernel.y, kernel.zl, kernel.zu)]
+    try:
+        kernel.newton(1e-2, 0.5, 0.99)
+        alpha, alpha_dual, mu = 0.5, 0.25, 1e-2
+        kernel.w_trial[:] = kernel.w + alpha * kernel.dw
+        w, y, zl, zu = (a.copy() for a in (kernel.w_trial, kernel.y, kernel.zl, kernel.zu))
+        dzl = kernel.dzl.copy()
+        dzl[0] = -1e30  # far below μ / distance: clamped to μ / (κ distance)
+        kernel.dzl[:] = dzl
+        kernel.accept(alpha, alpha_dual, mu)
+        assert np.array_equal(kernel.w, w)
+        assert np.allclose(kernel.y, y + alpha * kernel.dy)
+        central_l, central_u = mu / (w - kernel.lower), mu / (kernel.upper - w)
+        expected_l = np.clip(zl + alpha_dual * dzl, central_l / 1e10, 1e10 * central_l)
+        expected_u = np.clip(zu + alpha_dual * kernel.dzu, central_u / 1e10, 1e10 * central_u)
+        assert np.allclose(kernel.zl, expected_l, rtol=1e-14)
+        assert np.allclose(kernel.zu, expected_u, rtol=1e-14)
+        assert kernel.zl[0] == pytest.approx(central_l[0] / 1e10)
+    finally:  # the module's kernel is shared by the other tests
+        for array, value in zip((kernel.w, kernel.y, kernel.zl, kernel.zu), saved, strict=True):
+            array[:] = value
+        kernel.evaluate()
 
 
 def test_trial_gives_the_barrier_function_and_the_violation(setup):

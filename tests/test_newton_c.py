@@ -74,10 +74,10 @@ def test_resolve_equals_the_generated_code():
     for kernel in (native, generated):
         kernel.newton(1e-4, 0.0, 0.99)
         kernel.again(1e-2, 0.995, kernel.c + 0.05)
-    for name in MOVES:
-        _close(getattr(native, name), getattr(generated, name), name)
-    _close(native.step_info, generated.step_info, "step_info")
-    assert native.step_info[0] == 0.0  # a re-solve reports no pivot
+    for ours, theirs, name in zip(native.correction, generated.correction, MOVES, strict=True):
+        _close(ours, theirs, name)
+    _close(native.correction_info, generated.correction_info, "correction_info")
+    assert native.correction_info[0] == 0.0  # a re-solve reports no pivot
 
 
 def test_a_non_convex_system_reports_the_same_failed_pivot():
@@ -110,5 +110,5 @@ def test_arrays_of_the_wrong_type_are_refused():
     arrays[3] = np.zeros(4, dtype=np.float32)
     with pytest.raises(ValueError, match="argument 3 .* float64"):
         newton_c.NewtonStep(6, 2, arrays, factor=True)
-    with pytest.raises(ValueError, match="takes 28 arrays"):
+    with pytest.raises(ValueError, match="takes 28 arrays, 27 given"):
         newton_c.NewtonStep(6, 2, arrays[:-1], factor=True)

@@ -4,8 +4,6 @@ It optimises only the plan, in scaled variables x_k = [v_k / v_ref,k; ξ_k] (so 
 variable is O(1)), with the state given by the exact compiled rollout (:mod:`.kernels`):
 
 - :func:`scaled_plan`: the scale, bounds, cost weights and centre of eq. 12 in x;
-- :func:`references_meet_box`: the exact shortcut — if v_ref, ξ_ref already meet the
-  terminal box of eq. 13 they are the global optimum (cost 0 there, positive elsewhere);
 - :func:`finish`: the :class:`~vicmpc.common.ocp.Solution`, late solves never found, the
   terminal box re-checked with the compiled exact rollout.
 """
@@ -18,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..ocp import Horizon, Solution, make_solution
-from .kernels import RolloutKernel, rollout_kernel
+from .kernels import rollout_kernel
 
 
 @dataclass(frozen=True)
@@ -59,21 +57,18 @@ def scaled_plan(horizon: Horizon) -> ScaledPlan:
     )
 
 
-def references_meet_box(kernel: RolloutKernel, horizon: Horizon) -> bool:
-    """Whether v_ref, ξ_ref meet eq. 13 (``kernel`` loaded with ``horizon``)."""
-    z_N = kernel.final(np.hstack([horizon.v_ref, horizon.problem.xi_ref]))
-    return bool(np.all(np.abs(z_N - horizon.target) <= horizon.problem.eps))
-
-
 def finish(horizon: Horizon, u: np.ndarray, *, solver: str, converged: bool, status: str,
            iterations: int, start: float, max_wall_s: float, compiled: bool) -> Solution:
     """The solution of plan ``u`` (N, 2m); not found if later than ``max_wall_s`` after
-    ``start`` (a :func:`time.perf_counter` reading) or if the box fails the exact check."""
+    ``start`` (a :func:`time.perf_counter` reading) or if the box fails the exact check
+    (the task-coordinate rollout of :mod:`.kernels`, independent of the solver's modal
+    one; its time is not part of ``wall_s``, like the reference's check)."""
     wall = time.perf_counter() - start
     m = horizon.m
+    rollout = rollout_kernel(m, horizon.N, compiled)
+    rollout.load(horizon)
     return make_solution(
         horizon, u[:, :m].copy(), u[:, m:].copy(),
         converged=converged and wall <= max_wall_s, status=status, solver=solver,
-        iterations=iterations, wall_s=wall,
-        final_state=rollout_kernel(m, horizon.N, compiled).plan_final,
+        iterations=iterations, wall_s=wall, final_state=rollout.plan_final,
     )

@@ -4,8 +4,7 @@ steps are solved by a Riccati recursion.
 The method (a compact relative of Ipopt that knows the problem's structure):
 
 - **The references first.** If v_ref, ξ_ref already meet the terminal box they are the global
-  optimum (the cost is zero there and positive elsewhere): one rollout decides it
-  (:func:`.condensed.references_meet_box`).
+  optimum (the cost is zero there and positive elsewhere): one rollout decides it.
 - **Single shooting with the exact step.** The variables are only the scaled plan
   x_k = [v_k / v_ref,k; ξ_k] (2mN); the state follows from the exact modal step, so every
   iterate satisfies eq. 11 and only the terminal box eq. 13 is a nonlinear constraint, written
@@ -40,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, plan_shift, shift_rows
-from .condensed import finish, references_meet_box, scaled_plan
+from .condensed import finish, scaled_plan
 from .iteration import iteration_kernel
 from .kernels import rollout_kernel
 
@@ -77,15 +76,12 @@ class InteriorSettings:
 @dataclass
 class _Iterate:
     """Primal w = [x.ravel(); s] (2mN + 2m), terminal multipliers y (2m,), and the
-    multipliers zl, zu of w's lower and upper bounds; ``phi`` is φ_μ(w) for the barrier
-    parameter ``mu`` it was computed with (the line search reuses it)."""
+    multipliers zl, zu of w's lower and upper bounds (a start, or a solve's last iterate)."""
 
     w: np.ndarray
     y: np.ndarray
     zl: np.ndarray
     zu: np.ndarray
-    phi: float | None = None
-    mu: float | None = None
 
 
 class _Problem:
@@ -107,9 +103,9 @@ class _Problem:
         self.lower = np.concatenate([plan.lower.ravel(), -ones])
         self.upper = np.concatenate([plan.upper.ravel(), ones])
         weight = plan.weight.ravel()
-        positive = weight[weight > 0]
-        median = float(np.median(positive)) if positive.size else 1.0
+        median = _median(weight[weight > 0])
         weight = weight * (settings.objective_curvature / (2.0 * median))
+        self.centre = plan.centre
         self.kernel = iteration_kernel(m, N, compiled)
         self.kernel.load(horizon, self.scale, self.lower, self.upper, weight,
                          plan.centre.ravel())
@@ -170,7 +166,7 @@ class InteriorPointSolver:
 
     def build(self, m: int, N: int) -> None:
         """Build and compile the kernels of this shape (cached; outside the wall-time limit)."""
-        rollout_kernel(m, N, self.compiled)
+        rollout_kernel(m, N, self.compiled)  # the exact check of :func:`.condensed.finish`
         iteration_kernel(m, N, self.compiled)
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
@@ -180,19 +176,18 @@ class InteriorPointSolver:
         once from the references (a cold start), within the same wall-time limit."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
-        rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
-        rollout.load(horizon)
-        if references_meet_box(rollout, horizon):
+        problem = _Problem(horizon, self.settings, self.compiled)
+        # the references meet the box: they are the optimum (cost 0)
+        if np.all(np.abs(problem.kernel.terminal_residual(problem.centre)) <= 1.0):
             return self._result(horizon, np.hstack([horizon.v_ref, horizon.problem.xi_ref]),
                                 True, "Solve_Succeeded", 0, start, None)
-        problem = _Problem(horizon, self.settings, self.compiled)
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
         cap = self.settings.max_iter_warm if warm is not None else self.settings.max_iter
         it, converged, status, iterations = self._iterate(
-            problem, self._starting_point(horizon, problem, rollout, warm, previous), start, cap)
+            problem, self._starting_point(horizon, problem, warm, previous), start, cap)
         if not converged and warm is not None and status == "Maximum_Iterations_Exceeded":
             it, converged, status, more = self._iterate(
-                problem, self._starting_point(horizon, problem, rollout, None, None), start,
+                problem, self._starting_point(horizon, problem, None, None), start,
                 self.settings.max_iter)
             iterations += more
         return self._result(horizon, problem.plan(it.w) * problem.scale, converged, status,
@@ -201,20 +196,22 @@ class InteriorPointSolver:
     def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float,
                  max_iter: int):
         """At most ``max_iter`` interior-point iterations from an iterate and its μ; returns
-        (last iterate, converged, status, iterations)."""
-        it, mu = begin
+        (last iterate, converged, status, iterations). The iterate lives in the kernel's
+        arrays (``w``, ``y``, ``zl``, ``zu``) while it runs."""
+        first, mu = begin
         kernel, tol = problem.kernel, self.settings.tol
+        kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = first.w, first.y, first.zl, first.zu
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
         delta = 0.0
+        phi: tuple[float, float] | None = None  # (φ_μ at the iterate, its μ) when known
         for iterations in range(1, max_iter + 1):
             if time.perf_counter() - start > self.max_wall_s:
                 status = "Maximum_WallTime_Exceeded"
                 break
-            kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = it.w, it.y, it.zl, it.zu
             kernel.evaluate()
-            kkt = _KktError(kernel.kkt, it.w.size, it.y.size)
+            kkt = _KktError(kernel.kkt, kernel.w.size, kernel.y.size)
             if kkt(0.0) <= tol:
                 status, converged = "Solve_Succeeded", True
                 break
@@ -224,19 +221,19 @@ class InteriorPointSolver:
             delta = self._factor(kernel, mu, delta)
             if theta_bounds is None:
                 theta_bounds = (1e4 * max(1.0, kkt.theta), 1e-4 * max(1.0, kkt.theta))
-            it = self._line_search(problem, it, kkt.theta, mu, filter_, theta_bounds)
-        return it, converged, status, iterations
+            phi = self._line_search(kernel, phi, kkt.theta, mu, filter_, theta_bounds)
+        final = _Iterate(w=kernel.w.copy(), y=kernel.y.copy(), zl=kernel.zl.copy(),
+                         zu=kernel.zu.copy())
+        return final, converged, status, iterations
 
-    def _starting_point(self, horizon, problem, rollout, warm, previous
-                        ) -> tuple[_Iterate, float]:
+    def _starting_point(self, horizon, problem, warm, previous) -> tuple[_Iterate, float]:
         """The shifted plan (or the references) strictly inside the bounds; the previous
         solve's multipliers shifted alike, else μ / distance; and the initial μ."""
         mu = self.settings.mu_warm if previous is not None else self.settings.mu_cold
         push = self.settings.bound_push
         v0, xi0 = initial_guess(horizon, warm)
         x = np.hstack([v0 / horizon.v_ref, xi0])
-        z_N = rollout.final(x * problem.scale)
-        w = np.concatenate([x.ravel(), (z_N - problem.target) / problem.eps])
+        w = np.concatenate([x.ravel(), problem.kernel.terminal_residual(x)])
         lower, upper = problem.lower, problem.upper
         margin = push * np.minimum(np.maximum(1.0, np.abs(lower)), upper - lower)
         w = np.clip(w, lower + margin, upper - margin)
@@ -270,20 +267,21 @@ class InteriorPointSolver:
             lacking = 1.25 * -pivot if np.isfinite(pivot) else 7.0 * delta
             delta = max(2.0 * delta, delta + lacking, 1e-8)
 
-    def _line_search(self, problem, it, theta, mu, filter_, theta_bounds) -> _Iterate:
-        """Filter line search with second-order corrections on the kernel's last step;
-        returns the next iterate. ``theta`` is ‖c‖₁ at the current iterate."""
-        kernel = problem.kernel
+    def _line_search(self, kernel, phi, theta, mu, filter_, theta_bounds
+                     ) -> tuple[float, float] | None:
+        """Filter line search with second-order corrections on the kernel's last step; moves
+        the kernel's iterate to the accepted point and returns (φ_μ there, μ) (None if no
+        trial was accepted). ``phi`` is that pair at the current iterate if known, ``theta``
+        its ‖c‖₁."""
         theta_max, theta_min = theta_bounds
         tau = max(0.99, 1.0 - mu)
         slope, alpha_max, alpha_dual = (float(v) for v in kernel.step_info[1:])
-        dw, dy = kernel.dw.copy(), kernel.dy.copy()
-        dzl, dzu = kernel.dzl.copy(), kernel.dzu.copy()
-        if it.phi is not None and it.mu == mu:
-            phi = it.phi
+        dw, w = kernel.dw, kernel.w
+        if phi is not None and phi[1] == mu:
+            phi_here = phi[0]
         else:
-            kernel.w_trial[:] = it.w
-            phi = kernel.trial(mu)[0]
+            kernel.w_trial[:] = w
+            phi_here = kernel.trial(mu)[0]
 
         def acceptable(alpha):
             """(accepted, f-type) of ``kernel.w_trial``: the filter's test (Wächter &
@@ -295,34 +293,35 @@ class InteriorPointSolver:
                 return False, False
             if slope < 0.0 and alpha * min(-slope, 1e100) ** 2.3 > theta**1.1 \
                     and theta <= theta_min:
-                return phi_t <= phi + 1e-8 * alpha * slope, True
-            return theta_t <= (1.0 - 1e-5) * theta or phi_t <= phi - 1e-8 * theta, False
+                return phi_t <= phi_here + 1e-8 * alpha * slope, True
+            return theta_t <= (1.0 - 1e-5) * theta or phi_t <= phi_here - 1e-8 * theta, False
+
+        def trial_point(alpha, direction):
+            np.multiply(direction, alpha, out=kernel.w_trial)
+            kernel.w_trial += w
 
         alpha = alpha_max
-        np.add(it.w, alpha * dw, out=kernel.w_trial)
+        trial_point(alpha, dw)
         accepted, f_type = acceptable(alpha)
         if not accepted:  # second-order corrections: same factors, corrected residual
             c_soc = alpha_max * kernel.c
             for _ in range(self.settings.max_corrections):
                 c_soc = c_soc + kernel.c_trial
                 kernel.again(mu, tau, c_soc)
-                alpha_soc = float(kernel.step_info[2])
-                np.add(it.w, alpha_soc * kernel.dw, out=kernel.w_trial)
+                alpha_soc = float(kernel.correction_info[2])
+                trial_point(alpha_soc, kernel.correction[0])
                 accepted, f_type = acceptable(alpha_max)
                 if accepted or alpha_soc < 0.5 * alpha_max:
                     break
         while not accepted and alpha > 1e-10:
             alpha *= 0.5
-            np.add(it.w, alpha * dw, out=kernel.w_trial)
+            trial_point(alpha, dw)
             accepted, f_type = acceptable(alpha)
         if not f_type:
-            filter_.add((1.0 - 1e-5) * theta, phi - 1e-8 * theta)
-        w = kernel.w_trial.copy()
-        # keep the bound multipliers within a factor of μ / distance (Ipopt's κ_Σ = 1e10)
-        zl = _within(it.zl + alpha_dual * dzl, mu / (w - problem.lower))
-        zu = _within(it.zu + alpha_dual * dzu, mu / (problem.upper - w))
-        accepted_phi = float(kernel.trial_values[0]) if accepted else None
-        return _Iterate(w=w, y=it.y + alpha * dy, zl=zl, zu=zu, phi=accepted_phi, mu=mu)
+            filter_.add((1.0 - 1e-5) * theta, phi_here - 1e-8 * theta)
+        accepted_phi = (float(kernel.trial_values[0]), mu) if accepted else None
+        kernel.accept(alpha, alpha_dual, mu)
+        return accepted_phi
 
     def _result(self, horizon, u, converged, status, iterations, start, iterate) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,
@@ -332,7 +331,10 @@ class InteriorPointSolver:
         return solution
 
 
-def _within(z: np.ndarray, central: np.ndarray, factor: float = 1e10) -> np.ndarray:
-    """z clipped to [central / factor, factor · central] (in place)."""
-    np.maximum(z, central / factor, out=z)
-    return np.minimum(z, factor * central, out=z)
+def _median(values: np.ndarray) -> float:
+    """np.median of a 1-D array (1 if empty) by partitioning, a fifth of its overhead."""
+    n = values.size
+    if n == 0:
+        return 1.0
+    middle = np.partition(values, [(n - 1) // 2, n // 2])
+    return 0.5 * float(middle[(n - 1) // 2] + middle[n // 2])

@@ -39,6 +39,8 @@ KKT_FIELDS = ("stationarity", "feasibility", "theta", "product_min", "product_ma
               "multiplier_sum", "objective")
 #: the scalars of :attr:`IterationKernel.step_info`, in order
 STEP_FIELDS = ("pivot", "slope", "alpha_primal", "alpha_dual")
+#: how far a bound multiplier may stray from μ / distance (Ipopt's κ_Σ)
+_KAPPA_SIGMA = 1e10
 
 
 def _fraction_to_boundary(distance, step, tau):
@@ -173,7 +175,8 @@ class IterationKernel:
     ``zu`` and call :meth:`evaluate`, then :meth:`newton` (as often as the inertia
     correction needs), :meth:`again` for the same system with another μ or residual (the
     factors are reused), and :meth:`trial` for each trial point written into ``w_trial``.
-    The directions (``dw``, ``dy``, ``dzl``, ``dzu``) are overwritten by every solve.
+    The directions (``dw``, ``dy``, ``dzl``, ``dzu``) are overwritten by every
+    :meth:`newton`; :meth:`accept` moves the iterate along them to ``w_trial``.
 
     With ``compiled`` and a C compiler, ``newton`` and ``again`` run the hand-written
     :mod:`.newton_c` (``native_newton``, the default) instead of CasADi's generated code.
@@ -209,29 +212,39 @@ class IterationKernel:
         self.step_info = np.zeros(len(STEP_FIELDS))
         self.pivots = np.zeros(N)  #: each step's pivot (:func:`.riccati.cholesky`)
         moves = (self.dw, self.dy, self.dzl, self.dzu)
+        #: the directions and step scalars of :meth:`again` (the Newton step's stay intact)
+        self.correction = tuple(np.zeros_like(move) for move in moves)
+        self.correction_info = np.zeros(len(STEP_FIELDS))
         scalars = (self.mu, self.delta, self.tau)
+        #: α, α_dual, μ, κ_Σ of :meth:`accept`
+        self.accept_scalars = np.array([0.0, 0.0, 0.0, _KAPPA_SIGMA])
         self.native_newton = compiled and native_newton and newton_c.available(m)
         if self.native_newton:
-            def arrays(c):
+            def arrays(c, directions, info):
                 return (self.params, self.M, self.lower, self.upper, self.weight, self.centre,
                         self.eps, *state, *blocks, c, *scalars, *factors, self.pivots,
-                        *moves, self.step_info)
+                        *directions, info)
 
-            self._newton = newton_c.NewtonStep(m, N, arrays(self.c), factor=True)
-            self._again = newton_c.NewtonStep(m, N, arrays(self.c_again), factor=False)
+            self._newton = newton_c.NewtonStep(m, N, arrays(self.c, moves, self.step_info),
+                                               factor=True)
+            self._again = newton_c.NewtonStep(
+                m, N, arrays(self.c_again, self.correction, self.correction_info), factor=False)
         else:
             newton, again = _compiled(m, N, compiled, ("newton", "again"))
             self._bindings = (
                 bind(newton, data + state + (*blocks, self.c) + scalars,
                      moves + (*factors, self.pivots, self.step_info)),
                 bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
-                     moves + (self.step_info,)))
+                     self.correction + (self.correction_info,)))
             self._newton, self._again = (evaluate for _, evaluate in self._bindings)
         self.w_trial = np.zeros(nw)
         self.trial_values = np.zeros(2)
         self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
         self._trial = bind(trial, data + (self.w_trial, self.mu),
                            (self.trial_values, self.c_trial))
+        self._accept = newton_c.AcceptStep(m, (
+            self.w, self.w_trial, self.y, self.dy, self.zl, self.dzl, self.zu, self.dzu,
+            self.lower, self.upper, self.accept_scalars)) if self.native_newton else None
 
     def load(self, horizon: Horizon, scale: np.ndarray, lower: np.ndarray, upper: np.ndarray,
              weight: np.ndarray, centre: np.ndarray) -> None:
@@ -263,7 +276,8 @@ class IterationKernel:
 
     def again(self, mu: float, tau: float, c: np.ndarray) -> None:
         """Solve the last factored system again for another μ or terminal residual ``c``
-        (O(N (2m)²)); δ stays that of the last :meth:`newton`."""
+        (O(N (2m)²)) into :attr:`correction` and :attr:`correction_info`; δ stays that of
+        the last :meth:`newton`."""
         self.mu[0], self.tau[0] = mu, tau
         self.c_again[:] = c
         self._again()
@@ -273,6 +287,33 @@ class IterationKernel:
         self.mu[0] = mu
         self._trial[1]()
         return float(self.trial_values[0]), float(self.trial_values[1])
+
+    def accept(self, alpha: float, alpha_dual: float, mu: float) -> None:
+        """Move the iterate to the trial point: w ← ``w_trial``, y ← y + α·dy, and the bound
+        multipliers z ← z + α_dual·dz, each kept within a factor κ_Σ = 1e10 of μ / distance
+        (Ipopt's safeguard), with the directions of the last :meth:`newton`."""
+        if self._accept is not None:
+            self.accept_scalars[:3] = alpha, alpha_dual, mu
+            self._accept()
+            return
+        self.w[:] = self.w_trial
+        self.y += alpha * self.dy
+        for z, dz, distance in ((self.zl, self.dzl, self.w - self.lower),
+                                (self.zu, self.dzu, self.upper - self.w)):
+            central = mu / distance
+            z += alpha_dual * dz
+            np.maximum(z, central / _KAPPA_SIGMA, out=z)
+            np.minimum(z, _KAPPA_SIGMA * central, out=z)
+
+    def terminal_residual(self, x: np.ndarray) -> np.ndarray:
+        """(z_N − target) / ε of the scaled plan ``x`` (N, 2m) by the exact modal rollout
+        (a :meth:`trial` with zero slacks; a view, overwritten by the next trial)."""
+        nx = self.weight.size
+        self.w_trial[:nx] = x.ravel()
+        self.w_trial[nx:] = 0.0
+        self.mu[0] = 0.0
+        self._trial[1]()
+        return self.c_trial
 
 
 @lru_cache(maxsize=16)

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..ocp import Horizon
 from .transcription import (
+    inverse_bases,
     split_step_parameters,
     step_expression,
     step_parameter_count,
@@ -161,7 +162,8 @@ class RolloutKernel:
     def load(self, horizon: Horizon) -> None:
         """Copy a horizon's z_0 and per-step parameters into the kernel's inputs."""
         self.z0[:] = horizon.problem.z0
-        self.params[:] = step_parameters(horizon).T
+        self.params[:] = step_parameters(
+            horizon, inverse_bases(horizon, horizon.H[: horizon.N])).T
 
     def final(self, u: np.ndarray) -> np.ndarray:
         """z_N for the plan ``u`` (N, 2m) (a view, overwritten by the next call)."""

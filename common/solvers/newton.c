@@ -400,3 +400,29 @@ int vicmpc_newton(int N, int factor, double **arg)
     info[3] = alpha_dual;
     return 0;
 }
+
+/* Accept a step (interior.InteriorPointSolver._line_search): w ← w_trial, y ← y + α·dy, and
+ * the bound multipliers z ← z + α_dual·dz kept within a factor κ of μ / distance (Ipopt's
+ * κ_Σ). The arguments: 0 w  1 w_trial  2 y  3 dy  4 zl  5 dzl  6 zu  7 dzu  8 lower  9 upper
+ * (nw or ny long) and 10 the scalars (α, α_dual, μ, κ). Returns 0. */
+int vicmpc_accept(int nw, int ny, double **arg)
+{
+    double *w = arg[0], *y = arg[2], *zl = arg[4], *zu = arg[6];
+    const double *w_trial = arg[1], *dy = arg[3], *dzl = arg[5], *dzu = arg[7];
+    const double *lower = arg[8], *upper = arg[9], *scalars = arg[10];
+    const double alpha = scalars[0], alpha_dual = scalars[1], mu = scalars[2];
+    const double kappa = scalars[3];
+    for (int i = 0; i < ny; ++i)
+        y[i] += alpha * dy[i];
+    for (int j = 0; j < nw; ++j) {
+        w[j] = w_trial[j];
+        const double central_l = mu / (w[j] - lower[j]), central_u = mu / (upper[j] - w[j]);
+        double z = zl[j] + alpha_dual * dzl[j];
+        z = z < central_l / kappa ? central_l / kappa : z; /* NaN stays NaN, as np.maximum */
+        zl[j] = z > kappa * central_l ? kappa * central_l : z;
+        z = zu[j] + alpha_dual * dzu[j];
+        z = z < central_u / kappa ? central_u / kappa : z;
+        zu[j] = z > kappa * central_u ? kappa * central_u : z;
+    }
+    return 0;
+}

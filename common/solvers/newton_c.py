@@ -52,9 +52,9 @@ def _library(m: int) -> ctypes.CDLL | None:
     if library is None:
         return None
     handle = ctypes.CDLL(str(library))
-    handle.vicmpc_newton.argtypes = (ctypes.c_int, ctypes.c_int,
-                                     ctypes.POINTER(ctypes.c_void_p))
-    handle.vicmpc_newton.restype = ctypes.c_int
+    for function in (handle.vicmpc_newton, handle.vicmpc_accept):
+        function.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p))
+        function.restype = ctypes.c_int
     return handle
 
 
@@ -63,32 +63,47 @@ def available(m: int) -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None and _library(m) is not None
 
 
-class NewtonStep:
-    """``newton.c`` for one (m, N), bound to the iteration kernel's arrays.
+class _Call:
+    """One of ``newton.c``'s functions ``f(int, int, double **)`` bound to arrays: their
+    addresses are prepared once, so a call costs no argument conversion. The arrays must
+    outlive the object (only their addresses are kept)."""
 
-    ``arrays`` are the 27 arrays of ``vicmpc_newton``'s argument list in its order (see the
-    C source), each contiguous float64; they must outlive this object (only their addresses
-    are kept). With ``factor`` a call is iteration's ``newton`` (factor and solve), without
-    it ``again`` (solve with the factors in the L, W arrays).
-    """
-
-    def __init__(self, m: int, N: int, arrays, factor: bool):
-        library = _library(m)
-        if library is None:
-            raise RuntimeError("newton.c could not be compiled; use CasADi's Newton step")
-        n = 2 * m
-        self.N, self.factor = N, int(factor)
-        self._work = np.zeros(4 * n * N + 2 * n)
-        arrays = (*arrays, self._work)
-        if len(arrays) != 28:
-            raise ValueError(f"vicmpc_newton takes 28 arrays, {len(arrays) - 1} given + work")
+    def __init__(self, function, first: int, second: int, arrays, count: int):
+        if len(arrays) != count:
+            raise ValueError(f"{function.__name__} takes {count} arrays, {len(arrays)} given")
         for index, array in enumerate(arrays):
             if array.dtype != np.float64 or not array.flags.c_contiguous:
-                raise ValueError(f"argument {index} of vicmpc_newton must be contiguous "
+                raise ValueError(f"argument {index} of {function.__name__} must be contiguous "
                                  f"float64, got {array.dtype}")
-        self._arrays = arrays
-        self._pointers = (ctypes.c_void_p * len(arrays))(*(a.ctypes.data for a in arrays))
-        self._call = library.vicmpc_newton
+        self._arrays = tuple(arrays)
+        self._pointers = (ctypes.c_void_p * count)(*(a.ctypes.data for a in arrays))
+        self._function, self._first, self._second = function, first, second
 
     def __call__(self) -> None:
-        self._call(self.N, self.factor, self._pointers)
+        self._function(self._first, self._second, self._pointers)
+
+
+def _loaded(m: int) -> ctypes.CDLL:
+    library = _library(m)
+    if library is None:
+        raise RuntimeError("newton.c could not be compiled; use CasADi's Newton step")
+    return library
+
+
+class NewtonStep(_Call):
+    """``vicmpc_newton`` for one (m, N) on the 27 arrays of its argument list (in its order,
+    see the C source; the work array is added here). With ``factor`` a call is iteration's
+    ``newton`` (factor and solve), without it ``again`` (solve with the factors in L, W)."""
+
+    def __init__(self, m: int, N: int, arrays, factor: bool):
+        n = 2 * m
+        self._work = np.zeros(4 * n * N + 2 * n)
+        super().__init__(_loaded(m).vicmpc_newton, N, int(factor), (*arrays, self._work), 28)
+
+
+class AcceptStep(_Call):
+    """``vicmpc_accept`` on its 11 arrays (w, w_trial, y, dy, zl, dzl, zu, dzu, lower,
+    upper, scalars (α, α_dual, μ, κ))."""
+
+    def __init__(self, m: int, arrays):
+        super().__init__(_loaded(m).vicmpc_accept, arrays[0].size, arrays[2].size, arrays, 11)

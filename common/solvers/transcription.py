@@ -53,14 +53,18 @@ def inverse_bases(horizon: Horizon, H: np.ndarray) -> np.ndarray:
     return np.swapaxes(H, -1, -2) @ np.linalg.inv(horizon.problem.Lambda)
 
 
-def step_parameters(horizon: Horizon) -> np.ndarray:
-    """Per-step parameters [vec(H_iᵀ); vec(H_i⁻ᵀ); f_i; Δt] as columns (m² + m² + m + 1, N)."""
+def step_parameters(horizon: Horizon, inverses: np.ndarray | None = None) -> np.ndarray:
+    """Per-step parameters [vec(H_iᵀ); vec(H_i⁻ᵀ); f_i; Δt] as columns (m² + m² + m + 1, N).
+
+    ``inverses``: the H_i⁻¹ (N, m, m) if already known (e.g. :func:`inverse_bases`), else
+    each is inverted."""
     N, m = horizon.N, horizon.m
     H = horizon.H[:N]
     out = np.empty((N, step_parameter_count(m)))
     # vec(·) is column-major: vec(Hᵀ) lists H in C order, vec(H⁻ᵀ) lists H⁻¹ in C order
     out[:, : m * m] = H.reshape(N, m * m)
-    out[:, m * m : 2 * m * m] = np.linalg.inv(H).reshape(N, m * m)
+    out[:, m * m : 2 * m * m] = (np.linalg.inv(H) if inverses is None
+                                 else inverses).reshape(N, m * m)
     out[:, 2 * m * m : 2 * m * m + m] = horizon.modal_force
     out[:, -1] = horizon.dt
     return out.T
