@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 #: |d Δt²| below which the Taylor series of C and S is used (error < 1e-14 relative).
-_SERIES_LIMIT = 1e-2
+SERIES_LIMIT = 1e-2
 
 
 def _series(d, dt):
@@ -45,7 +45,7 @@ def transition_np(v: np.ndarray, xi: np.ndarray, dt: float) -> tuple[np.ndarray,
     e_fast, e_slow = np.exp((-a - w_over) * dt), np.exp((-a + w_over) * dt)
     c_over, s_over = 0.5 * (e_slow + e_fast), 0.5 * (e_slow - e_fast) / w_over
     c_ser, s_ser = _series(d, dt)
-    near = np.abs(d * dt * dt) < _SERIES_LIMIT
+    near = np.abs(d * dt * dt) < SERIES_LIMIT
     C = np.where(near, decay * c_ser, np.where(d < 0, c_osc, c_over))
     S = np.where(near, decay * s_ser, np.where(d < 0, s_osc, s_over))
     return C + a * S, S, -v * S, C - a * S
@@ -78,7 +78,7 @@ def transition_ca(v, xi, dt: float):
     a, d, decay = _regime_parts(v, xi, dt)
     (c_osc, s_osc), (c_over, s_over), (c_ser, s_ser) = (
         _regime_CS(regime, a, d, decay, dt) for regime in REGIMES)
-    near = ca.fabs(d * dt * dt) < _SERIES_LIMIT
+    near = ca.fabs(d * dt * dt) < SERIES_LIMIT
     C = ca.if_else(near, c_ser, ca.if_else(d < 0, c_osc, c_over))
     S = ca.if_else(near, s_ser, ca.if_else(d < 0, s_osc, s_over))
     return C + a * S, S, -v * S, C - a * S
@@ -96,7 +96,7 @@ def transition_regime_ca(v, xi, dt, regime: str):
 def regime_index_ca(v, xi, dt):
     """Index into :data:`REGIMES` of the formula :func:`transition_ca` uses at (v, ξ, Δt)."""
     _, d, _ = _regime_parts(v, xi, dt)
-    return ca.if_else(ca.fabs(d * dt * dt) < _SERIES_LIMIT, 2, ca.if_else(d < 0, 0, 1))
+    return ca.if_else(ca.fabs(d * dt * dt) < SERIES_LIMIT, 2, ca.if_else(d < 0, 0, 1))
 
 
 def modal_step_np(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vicmpc.common.ocp import prepare
-from vicmpc.common.solvers import newton_c
+from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import KKT_FIELDS, STEP_FIELDS, IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
@@ -22,15 +22,15 @@ def _fraction_to_boundary(distance, step, tau):
     return min(1.0, float((tau * distance[falling] / -step[falling]).min()))
 
 
-#: (compiled, native Newton step): newton.c, CasADi's generated C, CasADi's virtual machine
+#: (compiled, native Newton step): iteration.c, CasADi's generated C, CasADi's virtual machine
 KERNELS = {"native": (True, True), "generated": (True, False), "virtual": (False, False)}
 
 
 @pytest.fixture(scope="module", params=list(KERNELS))
 def setup(request):
     compiled, native = KERNELS[request.param]
-    if native and not newton_c.available(M_DIM):
-        pytest.skip("no C compiler for newton.c")
+    if native and not native_code.available(M_DIM):
+        pytest.skip("no C compiler for iteration.c")
     rng = np.random.default_rng(5)
     horizon = prepare(fr3_like_problem(rng, N=N_STEPS, F=rng.normal(size=M_DIM)))
     plan = scaled_plan(horizon)
@@ -39,7 +39,7 @@ def setup(request):
     upper = np.concatenate([plan.upper.ravel(), np.ones(n)])
     weight, centre = rng.uniform(0.5, 2.0, plan.weight.size), plan.centre.ravel()
     kernel = IterationKernel(M_DIM, N_STEPS, compiled, native)
-    assert kernel.native_newton == native
+    assert kernel.native == native
     kernel.load(horizon, plan.scale, lower, upper, weight, centre)
     x = np.hstack([rng.uniform(0.5, 2.0, (N_STEPS, M_DIM)),
                    rng.uniform(0.3, 1.2, (N_STEPS, M_DIM))])

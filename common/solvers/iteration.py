@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon
-from . import newton_c
+from . import native as native_code
 from .kernels import bind, compile_functions
 from .riccati import final_state_function, modal_data, newton_functions
 from .transcription import modal_step_parameter_count
@@ -179,14 +179,15 @@ class IterationKernel:
     :meth:`newton`; :meth:`accept` moves the iterate along them to ``w_trial``.
 
     With ``compiled`` and a C compiler, ``newton`` and ``again`` run the hand-written
-    :mod:`.newton_c` (``native_newton``, the default) instead of CasADi's generated code.
+    :mod:`.native` (``native``, the default) instead of CasADi's generated code.
     """
 
-    def __init__(self, m: int, N: int, compiled: bool = True, native_newton: bool = True):
+    def __init__(self, m: int, N: int, compiled: bool = True, native: bool = True):
         self.m, self.N = m, N
         n, nx = 2 * m, 2 * m * N
         nw = nx + n
-        evaluate, trial = _compiled(m, N, compiled, ("evaluate", "trial"))
+        #: whether the hand-written ``iteration.c`` runs (else CasADi's generated functions)
+        self.native = compiled and native and native_code.available(m)
         self.zeta0, self.M = np.zeros(n), np.zeros((m, m))
         self.params = np.zeros((N, modal_step_parameter_count(m)))
         self.scale = np.ones((N, n))
@@ -195,9 +196,9 @@ class IterationKernel:
         self.target, self.eps = np.zeros(n), np.ones(n)
         data = (self.zeta0, self.params, self.scale, self.M, self.lower, self.upper,
                 self.weight, self.centre, self.target, self.eps)
-        # per-step blocks (Φ, Bψ, Huu, Huz) as CasADi nonzeros, and the Riccati factors
-        # (kept as attributes: the bound buffers hold raw pointers, not references)
-        self.blocks = blocks = tuple(np.zeros(evaluate.nnz_out(i)) for i in range(4))
+        # per-step blocks (Φ, Bψ, Huu, Huz) as CasADi nonzeros (2×2 per mode), and the
+        # Riccati factors (kept as attributes: the bound buffers hold raw pointers)
+        self.blocks = blocks = tuple(np.zeros(4 * m * N) for _ in range(4))
         self.factors = factors = (np.zeros((N, n, n)), np.zeros((N, n, n)))
         self.w, self.y = np.zeros(nw), np.zeros(n)
         self.zl, self.zu = np.ones(nw), np.ones(nw)
@@ -205,7 +206,6 @@ class IterationKernel:
         self.c = np.zeros(n)  #: terminal residual at the evaluated iterate
         self.c_again = np.zeros(n)  #: residual for :meth:`again`
         self.kkt = np.zeros(len(KKT_FIELDS))
-        self._evaluate = bind(evaluate, data + state, (*blocks, self.c, self.kkt))
         self.mu, self.delta, self.tau = np.zeros(1), np.zeros(1), np.zeros(1)
         self.dw, self.dy = np.zeros(nw), np.zeros(n)
         self.dzl, self.dzu = np.zeros(nw), np.zeros(nw)
@@ -218,33 +218,39 @@ class IterationKernel:
         scalars = (self.mu, self.delta, self.tau)
         #: α, α_dual, μ, κ_Σ of :meth:`accept`
         self.accept_scalars = np.array([0.0, 0.0, 0.0, _KAPPA_SIGMA])
-        self.native_newton = compiled and native_newton and newton_c.available(m)
-        if self.native_newton:
+        self.w_trial = np.zeros(nw)
+        self.trial_values = np.zeros(2)
+        self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
+        trial_arrays = data + (self.w_trial, self.mu)
+        trial_results = (self.trial_values, self.c_trial)
+        if self.native:
             def arrays(c, directions, info):
                 return (self.params, self.M, self.lower, self.upper, self.weight, self.centre,
                         self.eps, *state, *blocks, c, *scalars, *factors, self.pivots,
                         *directions, info)
 
-            self._newton = newton_c.NewtonStep(m, N, arrays(self.c, moves, self.step_info),
-                                               factor=True)
-            self._again = newton_c.NewtonStep(
+            self._evaluate = native_code.Evaluate(
+                m, N, data + state + (*blocks, self.c, self.kkt))
+            self._newton = native_code.NewtonStep(m, N, arrays(self.c, moves, self.step_info),
+                                                  factor=True)
+            self._again = native_code.NewtonStep(
                 m, N, arrays(self.c_again, self.correction, self.correction_info), factor=False)
+            self._trial = native_code.Trial(m, N, trial_arrays + trial_results)
+            self._accept = native_code.AcceptStep(m, (
+                self.w, self.w_trial, self.y, self.dy, self.zl, self.dzl, self.zu, self.dzu,
+                self.lower, self.upper, self.accept_scalars))
         else:
-            newton, again = _compiled(m, N, compiled, ("newton", "again"))
+            evaluate, newton, again, trial = _compiled(m, N, compiled, _NAMES)
             self._bindings = (
+                bind(evaluate, data + state, (*blocks, self.c, self.kkt)),
                 bind(newton, data + state + (*blocks, self.c) + scalars,
                      moves + (*factors, self.pivots, self.step_info)),
                 bind(again, data + state + (*blocks, self.c_again) + scalars + factors,
-                     self.correction + (self.correction_info,)))
-            self._newton, self._again = (evaluate for _, evaluate in self._bindings)
-        self.w_trial = np.zeros(nw)
-        self.trial_values = np.zeros(2)
-        self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
-        self._trial = bind(trial, data + (self.w_trial, self.mu),
-                           (self.trial_values, self.c_trial))
-        self._accept = newton_c.AcceptStep(m, (
-            self.w, self.w_trial, self.y, self.dy, self.zl, self.dzl, self.zu, self.dzu,
-            self.lower, self.upper, self.accept_scalars)) if self.native_newton else None
+                     self.correction + (self.correction_info,)),
+                bind(trial, trial_arrays, trial_results))
+            self._evaluate, self._newton, self._again, self._trial = (
+                call for _, call in self._bindings)
+            self._accept = None
 
     def load(self, horizon: Horizon, scale: np.ndarray, lower: np.ndarray, upper: np.ndarray,
              weight: np.ndarray, centre: np.ndarray) -> None:
@@ -258,7 +264,7 @@ class IterationKernel:
 
     def evaluate(self) -> None:
         """Derivative blocks, ``c`` and ``kkt`` at (``w``, ``y``, ``zl``, ``zu``)."""
-        self._evaluate[1]()
+        self._evaluate()
 
     def newton(self, mu: float, delta: float, tau: float) -> float:
         """Factor and solve the Newton system with barrier parameter μ and regularisation δ
@@ -285,7 +291,7 @@ class IterationKernel:
     def trial(self, mu: float) -> tuple[float, float]:
         """(φ_μ, θ) at ``w_trial``; φ_μ = inf outside the bounds."""
         self.mu[0] = mu
-        self._trial[1]()
+        self._trial()
         return float(self.trial_values[0]), float(self.trial_values[1])
 
     def accept(self, alpha: float, alpha_dual: float, mu: float) -> None:
@@ -312,12 +318,12 @@ class IterationKernel:
         self.w_trial[:nx] = x.ravel()
         self.w_trial[nx:] = 0.0
         self.mu[0] = 0.0
-        self._trial[1]()
+        self._trial()
         return self.c_trial
 
 
 @lru_cache(maxsize=16)
 def iteration_kernel(m: int, N: int, compiled: bool = True,
-                     native_newton: bool = True) -> IterationKernel:
+                     native: bool = True) -> IterationKernel:
     """The (cached) iteration kernel for task dimension m and N steps."""
-    return IterationKernel(m, N, compiled, native_newton)
+    return IterationKernel(m, N, compiled, native)

@@ -200,6 +200,47 @@ def _mode_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
                                          ("hess", seconds)))
 
 
+#: the 26 outputs of one mode's :func:`mode_derivative_functions`, in order (2×2 blocks as
+#: column-major vec: rows ψ_pos, ψ_rate or x = (x_v, x_ξ); columns ζ = (η, η̇) or x)
+MODE_DERIVATIVES = (("psi", 2), ("Phi", 4), ("B", 4), ("hess_pos", 4), ("hess_rate", 4),
+                    ("cross_pos", 4), ("cross_rate", 4))
+
+
+@lru_cache(maxsize=4)
+def mode_derivative_functions() -> tuple[tuple[ca.Function, ...], tuple[ca.Function, ...]]:
+    """Per regime (in :data:`REGIMES` order), one mode's step with every derivative the
+    Newton step needs, and its value alone (for the hand-written :mod:`.native` iteration).
+
+    derivatives: (η, η̇, x_v, x_ξ, f, Δt, s_v, s_ξ) ↦ [ψ; vec Φ_i; vec Bψ_i; vec ∂²ψ_pos/∂x²;
+    vec ∂²ψ_rate/∂x²; vec ∂²ψ_pos/∂x∂ζ; vec ∂²ψ_rate/∂x∂ζ] (26, :data:`MODE_DERIVATIVES`):
+    with the costate λ = (λ_pos, λ_rate) of the mode, Huu_i = λ_pos ∂²ψ_pos/∂x² + λ_rate
+    ∂²ψ_rate/∂x², Huz_i likewise, g_i = Bψ_iᵀ λ (what :func:`_mode_functions`' ``hess``
+    gives, from one evaluation of the transcendental parts instead of two);
+    values: the same inputs ↦ ψ (2).
+    """
+    eta, eta_rate, xv, xxi, f, dt, sv, sxi = (
+        ca.SX.sym(name) for name in ("eta", "eta_rate", "xv", "xxi", "f", "dt", "sv", "sxi"))
+    zeta, x = ca.vertcat(eta, eta_rate), ca.vertcat(xv, xxi)
+    inputs = [eta, eta_rate, xv, xxi, f, dt, sv, sxi]
+
+    def vec(expression):
+        return ca.vec(ca.densify(expression))
+
+    derivatives, values = [], []
+    for regime in REGIMES:
+        p11, p12, p21, p22 = transition_regime_ca(xv * sv, xxi * sxi, dt, regime)
+        offset = f / (xv * sv)
+        psi = ca.vertcat(offset + p11 * (eta - offset) + p12 * eta_rate,
+                         p21 * (eta - offset) + p22 * eta_rate)
+        out = ca.vertcat(psi, vec(ca.jacobian(psi, zeta)), vec(ca.jacobian(psi, x)),
+                         vec(ca.hessian(psi[0], x)[0]), vec(ca.hessian(psi[1], x)[0]),
+                         vec(ca.jacobian(ca.gradient(psi[0], x), zeta)),
+                         vec(ca.jacobian(ca.gradient(psi[1], x), zeta)))
+        derivatives.append(ca.Function(f"vicmpc_mode_derivatives_{regime}", inputs, [out]))
+        values.append(ca.Function(f"vicmpc_mode_value_{regime}", inputs, [psi]))
+    return tuple(derivatives), tuple(values)
+
+
 def _gather(sparsity: ca.Sparsity, m: int) -> list[int]:
     """For each nonzero of a per-step block with 2×2 blocks per mode (rows and columns
     [mode quantities 0..m−1; second quantities 0..m−1]), its index in the modes' stacked

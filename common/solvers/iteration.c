@@ -1,7 +1,7 @@
 /* The Newton step of the interior-point backend, written out for the problem's structure.
  *
  * The same function as the CasADi-generated ``newton`` / ``again`` of iteration.py (same
- * inputs, outputs and layouts; tests/test_newton_c.py compares them), without the generic
+ * inputs, outputs and layouts; tests/test_native.py compares them), without the generic
  * code's scalar temporaries: every per-step block of the Riccati recursion is a small dense
  * row-major matrix and its products are loops over contiguous rows that the compiler can
  * vectorise. Notation as in riccati.py: n = 2m, one step's Jacobians Φ, Bψ and Hessian
@@ -424,5 +424,214 @@ int vicmpc_accept(int nw, int ny, double **arg)
         z = z < central_u / kappa ? central_u / kappa : z;
         zu[j] = z > kappa * central_u ? kappa * central_u : z;
     }
+    return 0;
+}
+
+/* ---- derivatives, KKT scalars and trial points: iteration.py's ``evaluate`` and ``trial``
+ * The modes' exact steps and their derivatives are CasADi-generated functions prepended to
+ * this file (riccati.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
+ * vicmpc_mode_value_<regime>); VICMPC_MODE_WORK is their largest work array and
+ * VICMPC_SERIES_LIMIT the regime switch of oscillator.regime_index_ca. */
+
+enum { DERIVATIVES = 26 }; /* riccati.MODE_DERIVATIVES */
+
+/* oscillator.regime_index_ca: 0 oscillatory, 1 overdamped, 2 series */
+static int regime(double v, double xi, double dt)
+{
+    const double a = xi * sqrt(v), d = a * a - v;
+    return fabs(d * dt * dt) < VICMPC_SERIES_LIMIT ? 2 : d < 0 ? 0 : 1;
+}
+
+/* One mode's step of plan entry (x_v, x_ξ) with scale (s_v, s_ξ) from (η, η̇): its value
+ * (``out`` 2) or, with ``derivatives``, all 26 outputs of riccati.mode_derivative_functions. */
+static void mode_step(int derivatives, double eta, double eta_rate, double xv, double xxi,
+                      double f, double dt, double sv, double sxi, double *out)
+{
+    const casadi_real *args[8] = {&eta, &eta_rate, &xv, &xxi, &f, &dt, &sv, &sxi};
+    casadi_real *results[1] = {out};
+    casadi_real work[VICMPC_MODE_WORK];
+    switch (regime(xv * sv, xxi * sxi, dt) + 3 * derivatives) {
+    case 0: vicmpc_mode_value_oscillatory(args, results, 0, work, 0); break;
+    case 1: vicmpc_mode_value_overdamped(args, results, 0, work, 0); break;
+    case 2: vicmpc_mode_value_series(args, results, 0, work, 0); break;
+    case 3: vicmpc_mode_derivatives_oscillatory(args, results, 0, work, 0); break;
+    case 4: vicmpc_mode_derivatives_overdamped(args, results, 0, work, 0); break;
+    default: vicmpc_mode_derivatives_series(args, results, 0, work, 0); break;
+    }
+}
+
+/* z_N (task coordinates) of the scaled plan x by the exact modal rollout; with ``blocks``
+ * (N · m · 26) every step's mode derivatives are kept, and Φ, Bψ written as CasADi's
+ * nonzeros (Phi_nz, B_nz). */
+static void rollout(int N, const double *zeta0, const double *params, const double *scale,
+                    const double *Mmap, const double *x, double *blocks, double *Phi_nz,
+                    double *B_nz, double *z_N)
+{
+    double zeta[NS];
+    memcpy(zeta, zeta0, sizeof zeta);
+    for (int k = 0; k < N; ++k) {
+        const double *p = params + (long)k * PARAMS, *xk = x + k * NS, *sk = scale + k * NS;
+        const double dt = p[M * M + M];
+        double psi[NS];
+        for (int i = 0; i < M; ++i) {
+            double out[DERIVATIVES];
+            mode_step(blocks != 0, zeta[i], zeta[M + i], xk[i], xk[M + i], p[M * M + i], dt,
+                      sk[i], sk[M + i], out);
+            psi[i] = out[0];
+            psi[M + i] = out[1];
+            if (blocks) {
+                memcpy(blocks + ((long)k * M + i) * DERIVATIVES, out, sizeof out);
+                for (int h = 0; h < 2; ++h)
+                    for (int g = 0; g < 2; ++g) {
+                        const long at = (long)k * 4 * M + 2 * (h * M + i) + g;
+                        Phi_nz[at] = out[2 + g + 2 * h];
+                        B_nz[at] = out[6 + g + 2 * h];
+                    }
+            }
+        }
+        for (int g = 0; g < 2; ++g) /* ζ_{k+1} = 𝒯 ψ, T = vec⁻¹ of the column's start */
+            for (int i = 0; i < M; ++i) {
+                double s = 0.0;
+                for (int j = 0; j < M; ++j)
+                    s += p[i + j * M] * psi[g * M + j];
+                zeta[g * M + i] = s;
+            }
+    }
+    for (int g = 0; g < 2; ++g)
+        for (int i = 0; i < M; ++i) {
+            double s = 0.0;
+            for (int l = 0; l < M; ++l)
+                s += Mmap[i + l * M] * zeta[g * M + l];
+            z_N[g * M + i] = s;
+        }
+}
+
+/* The arguments of ``vicmpc_evaluate``, in order (iteration.py's ``evaluate``):
+ *  0 zeta0  1 params  2 scale  3 M  4 lower  5 upper  6 weight  7 centre  8 target  9 eps
+ * 10 w  11 y  12 zl  13 zu  14 Phi  15 B  16 Huu  17 Huz (outputs, 4m nonzeros a step)
+ * 18 c (n)  19 kkt (iteration.KKT_FIELDS)  20 work (26 m N + nN doubles). Returns 0. */
+int vicmpc_evaluate(int N, int unused, double **arg)
+{
+    (void)unused;
+    const double *zeta0 = arg[0], *params = arg[1], *scale = arg[2], *Mmap = arg[3];
+    const double *lower = arg[4], *upper = arg[5], *weight = arg[6], *centre = arg[7];
+    const double *target = arg[8], *eps = arg[9];
+    const double *w = arg[10], *y = arg[11], *zl = arg[12], *zu = arg[13];
+    double *Phi_nz = arg[14], *B_nz = arg[15], *Huu_nz = arg[16], *Huz_nz = arg[17];
+    double *c = arg[18], *kkt = arg[19], *blocks = arg[20];
+    double *G = blocks + (long)N * M * DERIVATIVES;
+    const int nx = N * NS, nw = nx + NS;
+
+    double z_N[NS];
+    rollout(N, zeta0, params, scale, Mmap, w, blocks, Phi_nz, B_nz, z_N);
+    double feasibility = 0.0, theta = 0.0;
+    for (int i = 0; i < NS; ++i) {
+        c[i] = (z_N[i] - target[i]) / eps[i] - w[nx + i];
+        const double a = fabs(c[i]);
+        feasibility = a > feasibility ? a : feasibility;
+        theta += a;
+    }
+
+    /* costates backwards: λ_N = 𝓜ᵀ y/ε; per step λ̃ = 𝒯ᵀ λ_{k+1} weighs the mode's second
+     * derivatives, and λ_k = Φ_kᵀ λ̃ */
+    double lam[NS];
+    for (int g = 0; g < 2; ++g)
+        for (int i = 0; i < M; ++i) {
+            double s = 0.0;
+            for (int l = 0; l < M; ++l)
+                s += Mmap[l + i * M] * y[g * M + l] / eps[g * M + l];
+            lam[g * M + i] = s;
+        }
+    for (int k = N - 1; k >= 0; --k) {
+        const double *p = params + (long)k * PARAMS;
+        double lt[NS];
+        for (int g = 0; g < 2; ++g)
+            for (int i = 0; i < M; ++i) {
+                double s = 0.0;
+                for (int l = 0; l < M; ++l)
+                    s += p[l + i * M] * lam[g * M + l];
+                lt[g * M + i] = s;
+            }
+        for (int i = 0; i < M; ++i) {
+            const double *d = blocks + ((long)k * M + i) * DERIVATIVES;
+            const double lp = lt[i], lr = lt[M + i];
+            for (int h = 0; h < 2; ++h) {
+                for (int g = 0; g < 2; ++g) {
+                    const long at = (long)k * 4 * M + 2 * (h * M + i) + g;
+                    const int e = g + 2 * h;
+                    Huu_nz[at] = lp * d[10 + e] + lr * d[14 + e];
+                    Huz_nz[at] = lp * d[18 + e] + lr * d[22 + e];
+                }
+                G[k * NS + h * M + i] = d[6 + 2 * h] * lp + d[7 + 2 * h] * lr; /* Bψᵀ λ̃ */
+                lam[h * M + i] = d[2 + 2 * h] * lp + d[3 + 2 * h] * lr;       /* Φᵀ λ̃ */
+            }
+        }
+    }
+
+    /* the KKT scalars of iteration.py */
+    double stationarity = 0.0, product_min = INFINITY, product_max = -INFINITY;
+    double multipliers = 0.0, objective = 0.0;
+    for (int j = 0; j < nw; ++j) {
+        double residual = zu[j] - zl[j];
+        if (j < nx) {
+            const double e = w[j] - centre[j];
+            residual += 2.0 * weight[j] * e + G[j];
+            objective += weight[j] * e * e;
+        } else {
+            residual -= y[j - nx];
+        }
+        const double a = fabs(residual);
+        stationarity = a > stationarity ? a : stationarity;
+        const double pl = zl[j] * (w[j] - lower[j]), pu = zu[j] * (upper[j] - w[j]);
+        product_min = pl < product_min ? pl : product_min;
+        product_min = pu < product_min ? pu : product_min;
+        product_max = pl > product_max ? pl : product_max;
+        product_max = pu > product_max ? pu : product_max;
+        multipliers += zl[j] + zu[j];
+    }
+    for (int i = 0; i < NS; ++i)
+        multipliers += fabs(y[i]);
+    kkt[0] = stationarity;
+    kkt[1] = feasibility;
+    kkt[2] = theta;
+    kkt[3] = product_min;
+    kkt[4] = product_max;
+    kkt[5] = multipliers;
+    kkt[6] = objective;
+    return 0;
+}
+
+/* The arguments of ``vicmpc_trial`` (iteration.py's ``trial``): 0–9 as vicmpc_evaluate,
+ * 10 w_trial  11 mu  12 values (φ_μ, θ)  13 c_trial (n). φ_μ = inf outside the bounds.
+ * Returns 0. */
+int vicmpc_trial(int N, int unused, double **arg)
+{
+    (void)unused;
+    const double *zeta0 = arg[0], *params = arg[1], *scale = arg[2], *Mmap = arg[3];
+    const double *lower = arg[4], *upper = arg[5], *weight = arg[6], *centre = arg[7];
+    const double *target = arg[8], *eps = arg[9], *w = arg[10];
+    const double mu = *arg[11];
+    double *values = arg[12], *c = arg[13];
+    const int nx = N * NS, nw = nx + NS;
+
+    double objective = 0.0, logs = 0.0;
+    int inside = 1;
+    for (int j = 0; j < nx; ++j) {
+        const double e = w[j] - centre[j];
+        objective += weight[j] * e * e;
+    }
+    for (int j = 0; j < nw; ++j) {
+        const double product = (w[j] - lower[j]) * (upper[j] - w[j]);
+        inside &= product > 0.0;
+        logs += log(product > 1e-300 ? product : 1e-300);
+    }
+    double z_N[NS], theta = 0.0;
+    rollout(N, zeta0, params, scale, Mmap, w, 0, 0, 0, z_N);
+    for (int i = 0; i < NS; ++i) {
+        c[i] = (z_N[i] - target[i]) / eps[i] - w[nx + i];
+        theta += fabs(c[i]);
+    }
+    values[0] = inside ? objective - mu * logs : INFINITY;
+    values[1] = theta;
     return 0;
 }

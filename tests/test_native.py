@@ -1,16 +1,16 @@
-"""newton.c computes the Newton step and its re-solve exactly as CasADi's generated code."""
+"""iteration.c computes the Newton step and its re-solve exactly as CasADi's generated code."""
 
 import numpy as np
 import pytest
 
 from vicmpc.common.ocp import OcpProblem, prepare
-from vicmpc.common.solvers import newton_c
+from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import IterationKernel
 
 from .test_ocp import fr3_like_problem
 
-pytestmark = pytest.mark.skipif(not newton_c.available(6), reason="no C compiler")
+pytestmark = pytest.mark.skipif(not native_code.available(6), reason="no C compiler")
 
 MOVES = ("dw", "dy", "dzl", "dzu")
 
@@ -27,7 +27,7 @@ def _problem(rng, m: int, N: int) -> OcpProblem:
                       xi_ref=np.sqrt(0.5), eps=1e-3 * np.ones(2 * m))
 
 
-def _kernels(m: int, N: int, costate: float, seed: int = 3):
+def _kernels(m: int, N: int, costate: float, seed: int = 3, xi=None):
     """The native and the generated kernel loaded with the same problem and iterate; a large
     ``costate`` (terminal multipliers) makes the Newton system non-convex."""
     rng = np.random.default_rng(seed)
@@ -37,14 +37,15 @@ def _kernels(m: int, N: int, costate: float, seed: int = 3):
     lower = np.concatenate([plan.lower.ravel(), -np.ones(n)])
     upper = np.concatenate([plan.upper.ravel(), np.ones(n)])
     weight = rng.uniform(0.5, 2.0, plan.weight.size)
-    x = np.hstack([rng.uniform(0.5, 2.0, (N, m)), rng.uniform(0.3, 1.2, (N, m))])
+    x = np.hstack([rng.uniform(0.5, 2.0, (N, m)),
+                   rng.uniform(0.3, 1.2, (N, m)) if xi is None else np.full((N, m), xi)])
     w = np.concatenate([x.ravel(), rng.uniform(-0.9, 0.9, n)])
     y = costate * rng.normal(size=n)
     zl, zu = rng.uniform(0.01, 1.0, (2, w.size))
     kernels = []
     for native in (True, False):
         kernel = IterationKernel(m, N, True, native)
-        assert kernel.native_newton == native
+        assert kernel.native == native
         kernel.load(horizon, plan.scale, lower, upper, weight, plan.centre.ravel())
         kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = w, y, zl, zu
         kernel.evaluate()
@@ -54,6 +55,26 @@ def _kernels(m: int, N: int, costate: float, seed: int = 3):
 
 def _close(a, b, name):
     assert np.allclose(a, b, rtol=1e-11, atol=1e-13 * max(1.0, np.abs(b).max())), name
+
+
+@pytest.mark.parametrize("xi", [0.4, 1.0, 1.7, None],
+                         ids=["oscillatory", "near-critical", "overdamped", "mixed"])
+def test_evaluate_and_trial_equal_the_generated_code(xi):
+    """Every regime of the exact step (ξ = 1 is the near-critical series)."""
+    native, generated = _kernels(6, 12, costate=1.0, xi=xi)
+    for ours, theirs, name in zip(native.blocks, generated.blocks, ("Phi", "B", "Huu", "Huz"),
+                                  strict=True):
+        _close(ours, theirs, name)
+    _close(native.c, generated.c, "c")
+    _close(native.kkt, generated.kkt, "kkt")
+    for kernel in (native, generated):
+        kernel.w_trial[:] = kernel.w + 1e-3
+    values = [kernel.trial(1e-2) for kernel in (native, generated)]
+    assert values[0] == pytest.approx(values[1], rel=1e-12)
+    _close(native.c_trial, generated.c_trial, "c_trial")
+    for kernel in (native, generated):  # outside a bound there is no barrier value
+        kernel.w_trial[0] = kernel.lower[0] - 1e-3
+    assert native.trial(1e-2)[0] == generated.trial(1e-2)[0] == np.inf
 
 
 @pytest.mark.parametrize("mu, delta", [(1e-1, 0.0), (1e-6, 0.3)])
@@ -109,6 +130,6 @@ def test_arrays_of_the_wrong_type_are_refused():
     arrays = [np.zeros(4) for _ in range(27)]
     arrays[3] = np.zeros(4, dtype=np.float32)
     with pytest.raises(ValueError, match="argument 3 .* float64"):
-        newton_c.NewtonStep(6, 2, arrays, factor=True)
+        native_code.NewtonStep(6, 2, arrays, factor=True)
     with pytest.raises(ValueError, match="takes 28 arrays, 27 given"):
-        newton_c.NewtonStep(6, 2, arrays[:-1], factor=True)
+        native_code.NewtonStep(6, 2, arrays[:-1], factor=True)

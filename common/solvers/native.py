@@ -1,8 +1,8 @@
-"""The interior point's Newton step in hand-written C (``newton.c``), bound to numpy arrays.
+"""The interior point's Newton step in hand-written C (``iteration.c``), bound to numpy arrays.
 
 :mod:`.iteration` generates the Newton step (``newton``) and its re-solve (``again``) with
 CasADi; generic generated code spells the Riccati recursion out as ~9 500 scalar operations a
-step, through a work array. ``newton.c`` computes the same function on the structure: small
+step, through a work array. ``iteration.c`` computes the same function on the structure: small
 dense row-major blocks, products with the per-mode Jacobians as loops over contiguous rows.
 It is compiled per task dimension m (a second; cached like :mod:`.kernels`) and called through
 ctypes with one array of pointers prepared once, so a call costs no argument conversion.
@@ -18,11 +18,16 @@ import shutil
 from functools import lru_cache
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
+from ..oscillator import SERIES_LIMIT
 from .kernels import build_library
+from .riccati import mode_derivative_functions
 
-SOURCE = Path(__file__).with_name("newton.c")
+SOURCE = Path(__file__).with_name("iteration.c")
+#: the functions of ``iteration.c``, each f(int, int, double **arguments)
+FUNCTIONS = ("vicmpc_evaluate", "vicmpc_trial", "vicmpc_newton", "vicmpc_accept")
 #: the code is compiled for the machine it runs on, so the cache key names the processor
 _FLAGS = ("-O3", "-march=native", "-shared", "-fPIC")
 
@@ -37,22 +42,35 @@ def _processor() -> str:
     return platform.machine() + flags
 
 
+def _mode_code() -> tuple[str, int]:
+    """C of the modes' steps and derivatives (CasADi-generated) and their largest work."""
+    derivatives, values = mode_derivative_functions()
+    functions = derivatives + values
+    generator = ca.CodeGenerator("vicmpc_modes.c", {"with_header": False})
+    for function in functions:
+        generator.add(function)
+    return generator.dump(), max(function.sz_w() for function in functions)
+
+
 @lru_cache(maxsize=8)
 def _library(m: int) -> ctypes.CDLL | None:
-    source = SOURCE.read_text()
+    modes, work = _mode_code()
+    source = (f"#define VICMPC_M {m}\n#define VICMPC_MODE_WORK {max(work, 1)}\n"
+              f"#define VICMPC_SERIES_LIMIT {SERIES_LIMIT!r}\n{modes}\n{SOURCE.read_text()}")
 
     def write_source(directory: str) -> str:
         path = os.path.join(directory, SOURCE.name)
         with open(path, "w") as f:
-            f.write(f"#define VICMPC_M {m}\n" + source)
+            f.write(source)
         return path
 
-    library = build_library(f"vicmpc_newton_c_{m}", f"{m}\n{_processor()}\n{source}",
-                            write_source, _FLAGS)
+    library = build_library(f"vicmpc_native_{m}", f"{_processor()}\n{source}", write_source,
+                            _FLAGS)
     if library is None:
         return None
     handle = ctypes.CDLL(str(library))
-    for function in (handle.vicmpc_newton, handle.vicmpc_accept):
+    for name in FUNCTIONS:
+        function = getattr(handle, name)
         function.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p))
         function.restype = ctypes.c_int
     return handle
@@ -64,7 +82,7 @@ def available(m: int) -> bool:
 
 
 class _Call:
-    """One of ``newton.c``'s functions ``f(int, int, double **)`` bound to arrays: their
+    """One of ``iteration.c``'s functions ``f(int, int, double **)`` bound to arrays: their
     addresses are prepared once, so a call costs no argument conversion. The arrays must
     outlive the object (only their addresses are kept)."""
 
@@ -86,7 +104,7 @@ class _Call:
 def _loaded(m: int) -> ctypes.CDLL:
     library = _library(m)
     if library is None:
-        raise RuntimeError("newton.c could not be compiled; use CasADi's Newton step")
+        raise RuntimeError("iteration.c could not be compiled; use CasADi's Newton step")
     return library
 
 
@@ -99,6 +117,22 @@ class NewtonStep(_Call):
         n = 2 * m
         self._work = np.zeros(4 * n * N + 2 * n)
         super().__init__(_loaded(m).vicmpc_newton, N, int(factor), (*arrays, self._work), 28)
+
+
+class Evaluate(_Call):
+    """``vicmpc_evaluate`` (iteration's ``evaluate``) for one (m, N) on the 20 arrays of its
+    argument list (see the C source; the work array is added here)."""
+
+    def __init__(self, m: int, N: int, arrays):
+        self._work = np.zeros(26 * m * N + 2 * m * N)
+        super().__init__(_loaded(m).vicmpc_evaluate, N, 0, (*arrays, self._work), 21)
+
+
+class Trial(_Call):
+    """``vicmpc_trial`` (iteration's ``trial``) for one (m, N) on its 14 arrays."""
+
+    def __init__(self, m: int, N: int, arrays):
+        super().__init__(_loaded(m).vicmpc_trial, N, 0, arrays, 14)
 
 
 class AcceptStep(_Call):
