@@ -45,13 +45,20 @@ class Modes:
     v: np.ndarray
 
 
-def _decompose(Lambda: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, ...]:
-    """L⁻¹ (Λ = LLᵀ), v and Q (L⁻¹KL⁻ᵀ = Q diag(v) Qᵀ) in eigh order."""
+def _inertia_factor(Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """L and L⁻¹ with Λ = LLᵀ."""
     try:
         L = np.linalg.cholesky(Lambda)
     except np.linalg.LinAlgError as exc:
         raise GainError("Λ is not positive definite: the robot is at a singularity") from exc
-    L_inv = np.linalg.inv(L)
+    return L, np.linalg.inv(L)
+
+
+def _decompose(Lambda: np.ndarray, K: np.ndarray,
+               factor: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
+    """L, L⁻¹ (Λ = LLᵀ; ``factor`` if already known), v and Q (L⁻¹KL⁻ᵀ = Q diag(v) Qᵀ) in
+    eigh order."""
+    L, L_inv = factor if factor is not None else _inertia_factor(Lambda)
     S = L_inv @ K @ L_inv.T
     v, Q = np.linalg.eigh(0.5 * (S + S.T))
     if not v[0] > 0.0:
@@ -133,6 +140,7 @@ class ModeTracker:
 
     def __init__(self, initial_H: np.ndarray | None = None):
         self._H = None if initial_H is None else np.array(initial_H, dtype=float)
+        self._factor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # Λ, L, L⁻¹
 
     @property
     def H(self) -> np.ndarray | None:
@@ -144,8 +152,12 @@ class ModeTracker:
         self._H = None if initial_H is None else np.array(initial_H, dtype=float)
 
     def update(self, Lambda: np.ndarray, K: np.ndarray) -> Modes:
-        """Diagonalise (Λ, K) and keep the slots continuous with the previous call."""
-        L, L_inv, v, Q = _decompose(Lambda, K)
+        """Diagonalise (Λ, K) and keep the slots continuous with the previous call (Λ's
+        factor is reused while Λ stays the same, as over one horizon)."""
+        if self._factor is None or not np.array_equal(self._factor[0], Lambda):
+            Lambda = np.array(Lambda, dtype=float)
+            self._factor = (Lambda, *_inertia_factor(Lambda))
+        L, L_inv, v, Q = _decompose(Lambda, K, self._factor[1:])
         if self._H is None:
             modes = order_by_axes(Modes(H=L @ Q, v=v))
         else:

@@ -245,8 +245,10 @@ def prepare(problem: OcpProblem) -> Horizon:
     for i, K in enumerate(problem.K_ref):
         modes = tracker.update(problem.Lambda, K)
         H[i], v_ref[i] = modes.H, modes.v
-    modal_force = np.stack([np.linalg.solve(H[i], problem.F_ext) for i in range(problem.N)])
-    m = problem.m
+    N, m = problem.N, problem.m
+    # H_i⁻¹ F for every step in one batched LAPACK call (the same solves, one at a time)
+    force = np.broadcast_to(np.asarray(problem.F_ext, dtype=float), (N, m))[..., None]
+    modal_force = np.linalg.solve(H[:N], force)[..., 0]
     target = np.concatenate([np.linalg.solve(problem.K_ref[-1], problem.F_ext), np.zeros(m)])
     b = problem.bounds
     return Horizon(

@@ -124,7 +124,7 @@ class _KktError:
 
     def __init__(self, kkt: np.ndarray, n_bounds: int, n_multipliers: int):
         (self.stationarity, self.feasibility, self.theta, self.product_min, self.product_max,
-         multiplier_sum, _) = (float(value) for value in kkt)
+         multiplier_sum, _) = kkt.tolist()
         self.scale = max(1.0, multiplier_sum / (100.0 * (2 * n_bounds + n_multipliers)))
 
     def __call__(self, mu: float) -> float:
@@ -275,7 +275,7 @@ class InteriorPointSolver:
         its ‖c‖₁."""
         theta_max, theta_min = theta_bounds
         tau = max(0.99, 1.0 - mu)
-        slope, alpha_max, alpha_dual = (float(v) for v in kernel.step_info[1:])
+        _, slope, alpha_max, alpha_dual = kernel.step_info.tolist()
         dw, w = kernel.dw, kernel.w
         if phi is not None and phi[1] == mu:
             phi_here = phi[0]

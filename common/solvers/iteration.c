@@ -1,21 +1,22 @@
-/* The Newton step of the interior-point backend, written out for the problem's structure.
+/* One interior-point iteration (iteration.py) written out for the problem's structure.
  *
- * The same function as the CasADi-generated ``newton`` / ``again`` of iteration.py (same
- * inputs, outputs and layouts; tests/test_native.py compares them), without the generic
- * code's scalar temporaries: every per-step block of the Riccati recursion is a small dense
- * row-major matrix and its products are loops over contiguous rows that the compiler can
- * vectorise. Notation as in riccati.py: n = 2m, one step's Jacobians Φ, Bψ and Hessian
- * blocks Huu, Huz are 2×2 block matrices of diagonal m×m blocks (one 2×2 block per mode);
- * 𝒯 = diag(T, T) carries a step's modal coordinates into the next step's; 𝓜 = diag(M, M)
- * maps the last ones to task coordinates.
+ * The same functions as the CasADi-generated ``evaluate``, ``newton`` / ``again`` and
+ * ``trial`` of iteration.py (same inputs, outputs and layouts; tests/test_native.py compares
+ * them), and ``accept`` (the step to the next iterate). The Riccati recursion works on small
+ * dense row-major blocks whose products are loops over contiguous rows that the compiler
+ * vectorises, instead of generic code's scalar temporaries. Notation as in riccati.py:
+ * n = 2m, one step's Jacobians Φ, Bψ and Hessian blocks Huu, Huz are 2×2 block matrices of
+ * diagonal m×m blocks (one 2×2 block per mode); 𝒯 = diag(T, T) carries a step's modal
+ * coordinates into the next step's; 𝓜 = diag(M, M) maps the last ones to task coordinates.
  *
- * Compiled once per task dimension m (-DVICMPC_M=m); N is an argument.
+ * native.py prepends -D-style definitions (VICMPC_M = m, ...) and the CasADi-generated
+ * per-mode functions, and compiles it once per task dimension m; N is an argument.
  */
 #include <math.h>
 #include <string.h>
 
 #ifndef VICMPC_M
-#error "compile with -DVICMPC_M=<task dimension>"
+#error "define VICMPC_M (the task dimension); native.py builds this file"
 #endif
 
 enum { M = VICMPC_M, NS = 2 * VICMPC_M, PARAMS = VICMPC_M * VICMPC_M + VICMPC_M + 1 };
@@ -143,23 +144,28 @@ static double cholesky(double A[NS][NS], double L[NS][NS])
     const double floor_ = PIVOT_FLOOR * largest + 1e-300;
     double least = INFINITY, first_failed = 0.0;
     int failed = 0;
+    /* right-looking: column j scales the updated column, then updates the trailing lower
+     * triangle row by row (contiguous, independent multiply-adds) */
+    double S[NS][NS];
+    memcpy(S, A, sizeof S);
     memset(L, 0, sizeof(double) * NS * NS);
     for (int j = 0; j < NS; ++j) {
-        double d = A[j][j];
-        for (int k = 0; k < j; ++k)
-            d -= L[j][k] * L[j][k];
+        const double d = S[j][j];
         if (!(d > 0.0) && !failed) {
             failed = 1;
             first_failed = d;
         }
         least = d < least ? d : least;
-        const double pivot = sqrt(d > floor_ ? d : floor_);
+        const double pivot = sqrt(d > floor_ ? d : floor_), inverse = 1.0 / pivot;
+        double column[NS];
         L[j][j] = pivot;
+        for (int i = j + 1; i < NS; ++i)
+            column[i] = L[i][j] = S[i][j] * inverse;
         for (int i = j + 1; i < NS; ++i) {
-            double s = A[i][j];
-            for (int k = 0; k < j; ++k)
-                s -= L[i][k] * L[j][k];
-            L[i][j] = s / pivot;
+            const double l = column[i];
+            double *row = S[i];
+            for (int k = j + 1; k <= i; ++k)
+                row[k] -= l * column[k];
         }
     }
     return failed ? first_failed : least;
@@ -233,7 +239,8 @@ static double fraction_to_boundary(int size, const double *inverse, const double
  *  7 w   8 y   9 zl  10 zu             11 Phi  12 B  13 Huu  14 Huz (4m nonzeros a step)
  * 15 c (n)  16 mu  17 delta  18 tau
  * 19 L  20 W (n × nN, column-major; outputs of a factorisation, inputs of a re-solve)
- * 21 pivots (N)  22 dw  23 dy  24 dzl  25 dzu  26 step_info (pivot, slope, α_primal, α_dual)
+ * 21 pivots (N)  22 dw  23 dy  24 dzl  25 dzu  26 step_info (pivot, slope, α_primal, α_dual;
+ *    the pivot is the least one, or if any failed the first failure of the backward pass)
  * 27 work (4 nN + 2 n doubles)
  * factor = 1: factor and solve (iteration's ``newton``); 0: re-solve with the stored L, W
  * (``again``; pivots untouched, step_info[0] = 0). Returns 0. */
@@ -282,7 +289,8 @@ int vicmpc_newton(int N, int factor, double **arg)
         }
 
     /* backward recursion */
-    double least_pivot = INFINITY;
+    double least_pivot = INFINITY, failed_pivot = 0.0;
+    int failed = 0;
     for (int k = N - 1; k >= 0; --k) {
         double T[M][M], pt[NS], ru[NS];
         modal_block Phi, B;
@@ -314,6 +322,10 @@ int vicmpc_newton(int N, int factor, double **arg)
             const double pivot = cholesky(Ruu, L);
             pivots[k] = pivot;
             least_pivot = pivot < least_pivot ? pivot : least_pivot;
+            if (!(pivot > 0.0) && !failed) {
+                failed = 1;
+                failed_pivot = pivot;
+            }
             forward_rows(L, W);
             for (int i = 0; i < NS; ++i)
                 for (int j = 0; j < NS; ++j) {
@@ -394,7 +406,7 @@ int vicmpc_newton(int N, int factor, double **arg)
                                      fraction_to_boundary(nw, inv_u, dw, -1.0, tau));
     const double alpha_dual = fmin(fraction_to_boundary(nw, zl, dzl, 0.0, tau),
                                    fraction_to_boundary(nw, zu, dzu, 0.0, tau));
-    info[0] = factor ? least_pivot : 0.0;
+    info[0] = !factor ? 0.0 : failed ? failed_pivot : least_pivot;
     info[1] = slope;
     info[2] = alpha_primal;
     info[3] = alpha_dual;

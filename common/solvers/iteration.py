@@ -1,4 +1,4 @@
-"""One interior-point iteration of :mod:`.interior` as three compiled functions.
+"""One interior-point iteration of :mod:`.interior` as four compiled functions.
 
 The interior-point backend spends most of an iteration on a few dozen operations on vectors
 of length 2mN + 2m (the scaled plan and the terminal slacks): the KKT error, the barrier
@@ -15,6 +15,11 @@ Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compil
 - ``again``: the same from the stored factors for another μ or terminal residual (the
   second-order corrections), O(N (2m)²);
 - ``trial``: a trial point w ↦ (φ_μ(w), θ(w) = ‖c(w)‖₁, c(w)) with the exact rollout.
+
+With a C compiler the same functions run as hand-written C (:mod:`.native`,
+``iteration.c``, tested equal to these; measured at m = 6, N = 30: ``newton`` 3–4×,
+``again`` 2–3×, ``evaluate`` 1.7–1.9× faster, ``trial`` about the same); these generated
+ones are the fallback and the specification.
 
 The notation is that of :mod:`.interior`: w = [x; s] with x the scaled plan (N, 2m) in C
 order (which is CasADi's column-major (2m, N)), bounds l ≤ w ≤ u, multipliers z_L, z_U of
@@ -178,8 +183,9 @@ class IterationKernel:
     The directions (``dw``, ``dy``, ``dzl``, ``dzu``) are overwritten by every
     :meth:`newton`; :meth:`accept` moves the iterate along them to ``w_trial``.
 
-    With ``compiled`` and a C compiler, ``newton`` and ``again`` run the hand-written
-    :mod:`.native` (``native``, the default) instead of CasADi's generated code.
+    With ``compiled`` and a C compiler every function runs as the hand-written
+    :mod:`.native` (``native``, the default) instead of CasADi's generated code, and
+    :meth:`accept` in C too.
     """
 
     def __init__(self, m: int, N: int, compiled: bool = True, native: bool = True):
@@ -277,6 +283,8 @@ class IterationKernel:
         of H + δ'I is ⪰ that of H plus δ'I)."""
         self.mu[0], self.delta[0], self.tau[0] = mu, delta, tau
         self._newton()
+        if self.native:  # iteration.c reports the failure itself
+            return float(self.step_info[0])
         failed = np.flatnonzero(~(self.pivots > 0.0))
         return float(self.step_info[0]) if failed.size == 0 else float(self.pivots[failed[-1]])
 

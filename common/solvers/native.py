@@ -1,12 +1,17 @@
-"""The interior point's Newton step in hand-written C (``iteration.c``), bound to numpy arrays.
+"""The interior point's iteration in hand-written C (``iteration.c``), bound to numpy arrays.
 
-:mod:`.iteration` generates the Newton step (``newton``) and its re-solve (``again``) with
-CasADi; generic generated code spells the Riccati recursion out as ~9 500 scalar operations a
-step, through a work array. ``iteration.c`` computes the same function on the structure: small
-dense row-major blocks, products with the per-mode Jacobians as loops over contiguous rows.
-It is compiled per task dimension m (a second; cached like :mod:`.kernels`) and called through
-ctypes with one array of pointers prepared once, so a call costs no argument conversion.
-Without a compiler, :mod:`.iteration` keeps CasADi's functions (same numbers, slower).
+:mod:`.iteration` writes one iteration as CasADi functions (``evaluate``, ``newton``,
+``again``, ``trial``) composed of MX graphs; their generated C goes through work arrays,
+copies between sub-functions and, for the Riccati recursion, ~9 500 scalar temporaries a
+step. ``iteration.c`` computes the same functions on the problem's structure: the Riccati
+recursion on small dense row-major blocks (loops over contiguous rows the compiler
+vectorises), the modal rollout and the costates as plain loops around the per-mode exact
+step and its derivatives, which stay CasADi-generated (:func:`.riccati.
+mode_derivative_functions`, prepended to the source), plus ``accept``, the step from one
+iterate to the next. Compiled per task dimension m (-O3 -march=native, about a second;
+cached like :mod:`.kernels`, keyed by the processor too) and called through ctypes with one
+array of pointers prepared once, so a call converts no arguments. ``tests/test_native.py``
+checks it equals CasADi's functions; without a compiler :mod:`.iteration` runs those.
 """
 
 from __future__ import annotations

@@ -449,8 +449,7 @@ def modal_data(horizon: Horizon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ζ_0, per-step parameters (N, m² + m + 1), 𝓜's block H_N⁻ᵀ in CasADi's order) of a
     horizon, as the kernels take them."""
     m = horizon.m
-    H0 = horizon.H[0]
-    z0 = horizon.problem.z0
-    zeta0 = np.concatenate([H0.T @ z0[:m], H0.T @ z0[m:]])
+    inverses = inverse_bases(horizon, horizon.H)  # H_0⁻¹ … H_N⁻¹, one inverse of Λ
+    zeta0 = (horizon.problem.z0.reshape(2, m) @ horizon.H[0]).ravel()  # [H_0ᵀ y; H_0ᵀ ẏ]
     # (H_N⁻ᵀ)ᵀ = H_N⁻¹ in C order is H_N⁻ᵀ in CasADi's column-major order
-    return zeta0, modal_step_parameters(horizon).T, inverse_bases(horizon, horizon.H[-1])
+    return zeta0, modal_step_parameters(horizon, inverses).T, inverses[-1]

@@ -80,17 +80,20 @@ def split_modal_step_parameters(p, m: int) -> tuple:
     return ca.reshape(p[: m * m], m, m), p[m * m : m * m + m], p[m * m + m]
 
 
-def modal_step_parameters(horizon: Horizon) -> np.ndarray:
+def modal_step_parameters(horizon: Horizon, inverses: np.ndarray | None = None) -> np.ndarray:
     """Per-step parameters in modal coordinates as columns (m² + m + 1, N).
 
     The state of step i is ζ_i = [H_iᵀ y_i; H_iᵀ ẏ_i]; after the modal step it is carried
     into the next step's coordinates by T_i = H_{i+1}ᵀ H_i⁻ᵀ (the only coupling of the modes).
+    ``inverses``: H_0⁻¹ … H_{N−1}⁻¹ if already known (:func:`inverse_bases`).
     """
     N, m = horizon.N, horizon.m
     H = horizon.H
+    if inverses is None:
+        inverses = inverse_bases(horizon, H[:N])
     out = np.empty((N, modal_step_parameter_count(m)))
     # vec(T_i) (column-major) lists T_iᵀ = H_i⁻¹ H_{i+1} in C order
-    out[:, : m * m] = (inverse_bases(horizon, H[:N]) @ H[1:]).reshape(N, m * m)
+    out[:, : m * m] = (inverses[:N] @ H[1:]).reshape(N, m * m)
     out[:, m * m : m * m + m] = horizon.modal_force
     out[:, -1] = horizon.dt
     return out.T
