@@ -179,6 +179,9 @@ def test_trial_gives_the_barrier_function_and_the_violation(setup):
     c = (z_N - horizon.target) / horizon.problem.eps - w[nx:]
     barrier = weight @ (w[:nx] - centre) ** 2 - 1e-3 * np.log((w - lower) * (upper - w)).sum()
     assert phi == pytest.approx(barrier, rel=1e-10)
+    objective, log_barrier = kernel.trial_values[2:]
+    assert objective == pytest.approx(weight @ (w[:nx] - centre) ** 2, rel=1e-12)
+    assert objective + 1e-3 * log_barrier == phi  # φ_μ for any μ from the two parts
     assert theta == pytest.approx(np.abs(c).sum(), rel=1e-9)
     assert np.allclose(kernel.c_trial, c, rtol=1e-9, atol=1e-12)
     kernel.w_trial[0] = lower[0] - 1e-3  # outside a bound: no barrier value

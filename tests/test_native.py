@@ -71,6 +71,7 @@ def test_evaluate_and_trial_equal_the_generated_code(xi):
         kernel.w_trial[:] = kernel.w + 1e-3
     values = [kernel.trial(1e-2) for kernel in (native, generated)]
     assert values[0] == pytest.approx(values[1], rel=1e-12)
+    _close(native.trial_values, generated.trial_values, "trial_values")
     _close(native.c_trial, generated.c_trial, "c_trial")
     for kernel in (native, generated):  # outside a bound there is no barrier value
         kernel.w_trial[0] = kernel.lower[0] - 1e-3

@@ -205,7 +205,7 @@ class InteriorPointSolver:
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
         delta = 0.0
-        phi: tuple[float, float] | None = None  # (φ_μ at the iterate, its μ) when known
+        parts: tuple[float, float] | None = None  # the iterate's objective and barrier
         for iterations in range(1, max_iter + 1):
             if time.perf_counter() - start > self.max_wall_s:
                 status = "Maximum_WallTime_Exceeded"
@@ -221,7 +221,7 @@ class InteriorPointSolver:
             delta = self._factor(kernel, mu, delta)
             if theta_bounds is None:
                 theta_bounds = (1e4 * max(1.0, kkt.theta), 1e-4 * max(1.0, kkt.theta))
-            phi = self._line_search(kernel, phi, kkt.theta, mu, filter_, theta_bounds)
+            parts = self._line_search(kernel, parts, kkt.theta, mu, filter_, theta_bounds)
         final = _Iterate(w=kernel.w.copy(), y=kernel.y.copy(), zl=kernel.zl.copy(),
                          zu=kernel.zu.copy())
         return final, converged, status, iterations
@@ -267,18 +267,18 @@ class InteriorPointSolver:
             lacking = 1.25 * -pivot if np.isfinite(pivot) else 7.0 * delta
             delta = max(2.0 * delta, delta + lacking, 1e-8)
 
-    def _line_search(self, kernel, phi, theta, mu, filter_, theta_bounds
+    def _line_search(self, kernel, parts, theta, mu, filter_, theta_bounds
                      ) -> tuple[float, float] | None:
         """Filter line search with second-order corrections on the kernel's last step; moves
-        the kernel's iterate to the accepted point and returns (φ_μ there, μ) (None if no
-        trial was accepted). ``phi`` is that pair at the current iterate if known, ``theta``
-        its ‖c‖₁."""
+        the kernel's iterate to the accepted point and returns its (objective, barrier),
+        from which φ_μ = objective + μ · barrier for any μ (None if no trial was accepted).
+        ``parts`` is that pair at the current iterate if known, ``theta`` its ‖c‖₁."""
         theta_max, theta_min = theta_bounds
         tau = max(0.99, 1.0 - mu)
         _, slope, alpha_max, alpha_dual = kernel.step_info.tolist()
         dw, w = kernel.dw, kernel.w
-        if phi is not None and phi[1] == mu:
-            phi_here = phi[0]
+        if parts is not None and np.isfinite(parts[1]):
+            phi_here = parts[0] + mu * parts[1]
         else:
             kernel.w_trial[:] = w
             phi_here = kernel.trial(mu)[0]
@@ -319,9 +319,9 @@ class InteriorPointSolver:
             accepted, f_type = acceptable(alpha)
         if not f_type:
             filter_.add((1.0 - 1e-5) * theta, phi_here - 1e-8 * theta)
-        accepted_phi = (float(kernel.trial_values[0]), mu) if accepted else None
+        accepted_parts = tuple(kernel.trial_values[2:].tolist()) if accepted else None
         kernel.accept(alpha, alpha_dual, mu)
-        return accepted_phi
+        return accepted_parts
 
     def _result(self, horizon, u, converged, status, iterations, start, iterate) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,

@@ -614,7 +614,8 @@ int vicmpc_evaluate(int N, int unused, double **arg)
 }
 
 /* The arguments of ``vicmpc_trial`` (iteration.py's ``trial``): 0–9 as vicmpc_evaluate,
- * 10 w_trial  11 mu  12 values (φ_μ, θ)  13 c_trial (n). φ_μ = inf outside the bounds.
+ * 10 w_trial  11 mu  12 values (φ_μ, θ, objective, barrier −Σ log(distances))  13 c_trial
+ * (n). φ_μ and the barrier are inf outside the bounds.
  * Returns 0. */
 int vicmpc_trial(int N, int unused, double **arg)
 {
@@ -645,5 +646,7 @@ int vicmpc_trial(int N, int unused, double **arg)
     }
     values[0] = inside ? objective - mu * logs : INFINITY;
     values[1] = theta;
+    values[2] = objective;
+    values[3] = inside ? -logs : INFINITY;
     return 0;
 }

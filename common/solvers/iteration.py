@@ -14,7 +14,8 @@ Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compil
   the fraction to the boundary τ;
 - ``again``: the same from the stored factors for another μ or terminal residual (the
   second-order corrections), O(N (2m)²);
-- ``trial``: a trial point w ↦ (φ_μ(w), θ(w) = ‖c(w)‖₁, c(w)) with the exact rollout.
+- ``trial``: a trial point w ↦ (φ_μ(w), θ(w) = ‖c(w)‖₁, the objective and the barrier
+  term of φ_μ, c(w)) with the exact rollout.
 
 With a C compiler the same functions run as hand-written C (:mod:`.native`,
 ``iteration.c``, tested equal to these; measured at m = 6, N = 30: ``newton`` 3–4×,
@@ -153,12 +154,14 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
     final = final_state_function(m, N)
     product = d_lower * d_upper  # log d_l + log d_u; ≤ 0 exactly when w is outside
     inside = ca.mmin(product) > 0
-    phi = ca.if_else(inside, S.objective(S.w) - mu * ca.sum1(ca.log(ca.fmax(product, 1e-300))),
-                     np.inf)
+    logs = ca.sum1(ca.log(ca.fmax(product, 1e-300)))
+    objective = S.objective(S.w)
+    phi = ca.if_else(inside, objective - mu * logs, np.inf)
     z_trial = final(S.zeta0, S.plan(S.w), S.params, S.scales, S.M)
     c_trial = (z_trial - S.target) / S.eps - s
     trial = ca.Function(f"vicmpc_ip_trial_{m}_{N}", S.data() + [S.w, mu],
-                        [ca.vertcat(phi, ca.sum1(ca.fabs(c_trial))), c_trial])
+                        [ca.vertcat(phi, ca.sum1(ca.fabs(c_trial)), objective,
+                                    ca.if_else(inside, -logs, np.inf)), c_trial])
     return evaluate, newton, again, trial
 
 
@@ -225,7 +228,9 @@ class IterationKernel:
         #: α, α_dual, μ, κ_Σ of :meth:`accept`
         self.accept_scalars = np.array([0.0, 0.0, 0.0, _KAPPA_SIGMA])
         self.w_trial = np.zeros(nw)
-        self.trial_values = np.zeros(2)
+        #: φ_μ, θ, the objective and the barrier −Σ log(distances) at the last trial point
+        #: (φ_μ = objective + μ · barrier; both barrier and φ_μ are inf outside the bounds)
+        self.trial_values = np.zeros(4)
         self.c_trial = np.zeros(n)  #: terminal residual at the last trial point
         trial_arrays = data + (self.w_trial, self.mu)
         trial_results = (self.trial_values, self.c_trial)
