@@ -4,6 +4,8 @@ It optimises only the plan, in scaled variables x_k = [v_k / v_ref,k; ξ_k] (so 
 variable is O(1)), with the state given by the exact compiled rollout (:mod:`.kernels`):
 
 - :func:`scaled_plan`: the scale, bounds, cost weights and centre of eq. 12 in x;
+- :func:`references_meet_box`: the exact shortcut — if v_ref, ξ_ref already meet the
+  terminal box of eq. 13 they are the global optimum;
 - :func:`finish`: the :class:`~vicmpc.common.ocp.Solution`, late solves never found, the
   terminal box re-checked with the compiled exact rollout.
 """
@@ -16,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..ocp import Horizon, Solution, make_solution
-from .kernels import rollout_kernel
+from .kernels import RolloutKernel, rollout_kernel
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,13 @@ def scaled_plan(horizon: Horizon) -> ScaledPlan:
         weight=per_step(p.w**2 * horizon.v_ref**2, p.eta),
         centre=per_step(1.0, p.xi_ref),
     )
+
+
+def references_meet_box(kernel: RolloutKernel, horizon: Horizon) -> bool:
+    """Whether v_ref, ξ_ref meet eq. 13 (``kernel`` loaded with ``horizon``): then they are
+    the global optimum (cost 0 there, positive elsewhere)."""
+    z_N = kernel.final(np.hstack([horizon.v_ref, horizon.problem.xi_ref]))
+    return bool(np.all(np.abs(z_N - horizon.target) <= horizon.problem.eps))
 
 
 def finish(horizon: Horizon, u: np.ndarray, *, solver: str, converged: bool, status: str,

@@ -4,7 +4,8 @@ steps are solved by a Riccati recursion.
 The method (a compact relative of Ipopt that knows the problem's structure):
 
 - **The references first.** If v_ref, ξ_ref already meet the terminal box they are the global
-  optimum (the cost is zero there and positive elsewhere): one rollout decides it.
+  optimum (the cost is zero there and positive elsewhere): one rollout decides it
+  (:func:`.condensed.references_meet_box`).
 - **Single shooting with the exact step.** The variables are only the scaled plan
   x_k = [v_k / v_ref,k; ξ_k] (2mN); the state follows from the exact modal step, so every
   iterate satisfies eq. 11 and only the terminal box eq. 13 is a nonlinear constraint, written
@@ -39,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, plan_shift, shift_rows
-from .condensed import finish, scaled_plan
+from .condensed import finish, references_meet_box, scaled_plan
 from .iteration import iteration_kernel
 from .kernels import rollout_kernel
 
@@ -105,7 +106,6 @@ class _Problem:
         weight = plan.weight.ravel()
         median = _median(weight[weight > 0])
         weight = weight * (settings.objective_curvature / (2.0 * median))
-        self.centre = plan.centre
         self.kernel = iteration_kernel(m, N, compiled)
         self.kernel.load(horizon, self.scale, self.lower, self.upper, weight,
                          plan.centre.ravel())
@@ -176,11 +176,12 @@ class InteriorPointSolver:
         once from the references (a cold start), within the same wall-time limit."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
-        problem = _Problem(horizon, self.settings, self.compiled)
-        # the references meet the box: they are the optimum (cost 0)
-        if np.all(np.abs(problem.kernel.terminal_residual(problem.centre)) <= 1.0):
+        rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
+        rollout.load(horizon)  # also the exact check's (:func:`.condensed.finish`)
+        if references_meet_box(rollout, horizon):
             return self._result(horizon, np.hstack([horizon.v_ref, horizon.problem.xi_ref]),
                                 True, "Solve_Succeeded", 0, start, None)
+        problem = _Problem(horizon, self.settings, self.compiled)
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
         cap = self.settings.max_iter_warm if warm is not None else self.settings.max_iter
         it, converged, status, iterations = self._iterate(

@@ -156,11 +156,16 @@ class RolloutKernel:
         self.u = np.zeros((N, n2))
         self.params = np.zeros((N, step_parameter_count(m)))
         self.z_final = np.zeros(n2)
+        self._loaded: Horizon | None = None
         self._final = bind(_final_function(m, N, compiled), (self.z0, self.u, self.params),
                            (self.z_final,))
 
     def load(self, horizon: Horizon) -> None:
-        """Copy a horizon's z_0 and per-step parameters into the kernel's inputs."""
+        """Copy a horizon's z_0 and per-step parameters into the kernel's inputs (nothing to
+        do if this horizon is the one loaded last: horizons are immutable)."""
+        if self._loaded is horizon:
+            return
+        self._loaded = horizon
         self.z0[:] = horizon.problem.z0
         self.params[:] = step_parameters(
             horizon, inverse_bases(horizon, horizon.H[: horizon.N])).T
