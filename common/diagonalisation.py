@@ -151,6 +151,30 @@ class ModeTracker:
         """Forget the history (the next update orders by task axes) or seed it with H."""
         self._H = None if initial_H is None else np.array(initial_H, dtype=float)
 
+    def update_many(self, Lambda: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`update` for each of a stack K (n, m, m) in order, with one Λ: returns the
+        slot-ordered H (n, m, m) and v (n, m). The same numbers as n calls of :meth:`update`
+        (each step's decomposition is the same LAPACK call, batched)."""
+        Lambda = np.array(Lambda, dtype=float)
+        L, L_inv = _inertia_factor(Lambda)
+        S = L_inv @ K @ L_inv.T
+        values, vectors = np.linalg.eigh(0.5 * (S + np.swapaxes(S, -1, -2)))
+        bad = ~(values[:, 0] > 0.0)
+        if bad.any():
+            raise GainError(f"K is not positive definite (transformed eigenvalues "
+                            f"{values[int(np.argmax(bad))]})")
+        bases = L @ vectors
+        H, v = np.empty_like(bases), np.empty_like(values)
+        for i in range(len(K)):
+            if self._H is None:
+                modes = order_by_axes(Modes(H=bases[i], v=values[i]))
+            else:
+                modes = _match((L_inv @ self._H).T @ vectors[i], bases[i], values[i])
+            self._H = H[i] = modes.H
+            v[i] = modes.v
+        self._factor = (Lambda, L, L_inv)
+        return H, v
+
     def update(self, Lambda: np.ndarray, K: np.ndarray) -> Modes:
         """Diagonalise (Λ, K) and keep the slots continuous with the previous call (Λ's
         factor is reused while Λ stays the same, as over one horizon)."""

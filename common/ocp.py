@@ -58,10 +58,20 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _spd(name: str, value: np.ndarray) -> None:
-    if not np.allclose(value, value.T, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(value).max())):
-        raise ProblemError(f"{name} is not symmetric")
-    if np.linalg.eigvalsh(0.5 * (value + value.T)).min() <= 0.0:
-        raise ProblemError(f"{name} is not positive definite")
+    """Raise unless ``value`` (m, m), or each matrix of a stack (…, m, m), is symmetric
+    (to 1e-9 relative) and positive definite; a stack's message names the first bad index."""
+    stack = value.reshape(-1, *value.shape[-2:])
+    transposed = np.swapaxes(stack, -1, -2)
+    scale = np.maximum(1.0, np.abs(stack).max(axis=(-2, -1)))[:, None, None]
+    asymmetric = np.any(np.abs(stack - transposed) > 1e-9 * scale + 1e-9 * np.abs(transposed),
+                        axis=(-2, -1))
+    indefinite = np.linalg.eigvalsh(0.5 * (stack + transposed)).min(axis=-1) <= 0.0
+    bad = asymmetric | indefinite
+    if bad.any():
+        first = int(np.argmax(bad))
+        where = f"{name}[{first}]" if value.ndim > 2 else name
+        what = "symmetric" if asymmetric[first] else "positive definite"
+        raise ProblemError(f"{where} is not {what}")
 
 
 @dataclass(frozen=True)
@@ -128,11 +138,10 @@ class OcpProblem:
         if np.any(self.w < 0) or np.any(self.eps <= 0):
             raise ProblemError("w must be ≥ 0 and eps > 0")
         _spd("Lambda", self.Lambda)
-        for i, K in enumerate(self.K_ref):
-            try:
-                _spd(f"K_ref[{i}]", K)
-            except ProblemError as exc:
-                raise ProblemError(f"{exc}: every K_ref(t_j + iΔt) must be SPD") from None
+        try:
+            _spd("K_ref", self.K_ref)  # all N + 1 at once
+        except ProblemError as exc:
+            raise ProblemError(f"{exc}: every K_ref(t_j + iΔt) must be SPD") from None
 
     @property
     def m(self) -> int:
@@ -239,12 +248,7 @@ class Horizon:
 
 def prepare(problem: OcpProblem) -> Horizon:
     """Double-diagonalise every step of the horizon with continuous slots (eq. 6)."""
-    tracker = ModeTracker(problem.H0)
-    H = np.empty((problem.N + 1, problem.m, problem.m))
-    v_ref = np.empty((problem.N + 1, problem.m))
-    for i, K in enumerate(problem.K_ref):
-        modes = tracker.update(problem.Lambda, K)
-        H[i], v_ref[i] = modes.H, modes.v
+    H, v_ref = ModeTracker(problem.H0).update_many(problem.Lambda, problem.K_ref)
     N, m = problem.N, problem.m
     # H_i⁻¹ F for every step in one batched LAPACK call (the same solves, one at a time)
     force = np.broadcast_to(np.asarray(problem.F_ext, dtype=float), (N, m))[..., None]

@@ -88,3 +88,22 @@ def test_tracker_seeded_with_a_basis_continues_it(rng):
     again = ModeTracker(permuted).update(Lambda, K)
     assert np.allclose(again.H, permuted)
     assert np.allclose(again.v, first.v[[2, 0, 3, 1]])
+
+
+def test_a_stack_is_tracked_exactly_as_one_step_at_a_time(rng):
+    """update_many (prepare's batched path) gives update's numbers bit for bit, through
+    eigenvalue crossings, seeded or not, and refuses a non-SPD step."""
+    A = np.eye(3) + 0.05 * rng.normal(size=(3, 3))
+    Lambda = A @ np.diag([3.0, 2.5, 1.0]) @ A.T
+    K = np.stack([np.diag([200 + 150 * np.sin(t), 200.0, 60.0])
+                  for t in np.linspace(0, 2 * np.pi, 120)])
+    for seed in (None, ModeTracker().update(Lambda, K[0]).H[:, [1, 2, 0]]):
+        one, many = ModeTracker(seed), ModeTracker(seed)
+        steps = [one.update(Lambda, k) for k in K]
+        H, v = many.update_many(Lambda, K)
+        assert np.array_equal(H, np.stack([s.H for s in steps]))
+        assert np.array_equal(v, np.stack([s.v for s in steps]))
+        assert np.array_equal(many.H, one.H)  # and it continues from the same basis
+    K[5] = -np.eye(3)
+    with pytest.raises(GainError, match="not positive definite"):
+        ModeTracker().update_many(Lambda, K)

@@ -118,3 +118,19 @@ def test_warm_start_shifts_by_elapsed_steps(rng):
     v0, _ = initial_guess(prepare(later), previous)
     assert np.allclose(v0[:24], np.clip(v[2:], None, None))
     assert np.allclose(v0[24:], v[-1])
+
+
+def test_the_first_bad_reference_step_is_named_with_its_fault(rng):
+    base = fr3_like_problem(rng).to_dict()
+    asymmetric = np.eye(6) * 100.0
+    asymmetric[0, 1] = 1.0
+    base["K_ref"][4] = asymmetric.tolist()
+    base["K_ref"][9] = (-np.eye(6)).tolist()
+    with pytest.raises(ProblemError, match=r"K_ref\[4\] is not symmetric: every K_ref"):
+        OcpProblem.from_dict(base)
+    base["K_ref"][4] = (np.eye(6) * 100.0).tolist()
+    with pytest.raises(ProblemError, match=r"K_ref\[9\] is not positive definite"):
+        OcpProblem.from_dict(base)
+    base["Lambda"][2][3] += 1e-3  # Λ alone: named without an index
+    with pytest.raises(ProblemError, match=r"^Lambda is not symmetric$"):
+        OcpProblem.from_dict(base)
