@@ -27,9 +27,8 @@ def _problem(rng, m: int, N: int) -> OcpProblem:
                       xi_ref=np.sqrt(0.5), eps=1e-3 * np.ones(2 * m))
 
 
-def _kernels(m: int, N: int, costate: float, seed: int = 3, xi=None):
-    """The native and the generated kernel loaded with the same problem and iterate; a large
-    ``costate`` (terminal multipliers) makes the Newton system non-convex."""
+def _loaded(m: int, N: int, costate: float, seed: int, xi, compiled: bool, native: bool):
+    """A kernel loaded with a random problem and iterate (the same for the same seed)."""
     rng = np.random.default_rng(seed)
     horizon = prepare(_problem(rng, m, N))
     plan = scaled_plan(horizon)
@@ -42,14 +41,18 @@ def _kernels(m: int, N: int, costate: float, seed: int = 3, xi=None):
     w = np.concatenate([x.ravel(), rng.uniform(-0.9, 0.9, n)])
     y = costate * rng.normal(size=n)
     zl, zu = rng.uniform(0.01, 1.0, (2, w.size))
-    kernels = []
-    for native in (True, False):
-        kernel = IterationKernel(m, N, True, native)
-        assert kernel.native == native
-        kernel.load(horizon, plan.scale, lower, upper, weight, plan.centre.ravel())
-        kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = w, y, zl, zu
-        kernel.evaluate()
-        kernels.append(kernel)
+    kernel = IterationKernel(m, N, compiled, native)
+    kernel.load(horizon, plan.scale, lower, upper, weight, plan.centre.ravel())
+    kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = w, y, zl, zu
+    kernel.evaluate()
+    return kernel
+
+
+def _kernels(m: int, N: int, costate: float, seed: int = 3, xi=None):
+    """The native and the generated kernel loaded with the same problem and iterate; a large
+    ``costate`` (terminal multipliers) makes the Newton system non-convex."""
+    kernels = [_loaded(m, N, costate, seed, xi, True, native) for native in (True, False)]
+    assert [kernel.native for kernel in kernels] == [True, False]
     return kernels
 
 
@@ -134,3 +137,43 @@ def test_arrays_of_the_wrong_type_are_refused():
         native_code.NewtonStep(6, 2, arrays, factor=True)
     with pytest.raises(ValueError, match="takes 28 arrays, 27 given"):
         native_code.NewtonStep(6, 2, arrays[:-1], factor=True)
+
+
+@pytest.fixture
+def fresh_build(monkeypatch, tmp_path):
+    """An empty kernel cache and no memory of built libraries (restored afterwards)."""
+    monkeypatch.setenv("VICMPC_CACHE", str(tmp_path / "cache"))
+    native_code._library.cache_clear()
+    yield tmp_path
+    native_code._library.cache_clear()
+
+
+def test_a_compiler_refusing_the_machine_flags_gets_the_portable_build(fresh_build, capfd,
+                                                                        monkeypatch):
+    fussy = fresh_build / "fussy-cc"
+    fussy.write_text('#!/bin/sh\ncase "$*" in *-march=native*) echo "no" >&2; exit 1;; esac\n'
+                     'exec gcc "$@"\n')
+    fussy.chmod(0o755)
+    with monkeypatch.context() as patch:
+        patch.setenv("CC", str(fussy))
+        assert native_code.available(2)
+    assert "trying portable flags" in capfd.readouterr().err
+    native, generated = _kernels(2, 5, costate=1e-3, seed=11)
+    for kernel in (native, generated):
+        kernel.newton(1e-2, 0.0, 0.99)
+    for name in MOVES:
+        _close(getattr(native, name), getattr(generated, name), name)
+
+
+def test_without_a_compiler_the_iteration_runs_casadis_functions(fresh_build, monkeypatch):
+    expected = _loaded(2, 4, 1e-3, 5, None, True, True)
+    expected.newton(1e-2, 0.0, 0.99)
+    monkeypatch.setenv("CC", str(fresh_build / "no-such-compiler"))
+    native_code._library.cache_clear()
+    assert not native_code.available(2)
+    kernel = _loaded(2, 4, 1e-3, 5, None, True, True)  # asks for native, falls back
+    assert not kernel.native
+    _close(kernel.kkt, expected.kkt, "kkt")
+    kernel.newton(1e-2, 0.0, 0.99)
+    for name in MOVES:
+        _close(getattr(kernel, name), getattr(expected, name), name)

@@ -53,13 +53,15 @@ def cache_dir() -> Path:
     return Path(os.environ.get("VICMPC_CACHE", Path.home() / ".cache" / "vicmpc"))
 
 
-def build_library(name: str, key: str, write_source, flags=_FLAGS) -> Path | None:
+def build_library(name: str, key: str, write_source, flags=_FLAGS,
+                  then: str = "using CasADi's virtual machine") -> Path | None:
     """A shared library built from C source (cached under :func:`cache_dir` by ``key``, a
     string that determines the source), or None without a compiler or if compiling fails.
 
     ``write_source(directory)`` writes the source into a temporary directory and returns the
     file's path; the library is built next to the cache entry and renamed into place, so a
-    concurrent build never leaves a partial file.
+    concurrent build never leaves a partial file. A failure is reported on stderr with
+    ``then``, what the caller does instead.
     """
     compiler = shutil.which(os.environ.get("CC", "gcc"))
     if compiler is None:
@@ -77,8 +79,7 @@ def build_library(name: str, key: str, write_source, flags=_FLAGS) -> Path | Non
                            check=True, capture_output=True, timeout=600)
             os.replace(partial, library)
     except (OSError, subprocess.SubprocessError) as exc:
-        print(f"vicmpc: compiling {name} failed ({exc}); using CasADi's virtual machine",
-              file=sys.stderr)
+        print(f"vicmpc: compiling {name} failed ({exc}); {then}", file=sys.stderr)
         return None
     return library
 

@@ -33,8 +33,15 @@ from .riccati import mode_derivative_functions
 SOURCE = Path(__file__).with_name("iteration.c")
 #: the functions of ``iteration.c``, each f(int, int, double **arguments)
 FUNCTIONS = ("vicmpc_evaluate", "vicmpc_trial", "vicmpc_newton", "vicmpc_accept")
-#: the code is compiled for the machine it runs on, so the cache key names the processor
-_FLAGS = ("-O3", "-march=native", "-shared", "-fPIC")
+#: compiler flags, tried in order: for the machine it runs on (so the cache key names the
+#: processor), then portable. On x86-64, 256-bit vectors: with 512-bit ones the core lowers its
+#: clock and the scalar parts slow down (measured at m = 6, N = 30 in the closed loop: trial
+#: point 29 → 22 µs, derivatives 55 → 49 µs, the Newton step unchanged)
+_FLAGS = (
+    ("-O3", "-march=native", "-mprefer-vector-width=256", "-shared", "-fPIC")
+    if platform.machine() in ("x86_64", "AMD64") else ("-O3", "-march=native", "-shared", "-fPIC"),
+    ("-O2", "-shared", "-fPIC"),
+)
 
 
 def _processor() -> str:
@@ -69,9 +76,13 @@ def _library(m: int) -> ctypes.CDLL | None:
             f.write(source)
         return path
 
-    library = build_library(f"vicmpc_native_{m}", f"{_processor()}\n{source}", write_source,
-                            _FLAGS)
-    if library is None:
+    for index, flags in enumerate(_FLAGS):
+        then = "trying portable flags" if index + 1 < len(_FLAGS) else None
+        library = build_library(f"vicmpc_native_{m}", f"{_processor()}\n{source}",
+                                write_source, flags, **({"then": then} if then else {}))
+        if library is not None:
+            break
+    else:
         return None
     handle = ctypes.CDLL(str(library))
     for name in FUNCTIONS:
