@@ -20,16 +20,17 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 - **Filter line search** (Wächter & Biegler 2006) with second-order corrections against the
   Maratos effect, and a fraction τ to the boundary.
 - **Warm start** from the previous plan shifted to t_j, its multipliers and a small μ.
-- **Compiled iterations.** One iteration is three calls of compiled code
-  (:mod:`.iteration`: derivatives and KKT error; the Newton step; a trial point), with the
-  control flow (μ update, inertia correction, filter) here.
+- **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
+  derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
+  hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
+  update, inertia correction, filter) here.
 
 Measured (``vicmpc bench mpc``, the README's table): in its own closed loop of scenario B's
-start (m = 6, N = 30) a median of a few milliseconds, 2× (N = 30) to 10× (N = 100) fewer
-iterations than the reference's Ipopt on the paper's formulation and no worse costs; the
-terminal box is met under the exact dynamics. What bounds an iteration (0.5–0.7 ms, most
-of it in the compiled calls) is the arithmetic of the Riccati factorisation (scalar
-generated code, ~9 500 operations a step).
+start (m = 6, N = 30) a median of about 2 ms, 2× (N = 30) to 8× (N = 100) fewer iterations
+than the reference's Ipopt on the paper's formulation and no worse costs; the terminal box
+is met under the exact dynamics. An iteration takes about 0.26 ms there: the Newton step
+(Riccati recursion) a third, the derivatives a fifth, trial points an eighth, this module's
+Python the rest (the README's profile).
 """
 
 from __future__ import annotations

@@ -43,8 +43,9 @@ def _step_symbols(m: int):
     return z, u, p, z_next
 
 
-#: compiler flags: portable (no -march=native); -O3 on the Newton-step kernel took 51 s instead
-#: of 15 s to build for N = 100 and left the m = 6, N = 30 own loop's median within noise
+#: compiler flags of CasADi-generated code: portable (no -march=native); -O3 on the generated
+#: Newton-step kernel took 51 s instead of 15 s to build for N = 100 and left the closed loop's
+#: median within noise (:mod:`.native` compiles its hand-written C with its own flags)
 _FLAGS = ("-O2", "-shared", "-fPIC")
 
 
