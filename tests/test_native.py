@@ -130,13 +130,23 @@ def test_other_task_dimensions(m):
         _close(getattr(native, name), getattr(generated, name), name)
 
 
-def test_arrays_of_the_wrong_type_are_refused():
-    arrays = [np.zeros(4) for _ in range(27)]
-    arrays[3] = np.zeros(4, dtype=np.float32)
-    with pytest.raises(ValueError, match="argument 3 .* float64"):
-        native_code.NewtonStep(6, 2, arrays, factor=True)
+def test_arrays_of_the_wrong_type_or_size_are_refused():
+    kernel = _kernels(6, 4, costate=1e-3)[0]
+    arrays = [kernel.params, kernel.M, kernel.lower, kernel.upper, kernel.weight,
+              kernel.centre, kernel.eps, kernel.w, kernel.y, kernel.zl, kernel.zu,
+              *kernel.blocks, kernel.c, kernel.mu, kernel.delta, kernel.tau, *kernel.factors,
+              kernel.pivots, kernel.dw, kernel.dy, kernel.dzl, kernel.dzu, kernel.step_info]
+    native_code.NewtonStep(6, 4, arrays, factor=True)  # the kernel's own arrays are right
+    wrong = list(arrays)
+    wrong[3] = kernel.upper.astype(np.float32)
+    with pytest.raises(ValueError, match="argument 3 of vicmpc_newton must be 60 contiguous "
+                                         "float64, got 60 float32"):
+        native_code.NewtonStep(6, 4, wrong, factor=True)
+    wrong[3] = np.zeros(59)  # one short: the C code would write past it
+    with pytest.raises(ValueError, match="argument 3 .* got 59 float64"):
+        native_code.NewtonStep(6, 4, wrong, factor=True)
     with pytest.raises(ValueError, match="takes 28 arrays, 27 given"):
-        native_code.NewtonStep(6, 2, arrays[:-1], factor=True)
+        native_code.NewtonStep(6, 4, arrays[:-1], factor=True)
 
 
 @pytest.fixture

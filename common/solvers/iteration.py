@@ -247,7 +247,7 @@ class IterationKernel:
             self._again = native_code.NewtonStep(
                 m, N, arrays(self.c_again, self.correction, self.correction_info), factor=False)
             self._trial = native_code.Trial(m, N, trial_arrays + trial_results)
-            self._accept = native_code.AcceptStep(m, (
+            self._accept = native_code.AcceptStep(m, N, (
                 self.w, self.w_trial, self.y, self.dy, self.zl, self.dzl, self.zu, self.dzu,
                 self.lower, self.upper, self.accept_scalars))
         else:

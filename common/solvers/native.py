@@ -77,9 +77,10 @@ def _library(m: int) -> ctypes.CDLL | None:
         return path
 
     for index, flags in enumerate(_FLAGS):
-        then = "trying portable flags" if index + 1 < len(_FLAGS) else None
+        then = ("trying portable flags" if index + 1 < len(_FLAGS)
+                else "the iteration runs CasADi's functions")
         library = build_library(f"vicmpc_native_{m}", f"{_processor()}\n{source}",
-                                write_source, flags, **({"then": then} if then else {}))
+                                write_source, flags, then)
         if library is not None:
             break
     else:
@@ -93,24 +94,37 @@ def _library(m: int) -> ctypes.CDLL | None:
 
 
 def available(m: int) -> bool:
-    """Whether the C Newton step can be built (a C compiler) and was, for dimension m."""
+    """Whether the hand-written iteration can be built (a C compiler) and was, for task
+    dimension m."""
     return shutil.which(os.environ.get("CC", "gcc")) is not None and _library(m) is not None
+
+
+def _sizes(m: int, N: int) -> dict[str, int]:
+    """Sizes of the arrays the functions take, by the names of iteration.c's comments."""
+    n = 2 * m
+    nx, nw = n * N, n * N + n
+    return {"zeta0": n, "params": N * (m * m + m + 1), "scale": nx, "M": m * m, "lower": nw,
+            "upper": nw, "weight": nx, "centre": nx, "target": n, "eps": n, "w": nw, "y": n,
+            "zl": nw, "zu": nw, "block": 4 * m * N, "c": n, "scalar": 1, "factor": N * n * n,
+            "pivots": N, "info": 4, "kkt": 7, "values": 4, "accept": 4}
 
 
 class _Call:
     """One of ``iteration.c``'s functions ``f(int, int, double **)`` bound to arrays: their
     addresses are prepared once, so a call costs no argument conversion. The arrays must
-    outlive the object (only their addresses are kept)."""
+    outlive the object (only their addresses are kept); each must be contiguous float64 of
+    the size the C code reads or writes (``sizes``), which is checked here."""
 
-    def __init__(self, function, first: int, second: int, arrays, count: int):
-        if len(arrays) != count:
-            raise ValueError(f"{function.__name__} takes {count} arrays, {len(arrays)} given")
-        for index, array in enumerate(arrays):
-            if array.dtype != np.float64 or not array.flags.c_contiguous:
-                raise ValueError(f"argument {index} of {function.__name__} must be contiguous "
-                                 f"float64, got {array.dtype}")
+    def __init__(self, function, first: int, second: int, arrays, sizes: list[int]):
+        name = getattr(function, "__name__", "function")
+        if len(arrays) != len(sizes):
+            raise ValueError(f"{name} takes {len(sizes)} arrays, {len(arrays)} given")
+        for index, (array, size) in enumerate(zip(arrays, sizes, strict=True)):
+            if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != size:
+                raise ValueError(f"argument {index} of {name} must be {size} contiguous "
+                                 f"float64, got {array.size} {array.dtype}")
         self._arrays = tuple(arrays)
-        self._pointers = (ctypes.c_void_p * count)(*(a.ctypes.data for a in arrays))
+        self._pointers = (ctypes.c_void_p * len(arrays))(*(a.ctypes.data for a in arrays))
         self._function, self._first, self._second = function, first, second
 
     def __call__(self) -> None:
@@ -120,8 +134,14 @@ class _Call:
 def _loaded(m: int) -> ctypes.CDLL:
     library = _library(m)
     if library is None:
-        raise RuntimeError("iteration.c could not be compiled; use CasADi's Newton step")
+        raise RuntimeError("iteration.c could not be compiled; build the IterationKernel "
+                           "with native=False (CasADi's functions)")
     return library
+
+
+def _data_sizes(size: dict[str, int]) -> list[int]:
+    return [size[k] for k in ("zeta0", "params", "scale", "M", "lower", "upper", "weight",
+                              "centre", "target", "eps")]
 
 
 class NewtonStep(_Call):
@@ -130,9 +150,15 @@ class NewtonStep(_Call):
     ``newton`` (factor and solve), without it ``again`` (solve with the factors in L, W)."""
 
     def __init__(self, m: int, N: int, arrays, factor: bool):
-        n = 2 * m
+        n, size = 2 * m, _sizes(m, N)
         self._work = np.zeros(4 * n * N + 2 * n)
-        super().__init__(_loaded(m).vicmpc_newton, N, int(factor), (*arrays, self._work), 28)
+        sizes = [size[k] for k in ("params", "M", "lower", "upper", "weight", "centre", "eps",
+                                   "w", "y", "zl", "zu")] + [size["block"]] * 4 + [
+            size["c"]] + [1] * 3 + [size["factor"]] * 2 + [size["pivots"], size["w"],
+                                                           size["y"], size["w"], size["w"],
+                                                           size["info"], self._work.size]
+        super().__init__(_loaded(m).vicmpc_newton, N, int(factor), (*arrays, self._work),
+                         sizes)
 
 
 class Evaluate(_Call):
@@ -140,20 +166,27 @@ class Evaluate(_Call):
     argument list (see the C source; the work array is added here)."""
 
     def __init__(self, m: int, N: int, arrays):
+        size = _sizes(m, N)
         self._work = np.zeros(26 * m * N + 2 * m * N)
-        super().__init__(_loaded(m).vicmpc_evaluate, N, 0, (*arrays, self._work), 21)
+        sizes = _data_sizes(size) + [size[k] for k in ("w", "y", "zl", "zu")] + [
+            size["block"]] * 4 + [size["c"], size["kkt"], self._work.size]
+        super().__init__(_loaded(m).vicmpc_evaluate, N, 0, (*arrays, self._work), sizes)
 
 
 class Trial(_Call):
     """``vicmpc_trial`` (iteration's ``trial``) for one (m, N) on its 14 arrays."""
 
     def __init__(self, m: int, N: int, arrays):
-        super().__init__(_loaded(m).vicmpc_trial, N, 0, arrays, 14)
+        size = _sizes(m, N)
+        sizes = _data_sizes(size) + [size["w"], 1, size["values"], size["c"]]
+        super().__init__(_loaded(m).vicmpc_trial, N, 0, arrays, sizes)
 
 
 class AcceptStep(_Call):
-    """``vicmpc_accept`` on its 11 arrays (w, w_trial, y, dy, zl, dzl, zu, dzu, lower,
-    upper, scalars (α, α_dual, μ, κ))."""
+    """``vicmpc_accept`` for one (m, N) on its 11 arrays (w, w_trial, y, dy, zl, dzl, zu,
+    dzu, lower, upper, scalars (α, α_dual, μ, κ))."""
 
-    def __init__(self, m: int, arrays):
-        super().__init__(_loaded(m).vicmpc_accept, arrays[0].size, arrays[2].size, arrays, 11)
+    def __init__(self, m: int, N: int, arrays):
+        size = _sizes(m, N)
+        sizes = [size["w"]] * 2 + [size["y"]] * 2 + [size["w"]] * 6 + [size["accept"]]
+        super().__init__(_loaded(m).vicmpc_accept, size["w"], size["y"], arrays, sizes)
