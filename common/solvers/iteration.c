@@ -9,8 +9,9 @@
  * diagonal m×m blocks (one 2×2 block per mode); 𝒯 = diag(T, T) carries a step's modal
  * coordinates into the next step's; 𝓜 = diag(M, M) maps the last ones to task coordinates.
  *
- * native.py prepends -D-style definitions (VICMPC_M = m, ...) and the CasADi-generated
- * per-mode functions, and compiles it once per task dimension m; N is an argument.
+ * native.py prepends #define lines (VICMPC_M = m and the constants below that are defined
+ * in Python) and the CasADi-generated per-mode functions, and compiles it once per task
+ * dimension m; N is an argument.
  */
 #include <math.h>
 #include <string.h>
@@ -21,8 +22,8 @@
 
 enum { M = VICMPC_M, NS = 2 * VICMPC_M, PARAMS = VICMPC_M * VICMPC_M + VICMPC_M + 1 };
 
-/* floor of a Cholesky pivot relative to the largest diagonal entry (riccati._PIVOT_FLOOR) */
-static const double PIVOT_FLOOR = 1e-14;
+/* floor of a Cholesky pivot relative to the largest diagonal entry (riccati.PIVOT_FLOOR) */
+static const double PIVOT_FLOOR = VICMPC_PIVOT_FLOOR;
 
 /* One per-step block with one 2×2 block per mode: b[row half][column half][mode]. */
 typedef struct {
@@ -445,7 +446,12 @@ int vicmpc_accept(int nw, int ny, double **arg)
  * vicmpc_mode_value_<regime>); VICMPC_MODE_WORK is their largest work array and
  * VICMPC_SERIES_LIMIT the regime switch of oscillator.regime_index_ca. */
 
-enum { DERIVATIVES = 26 }; /* riccati.MODE_DERIVATIVES */
+/* one mode's outputs (riccati.MODE_DERIVATIVES) and where each part starts */
+enum {
+    DERIVATIVES = VICMPC_MODE_OUTPUTS, AT_PHI = VICMPC_AT_PHI, AT_B = VICMPC_AT_B,
+    AT_HESS_POS = VICMPC_AT_HESS_POS, AT_HESS_RATE = VICMPC_AT_HESS_RATE,
+    AT_CROSS_POS = VICMPC_AT_CROSS_POS, AT_CROSS_RATE = VICMPC_AT_CROSS_RATE
+};
 
 /* oscillator.regime_index_ca: 0 oscillatory, 1 overdamped, 2 series */
 static int regime(double v, double xi, double dt)
@@ -496,8 +502,8 @@ static void rollout(int N, const double *zeta0, const double *params, const doub
                 for (int h = 0; h < 2; ++h)
                     for (int g = 0; g < 2; ++g) {
                         const long at = (long)k * 4 * M + 2 * (h * M + i) + g;
-                        Phi_nz[at] = out[2 + g + 2 * h];
-                        B_nz[at] = out[6 + g + 2 * h];
+                        Phi_nz[at] = out[AT_PHI + g + 2 * h];
+                        B_nz[at] = out[AT_B + g + 2 * h];
                     }
             }
         }
@@ -571,11 +577,11 @@ int vicmpc_evaluate(int N, int unused, double **arg)
                 for (int g = 0; g < 2; ++g) {
                     const long at = (long)k * 4 * M + 2 * (h * M + i) + g;
                     const int e = g + 2 * h;
-                    Huu_nz[at] = lp * d[10 + e] + lr * d[14 + e];
-                    Huz_nz[at] = lp * d[18 + e] + lr * d[22 + e];
+                    Huu_nz[at] = lp * d[AT_HESS_POS + e] + lr * d[AT_HESS_RATE + e];
+                    Huz_nz[at] = lp * d[AT_CROSS_POS + e] + lr * d[AT_CROSS_RATE + e];
                 }
-                G[k * NS + h * M + i] = d[6 + 2 * h] * lp + d[7 + 2 * h] * lr; /* Bψᵀ λ̃ */
-                lam[h * M + i] = d[2 + 2 * h] * lp + d[3 + 2 * h] * lr;       /* Φᵀ λ̃ */
+                G[k * NS + h * M + i] = d[AT_B + 2 * h] * lp + d[AT_B + 1 + 2 * h] * lr; /* Bψᵀ λ̃ */
+                lam[h * M + i] = d[AT_PHI + 2 * h] * lp + d[AT_PHI + 1 + 2 * h] * lr; /* Φᵀ λ̃ */
             }
         }
     }

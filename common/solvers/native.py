@@ -28,7 +28,7 @@ import numpy as np
 
 from ..oscillator import SERIES_LIMIT
 from .kernels import build_library
-from .riccati import mode_derivative_functions
+from .riccati import MODE_DERIVATIVES, PIVOT_FLOOR, mode_derivative_functions
 
 SOURCE = Path(__file__).with_name("iteration.c")
 #: the functions of ``iteration.c``, each f(int, int, double **arguments)
@@ -66,9 +66,19 @@ def _mode_code() -> tuple[str, int]:
 
 @lru_cache(maxsize=8)
 def _library(m: int) -> ctypes.CDLL | None:
+    """``iteration.c`` for task dimension m, built (or found in the cache) and loaded; None if
+    no flags set compiles. The constants it shares with the Python code are defined here
+    from their Python definitions, so there is one source of each."""
     modes, work = _mode_code()
-    source = (f"#define VICMPC_M {m}\n#define VICMPC_MODE_WORK {max(work, 1)}\n"
-              f"#define VICMPC_SERIES_LIMIT {SERIES_LIMIT!r}\n{modes}\n{SOURCE.read_text()}")
+    names, sizes = zip(*MODE_DERIVATIVES, strict=True)
+    starts = dict(zip(names, np.cumsum([0, *sizes[:-1]]).tolist(), strict=True))
+    defines = {"VICMPC_M": m, "VICMPC_MODE_WORK": max(work, 1),
+               "VICMPC_SERIES_LIMIT": repr(SERIES_LIMIT), "VICMPC_PIVOT_FLOOR": repr(PIVOT_FLOOR),
+               "VICMPC_MODE_OUTPUTS": sum(sizes),
+               **{f"VICMPC_AT_{name.upper()}": starts[name] for name in
+                  ("Phi", "B", "hess_pos", "hess_rate", "cross_pos", "cross_rate")}}
+    source = "".join(f"#define {key} {value}\n" for key, value in defines.items()) \
+        + f"{modes}\n{SOURCE.read_text()}"
 
     def write_source(directory: str) -> str:
         path = os.path.join(directory, SOURCE.name)

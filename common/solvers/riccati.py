@@ -59,7 +59,7 @@ from .transcription import (
 )
 
 #: floor of a Cholesky pivot (relative to the largest diagonal entry) so the factor stays finite
-_PIVOT_FLOOR = 1e-14
+PIVOT_FLOOR = 1e-14
 
 
 def cholesky(M: ca.SX) -> tuple[list[list], ca.SX]:
@@ -68,7 +68,7 @@ def cholesky(M: ca.SX) -> tuple[list[list], ca.SX]:
     not positive definite). A failed pivot is floored so the factor stays finite; the
     pivots after it mean nothing, the first one says how far M is from definite."""
     n = M.shape[0]
-    floor = _PIVOT_FLOOR * ca.mmax(ca.fabs(ca.diag(M))) + 1e-300
+    floor = PIVOT_FLOOR * ca.mmax(ca.fabs(ca.diag(M))) + 1e-300
     L = [[ca.SX(0)] * n for _ in range(n)]
     pivots = []
     for j in range(n):
