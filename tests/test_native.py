@@ -187,3 +187,34 @@ def test_without_a_compiler_the_iteration_runs_casadis_functions(fresh_build, mo
     kernel.newton(1e-2, 0.0, 0.99)
     for name in MOVES:
         _close(getattr(kernel, name), getattr(expected, name), name)
+
+
+def _own_loop(loop_in_c: bool, m: int, N: int, count: int):
+    from vicmpc.common.solvers.interior import InteriorPointSolver
+    from vicmpc.services.supervisor.bench import closed_loop
+
+    solver = InteriorPointSolver(max_wall_s=60.0, loop_in_c=loop_in_c)
+    return [solution for _, solution in closed_loop(solver, m, N, count)]
+
+
+@pytest.mark.parametrize("m, N", [(6, 30), (1, 100)])
+def test_the_loop_in_c_takes_the_python_loops_path(m, N):
+    """vicmpc_solve makes the same decisions as InteriorPointSolver._iterate: the same
+    iterations and bit for bit the same plans, through the transient of a closed loop."""
+    python, in_c = _own_loop(False, m, N, 8), _own_loop(True, m, N, 8)
+    assert [s.iterations for s in in_c] == [s.iterations for s in python]
+    assert all(s.found for s in in_c)
+    for ours, theirs in zip(in_c, python, strict=True):
+        assert np.array_equal(ours.v, theirs.v) and np.array_equal(ours.xi, theirs.xi)
+        assert ours.cost == theirs.cost
+
+
+def test_the_loop_in_c_stops_at_its_limits():
+    kernel = _loaded(6, 12, 1e-3, 3, None, True, True)
+    start = kernel.w.copy()
+    status, iterations, _ = kernel.solve(1e-1, 3, 60.0, 1e-8, 4)
+    assert (status, iterations) == ("Maximum_Iterations_Exceeded", 3)
+    assert not np.array_equal(kernel.w, start)  # it moved the iterate
+    assert kernel.solve(1e-1, 50, -1.0, 1e-8, 4)[0] == "Maximum_WallTime_Exceeded"
+    with pytest.raises(ValueError, match="at most 1000 iterations"):
+        kernel.solve(1e-1, 1001, 60.0, 1e-8, 4)

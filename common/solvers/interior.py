@@ -154,15 +154,18 @@ class InteriorPointSolver:
         max_wall_s: hard wall-time limit per solve in [s]; past it the solve is not found.
         settings: tolerances, starting rules and scaling.
         compiled: use compiled kernels (falls back to CasADi's virtual machine).
+        loop_in_c: with the hand-written kernels, run :meth:`_iterate`'s loop in C too
+            (``vicmpc_solve``, the same method); else here, in Python.
     """
 
     name = "fast"
 
     def __init__(self, max_wall_s: float = 1.0, settings: InteriorSettings | None = None,
-                 compiled: bool = True):
+                 compiled: bool = True, loop_in_c: bool = True):
         self.max_wall_s = float(max_wall_s)
         self.settings = settings or InteriorSettings()
         self.compiled = compiled
+        self.loop_in_c = loop_in_c
         self._last: tuple[Solution, _Iterate] | None = None  # last plan, its final iterate
 
     def build(self, m: int, N: int) -> None:
@@ -203,6 +206,11 @@ class InteriorPointSolver:
         first, mu = begin
         kernel, tol = problem.kernel, self.settings.tol
         kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = first.w, first.y, first.zl, first.zu
+        if self.loop_in_c and kernel.native:
+            status, iterations, _ = kernel.solve(
+                mu, max_iter, self.max_wall_s - (time.perf_counter() - start), tol,
+                self.settings.max_corrections)
+            return self._snapshot(kernel), status == "Solve_Succeeded", status, iterations
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
         filter_ = _Filter()
         theta_bounds: tuple[float, float] | None = None
@@ -224,9 +232,12 @@ class InteriorPointSolver:
             if theta_bounds is None:
                 theta_bounds = (1e4 * max(1.0, kkt.theta), 1e-4 * max(1.0, kkt.theta))
             parts = self._line_search(kernel, parts, kkt.theta, mu, filter_, theta_bounds)
-        final = _Iterate(w=kernel.w.copy(), y=kernel.y.copy(), zl=kernel.zl.copy(),
-                         zu=kernel.zu.copy())
-        return final, converged, status, iterations
+        return self._snapshot(kernel), converged, status, iterations
+
+    @staticmethod
+    def _snapshot(kernel) -> _Iterate:
+        return _Iterate(w=kernel.w.copy(), y=kernel.y.copy(), zl=kernel.zl.copy(),
+                        zu=kernel.zu.copy())
 
     def _starting_point(self, horizon, problem, warm, previous) -> tuple[_Iterate, float]:
         """The shifted plan (or the references) strictly inside the bounds; the previous

@@ -15,6 +15,7 @@
  */
 #include <math.h>
 #include <string.h>
+#include <time.h>
 
 #ifndef VICMPC_M
 #error "define VICMPC_M (the task dimension); native.py builds this file"
@@ -656,3 +657,213 @@ int vicmpc_trial(int N, int unused, double **arg)
     values[3] = inside ? -logs : INFINITY;
     return 0;
 }
+
+/* ---- the interior point's control flow: interior.InteriorPointSolver._iterate ------------
+ * The same iteration as the Python one (μ update, inertia correction, filter line search with
+ * second-order corrections), calling the functions above on the argument arrays the Python
+ * side prepared for them, so one call runs a whole solve from the iterate in w, y, zl, zu.
+ * interior.py keeps the Python version (without a compiler, and as the readable statement
+ * of the method); tests/test_native.py compares the two. */
+
+/* Python rounds every operation on its own: no fused multiply-adds here, so the C loop takes
+ * the same decisions as the Python one (a last-bit difference can change the path through a
+ * non-convex transient). */
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+
+enum { SOLVE_MAX_ITER = 0, SOLVE_CONVERGED = 1, SOLVE_WALL_TIME = 2 };
+
+typedef struct {
+    double **evaluate, **newton, **again, **trial, **accept;
+    int N;
+} solve_calls;
+
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static double max2(double a, double b) { return a > b ? a : b; }
+static double min2(double a, double b) { return a < b ? a : b; }
+
+/* interior._KktError at μ from the evaluated scalars */
+static double kkt_error(const double *kkt, double scale, double mu)
+{
+    const double complementarity = max2(kkt[4] - mu, mu - kkt[3]);
+    return max2(max2(kkt[0] / scale, kkt[1]), complementarity / scale);
+}
+
+/* (φ_μ, θ) of w_trial */
+static void trial_at(const solve_calls *f, double mu, double *phi, double *theta)
+{
+    *f->trial[11] = mu;
+    vicmpc_trial(f->N, 0, f->trial);
+    *phi = f->trial[12][0];
+    *theta = f->trial[12][1];
+}
+
+/* interior.InteriorPointSolver._factor: the δ used */
+static double factor_with_correction(const solve_calls *f, double mu, double delta_last)
+{
+    const double tau = max2(0.99, 1.0 - mu);
+    double delta = delta_last > 1e-8 ? delta_last / 3.0 : 0.0;
+    for (;;) {
+        *f->newton[16] = mu;
+        *f->newton[17] = delta;
+        *f->newton[18] = tau;
+        vicmpc_newton(f->N, 1, f->newton);
+        const double pivot = f->newton[26][0];
+        if (pivot > 0.0 || delta > 1e20)
+            return delta;
+        const double lacking = isfinite(pivot) ? 1.25 * -pivot : 7.0 * delta;
+        delta = max2(max2(2.0 * delta, delta + lacking), 1e-8);
+    }
+}
+
+typedef struct {
+    double *pairs; /* (θ, φ) pairs */
+    int count;
+} filter;
+
+static int dominated(const filter *F, double theta, double phi)
+{
+    for (int i = 0; i < F->count; ++i)
+        if (theta >= F->pairs[2 * i] && phi >= F->pairs[2 * i + 1])
+            return 1;
+    return 0;
+}
+
+typedef struct {
+    double theta, theta_max, theta_min, phi, slope, mu;
+    const filter *F;
+} search;
+
+/* the filter's test of w_trial (Wächter & Biegler 2006, §2.3): accepted, and its f-type */
+static int acceptable(const solve_calls *f, const search *s, double alpha, int *f_type)
+{
+    double phi_t, theta_t;
+    trial_at(f, s->mu, &phi_t, &theta_t);
+    *f_type = 0;
+    if (!isfinite(phi_t) || theta_t > s->theta_max || dominated(s->F, theta_t, phi_t))
+        return 0;
+    if (s->slope < 0.0 && alpha * pow(min2(-s->slope, 1e100), 2.3) > pow(s->theta, 1.1)
+        && s->theta <= s->theta_min) {
+        *f_type = 1;
+        return phi_t <= s->phi + 1e-8 * alpha * s->slope;
+    }
+    return theta_t <= (1.0 - 1e-5) * s->theta || phi_t <= s->phi - 1e-8 * s->theta;
+}
+
+static void trial_point(int nw, double *w_trial, const double *w, const double *direction,
+                        double alpha)
+{
+    for (int j = 0; j < nw; ++j)
+        w_trial[j] = direction[j] * alpha + w[j];
+}
+
+/* The arguments: 0–4 the argument arrays of vicmpc_evaluate, vicmpc_newton (factor), its
+ * re-solve (again), vicmpc_trial and vicmpc_accept; 5 the settings and results: tol, μ (in and
+ * out), the wall time left in [s], max second-order corrections, then the status
+ * (SOLVE_*) and the iterations (out); 6 room for the filter (2 · (max_iter + 1) doubles).
+ * Returns the status. */
+int vicmpc_solve(int N, int max_iter, double **arg)
+{
+    const solve_calls f = {(double **)arg[0], (double **)arg[1], (double **)arg[2],
+                           (double **)arg[3], (double **)arg[4], N};
+    double *settings = arg[5];
+    const double tol = settings[0], wall = settings[2];
+    const int max_corrections = (int)settings[3];
+    double mu = settings[1];
+    const int nw = N * NS + NS;
+    const double *kkt = f.evaluate[19], *c = f.evaluate[18], *w = f.evaluate[10];
+    double *w_trial = f.trial[10], *c_trial = f.trial[13], *values = f.trial[12];
+    const double scale_count = 100.0 * (2.0 * nw + NS);
+    filter F = {arg[6], 0};
+    const double start = now_s();
+    double theta_max = 0.0, theta_min = 0.0, delta = 0.0, objective = 0.0, barrier = INFINITY;
+    int bounds_set = 0, known = 0, status = SOLVE_MAX_ITER, iterations = 0;
+    for (iterations = 1; iterations <= max_iter; ++iterations) {
+        if (now_s() - start > wall) {
+            status = SOLVE_WALL_TIME;
+            break;
+        }
+        vicmpc_evaluate(N, 0, f.evaluate);
+        const double scale = max2(1.0, kkt[5] / scale_count), theta = kkt[2];
+        if (kkt_error(kkt, scale, 0.0) <= tol) {
+            status = SOLVE_CONVERGED;
+            break;
+        }
+        while (mu > tol / 10.0 && kkt_error(kkt, scale, mu) <= 10.0 * mu) {
+            mu = max2(tol / 10.0, min2(0.2 * mu, pow(mu, 1.5)));
+            F.count = 0;
+        }
+        delta = factor_with_correction(&f, mu, delta);
+        if (!bounds_set) {
+            theta_max = 1e4 * max2(1.0, theta);
+            theta_min = 1e-4 * max2(1.0, theta);
+            bounds_set = 1;
+        }
+        /* the line search of interior.InteriorPointSolver._line_search */
+        const double tau = max2(0.99, 1.0 - mu);
+        const double *info = f.newton[26], *dw = f.newton[22];
+        const double slope = info[1], alpha_max = info[2], alpha_dual = info[3];
+        double phi_here;
+        if (known && isfinite(barrier)) {
+            phi_here = objective + mu * barrier;
+        } else {
+            double ignored;
+            memcpy(w_trial, w, sizeof(double) * nw);
+            trial_at(&f, mu, &phi_here, &ignored);
+        }
+        const search s = {theta, theta_max, theta_min, phi_here, slope, mu, &F};
+        double alpha = alpha_max;
+        int f_type;
+        trial_point(nw, w_trial, w, dw, alpha);
+        int accepted = acceptable(&f, &s, alpha, &f_type);
+        if (!accepted) { /* second-order corrections: same factors, corrected residual */
+            double *c_soc = f.again[15];
+            for (int i = 0; i < NS; ++i)
+                c_soc[i] = alpha_max * c[i];
+            for (int k = 0; k < max_corrections; ++k) {
+                for (int i = 0; i < NS; ++i)
+                    c_soc[i] += c_trial[i];
+                *f.again[16] = mu;
+                *f.again[18] = tau;
+                vicmpc_newton(N, 0, f.again);
+                const double alpha_soc = f.again[26][2];
+                trial_point(nw, w_trial, w, f.again[22], alpha_soc);
+                accepted = acceptable(&f, &s, alpha_max, &f_type);
+                if (accepted || alpha_soc < 0.5 * alpha_max)
+                    break;
+            }
+        }
+        while (!accepted && alpha > 1e-10) {
+            alpha *= 0.5;
+            trial_point(nw, w_trial, w, dw, alpha);
+            accepted = acceptable(&f, &s, alpha, &f_type);
+        }
+        if (!f_type) {
+            F.pairs[2 * F.count] = (1.0 - 1e-5) * theta;
+            F.pairs[2 * F.count + 1] = phi_here - 1e-8 * theta;
+            ++F.count;
+        }
+        known = accepted;
+        objective = values[2];
+        barrier = values[3];
+        double *scalars = f.accept[10];
+        scalars[0] = alpha;
+        scalars[1] = alpha_dual;
+        scalars[2] = mu;
+        vicmpc_accept(nw, NS, f.accept);
+    }
+    if (iterations > max_iter)
+        iterations = max_iter;
+    settings[1] = mu;
+    settings[4] = status;
+    settings[5] = iterations;
+    return status;
+}
+
+#pragma GCC pop_options

@@ -250,6 +250,8 @@ class IterationKernel:
             self._accept = native_code.AcceptStep(m, N, (
                 self.w, self.w_trial, self.y, self.dy, self.zl, self.dzl, self.zu, self.dzu,
                 self.lower, self.upper, self.accept_scalars))
+            self._solve = native_code.Solve(m, (self._evaluate, self._newton, self._again,
+                                                self._trial, self._accept))
         else:
             evaluate, newton, again, trial = _compiled(m, N, compiled, _NAMES)
             self._bindings = (
@@ -261,7 +263,7 @@ class IterationKernel:
                 bind(trial, trial_arrays, trial_results))
             self._evaluate, self._newton, self._again, self._trial = (
                 call for _, call in self._bindings)
-            self._accept = None
+            self._accept = self._solve = None
 
     def load(self, horizon: Horizon, scale: np.ndarray, lower: np.ndarray, upper: np.ndarray,
              weight: np.ndarray, centre: np.ndarray) -> None:
@@ -323,6 +325,16 @@ class IterationKernel:
             z += alpha_dual * dz
             np.maximum(z, central / _KAPPA_SIGMA, out=z)
             np.minimum(z, _KAPPA_SIGMA * central, out=z)
+
+    def solve(self, mu: float, max_iter: int, wall_s: float, tol: float,
+              max_corrections: int) -> tuple[str, int, float]:
+        """The whole iteration of :meth:`.interior.InteriorPointSolver._iterate` in C (only
+        with :attr:`native`), from the iterate in ``w``, ``y``, ``zl``, ``zu`` and barrier
+        parameter μ, at most ``max_iter`` iterations within ``wall_s`` seconds; returns
+        (status, iterations, last μ) and leaves the last iterate in the arrays."""
+        if self._solve is None:
+            raise RuntimeError("the iteration in C needs the native kernel (a C compiler)")
+        return self._solve(mu, max_iter, wall_s, tol, max_corrections)
 
     def terminal_residual(self, x: np.ndarray) -> np.ndarray:
         """(z_N − target) / ε of the scaled plan ``x`` (N, 2m) by the exact modal rollout

@@ -32,7 +32,8 @@ from .riccati import MODE_DERIVATIVES, PIVOT_FLOOR, mode_derivative_functions
 
 SOURCE = Path(__file__).with_name("iteration.c")
 #: the functions of ``iteration.c``, each f(int, int, double **arguments)
-FUNCTIONS = ("vicmpc_evaluate", "vicmpc_trial", "vicmpc_newton", "vicmpc_accept")
+FUNCTIONS = ("vicmpc_evaluate", "vicmpc_trial", "vicmpc_newton", "vicmpc_accept",
+             "vicmpc_solve")
 #: compiler flags, tried in order: for the machine it runs on (so the cache key names the
 #: processor), then portable. On x86-64, 256-bit vectors: with 512-bit ones the core lowers its
 #: clock and the scalar parts slow down (measured at m = 6, N = 30 in the closed loop: trial
@@ -200,3 +201,36 @@ class AcceptStep(_Call):
         size = _sizes(m, N)
         sizes = [size["w"]] * 2 + [size["y"]] * 2 + [size["w"]] * 6 + [size["accept"]]
         super().__init__(_loaded(m).vicmpc_accept, size["w"], size["y"], arrays, sizes)
+
+
+#: ``vicmpc_solve``'s statuses, as interior.py names them
+SOLVE_STATUS = ("Maximum_Iterations_Exceeded", "Solve_Succeeded", "Maximum_WallTime_Exceeded")
+
+
+class Solve:
+    """``vicmpc_solve``: a whole interior-point solve (interior.py's ``_iterate``) in C, on the
+    argument arrays of the other calls (``evaluate``, ``newton``, ``again``, ``trial``,
+    ``accept``, each a :class:`_Call` of the same kernel; they must outlive this object).
+    :meth:`__call__` runs from the iterate in the kernel's arrays."""
+
+    def __init__(self, m: int, calls, capacity: int = 1000):
+        if len(calls) != 5 or not all(isinstance(call, _Call) for call in calls):
+            raise ValueError("vicmpc_solve takes the five bound calls of one kernel")
+        self._calls = tuple(calls)
+        self.settings = np.zeros(6)  # tol, μ, wall time left, corrections; status, iterations
+        self.filter = np.zeros(2 * (capacity + 1))
+        self.capacity = capacity
+        addresses = [ctypes.addressof(call._pointers) for call in calls]
+        self._pointers = (ctypes.c_void_p * 7)(*addresses, self.settings.ctypes.data,
+                                               self.filter.ctypes.data)
+        self._function, self._N = _loaded(m).vicmpc_solve, calls[0]._first
+
+    def __call__(self, mu: float, max_iter: int, wall_s: float, tol: float,
+                 max_corrections: int) -> tuple[str, int, float]:
+        """At most ``max_iter`` iterations from barrier parameter ``mu`` within ``wall_s``
+        seconds; returns (status, iterations, the last μ)."""
+        if max_iter > self.capacity:
+            raise ValueError(f"at most {self.capacity} iterations, {max_iter} asked")
+        self.settings[:4] = tol, mu, wall_s, max_corrections
+        status = self._function(self._N, max_iter, self._pointers)
+        return SOLVE_STATUS[status], int(self.settings[5]), float(self.settings[1])
