@@ -23,14 +23,15 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
-  update, inertia correction, filter) here.
+  update, inertia correction, filter) here in :meth:`InteriorPointSolver._iterate`. With
+  the hand-written kernels that loop runs in C as well (``vicmpc_solve``), taking the same
+  decisions bit for bit (``tests/test_native.py``).
 
 Measured (``vicmpc bench mpc``, the README's table): in its own closed loop of scenario B's
-start (m = 6, N = 30) a median of about 2 ms, 2× (N = 30) to 8× (N = 100) fewer iterations
+start (m = 6, N = 30) a median of 1–2 ms, 2× (N = 30) to 4.5× (N = 50) fewer iterations
 than the reference's Ipopt on the paper's formulation and no worse costs; the terminal box
-is met under the exact dynamics. An iteration takes about 0.26 ms there: the Newton step
-(Riccati recursion) a third, the derivatives a fifth, trial points an eighth, this module's
-Python the rest (the README's profile).
+is met under the exact dynamics. The Newton step (Riccati recursion) is the largest part of
+an iteration, then the derivatives and the trial points (the README's profile).
 """
 
 from __future__ import annotations

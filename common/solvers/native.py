@@ -8,10 +8,12 @@ recursion on small dense row-major blocks (loops over contiguous rows the compil
 vectorises), the modal rollout and the costates as plain loops around the per-mode exact
 step and its derivatives, which stay CasADi-generated (:func:`.riccati.
 mode_derivative_functions`, prepended to the source), plus ``accept``, the step from one
-iterate to the next. Compiled per task dimension m (-O3 -march=native, about a second;
-cached like :mod:`.kernels`, keyed by the processor too) and called through ctypes with one
-array of pointers prepared once, so a call converts no arguments. ``tests/test_native.py``
-checks it equals CasADi's functions; without a compiler :mod:`.iteration` runs those.
+iterate to the next, and ``solve``, :meth:`.interior.InteriorPointSolver._iterate`'s loop
+over them (the same decisions, bit for bit). Compiled per task dimension m (-O3
+-march=native, about a second; cached like :mod:`.kernels`, keyed by the processor too) and
+called through ctypes with one array of pointers prepared once, so a call converts no
+arguments. ``tests/test_native.py`` checks it equals CasADi's functions and the Python loop;
+without a compiler :mod:`.iteration` and :mod:`.interior` run those.
 """
 
 from __future__ import annotations
