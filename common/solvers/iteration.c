@@ -78,15 +78,16 @@ static void times_block(double A[NS][NS], const modal_block *X, double out[NS][N
     }
 }
 
-/* p̃ = 𝒯ᵀ p. */
-static void carry_back(double T[M][M], const double *p, double *pt)
+/* out = diag(A, A) v, or diag(Aᵀ, Aᵀ) v with ``transpose``, for A (m × m) given column-major:
+ * 𝒯 (the start of a step's parameter column) and 𝓜 applied to positions and rates alike. */
+static void apply_pair(const double *A, int transpose, const double *v, double *out)
 {
     for (int h = 0; h < 2; ++h)
         for (int i = 0; i < M; ++i) {
             double s = 0.0;
             for (int l = 0; l < M; ++l)
-                s += T[l][i] * p[h * M + l];
-            pt[h * M + i] = s;
+                s += (transpose ? A[l + i * M] : A[i + l * M]) * v[h * M + l];
+            out[h * M + i] = s;
         }
 }
 
@@ -280,34 +281,31 @@ int vicmpc_newton(int N, int factor, double **arg)
     double P[NS][NS], p[NS];
     memset(P, 0, sizeof P);
     for (int h = 0; h < 2; ++h)
-        for (int i = 0; i < M; ++i) {
-            double s = 0.0;
-            for (int l = 0; l < M; ++l) {
-                s += Mmap[l + i * M] * p_N[h * M + l];
+        for (int i = 0; i < M; ++i)
+            for (int l = 0; l < M; ++l)
                 for (int j = 0; j < M; ++j)
                     P[h * M + i][h * M + j] += Mmap[l + i * M] * P_N[h * M + l] * Mmap[l + j * M];
-            }
-            p[h * M + i] = s;
-        }
+    apply_pair(Mmap, 1, p_N, p);
 
     /* backward recursion */
     double least_pivot = INFINITY, failed_pivot = 0.0;
     int failed = 0;
     for (int k = N - 1; k >= 0; --k) {
-        double T[M][M], pt[NS], ru[NS];
+        double pt[NS], ru[NS];
         modal_block Phi, B;
-        load_basis_change(params, k, T);
         load_block(Phi_nz, k, &Phi);
         load_block(B_nz, k, &B);
         double *Lk = Lout + (long)k * NS * NS, *Wk = Wout + (long)k * NS * NS;
         double *wvec = wk + (long)k * NS;
-        carry_back(T, p, pt);
+        apply_pair(params + (long)k * PARAMS, 1, p, pt); /* p̃ = 𝒯ᵀ p */
         block_transpose_vector(&B, pt, ru);
         for (int i = 0; i < NS; ++i)
             ru[i] += r[k * NS + i];
         if (factor) {
             double Pt[NS][NS], PB[NS][NS], PPhi[NS][NS], Ruu[NS][NS], W[NS][NS], L[NS][NS];
+            double T[M][M];
             modal_block Huu, Huz;
+            load_basis_change(params, k, T);
             load_block(Huu_nz, k, &Huu);
             load_block(Huz_nz, k, &Huz);
             transform_cost_to_go(T, P, Pt);
@@ -358,9 +356,8 @@ int vicmpc_newton(int N, int factor, double **arg)
     memset(dz, 0, sizeof dz);
     for (int k = 0; k < N; ++k) {
         const double *Lk = Lout + (long)k * NS * NS, *Wk = Wout + (long)k * NS * NS;
-        double T[M][M], du[NS], moved[NS];
+        double du[NS], moved[NS];
         modal_block Phi, B;
-        load_basis_change(params, k, T);
         load_block(Phi_nz, k, &Phi);
         load_block(B_nz, k, &B);
         for (int i = 0; i < NS; ++i)
@@ -375,28 +372,20 @@ int vicmpc_newton(int N, int factor, double **arg)
             for (int i = 0; i < M; ++i)
                 moved[g * M + i] = Phi.b[g][0][i] * dz[i] + Phi.b[g][1][i] * dz[M + i]
                     + B.b[g][0][i] * du[i] + B.b[g][1][i] * du[M + i];
-        for (int g = 0; g < 2; ++g)
-            for (int i = 0; i < M; ++i) {
-                double s = 0.0;
-                for (int j = 0; j < M; ++j)
-                    s += T[i][j] * moved[g * M + j];
-                dz[g * M + i] = s;
-            }
+        apply_pair(params + (long)k * PARAMS, 0, moved, dz);
     }
 
     /* δz_N = 𝓜 δζ_N; the slacks' step, the multipliers' steps, the step scalars */
-    double slope = 0.0;
+    double slope = 0.0, dz_N[NS];
     for (int j = 0; j < nx; ++j)
         slope += r[j] * dw[j];
+    apply_pair(Mmap, 0, dz, dz_N);
     for (int g = 0; g < 2; ++g)
         for (int i = 0; i < M; ++i) {
-            double s = 0.0;
-            for (int l = 0; l < M; ++l)
-                s += Mmap[i + l * M] * dz[g * M + l];
             const int a = g * M + i, j = nx + a;
             const double sigma = zl[j] * inv_l[j] + zu[j] * inv_u[j];
             const double gradient = mu * inv_u[j] - mu * inv_l[j];
-            dw[j] = s / eps[a] + c[a];
+            dw[j] = dz_N[a] / eps[a] + c[a];
             dy[a] = sigma * dw[j] + gradient - y[a];
             slope += gradient * dw[j];
         }
@@ -508,21 +497,9 @@ static void rollout(int N, const double *zeta0, const double *params, const doub
                     }
             }
         }
-        for (int g = 0; g < 2; ++g) /* ζ_{k+1} = 𝒯 ψ, T = vec⁻¹ of the column's start */
-            for (int i = 0; i < M; ++i) {
-                double s = 0.0;
-                for (int j = 0; j < M; ++j)
-                    s += p[i + j * M] * psi[g * M + j];
-                zeta[g * M + i] = s;
-            }
+        apply_pair(p, 0, psi, zeta); /* ζ_{k+1} = 𝒯 ψ */
     }
-    for (int g = 0; g < 2; ++g)
-        for (int i = 0; i < M; ++i) {
-            double s = 0.0;
-            for (int l = 0; l < M; ++l)
-                s += Mmap[i + l * M] * zeta[g * M + l];
-            z_N[g * M + i] = s;
-        }
+    apply_pair(Mmap, 0, zeta, z_N);
 }
 
 /* The arguments of ``vicmpc_evaluate``, in order (iteration.py's ``evaluate``):
@@ -553,24 +530,13 @@ int vicmpc_evaluate(int N, int unused, double **arg)
 
     /* costates backwards: λ_N = 𝓜ᵀ y/ε; per step λ̃ = 𝒯ᵀ λ_{k+1} weighs the mode's second
      * derivatives, and λ_k = Φ_kᵀ λ̃ */
-    double lam[NS];
-    for (int g = 0; g < 2; ++g)
-        for (int i = 0; i < M; ++i) {
-            double s = 0.0;
-            for (int l = 0; l < M; ++l)
-                s += Mmap[l + i * M] * y[g * M + l] / eps[g * M + l];
-            lam[g * M + i] = s;
-        }
+    double lam[NS], scaled[NS];
+    for (int i = 0; i < NS; ++i)
+        scaled[i] = y[i] / eps[i];
+    apply_pair(Mmap, 1, scaled, lam);
     for (int k = N - 1; k >= 0; --k) {
-        const double *p = params + (long)k * PARAMS;
         double lt[NS];
-        for (int g = 0; g < 2; ++g)
-            for (int i = 0; i < M; ++i) {
-                double s = 0.0;
-                for (int l = 0; l < M; ++l)
-                    s += p[l + i * M] * lam[g * M + l];
-                lt[g * M + i] = s;
-            }
+        apply_pair(params + (long)k * PARAMS, 1, lam, lt);
         for (int i = 0; i < M; ++i) {
             const double *d = blocks + ((long)k * M + i) * DERIVATIVES;
             const double lp = lt[i], lr = lt[M + i];
