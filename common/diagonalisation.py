@@ -54,11 +54,9 @@ def _inertia_factor(Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return L, np.linalg.inv(L)
 
 
-def _decompose(Lambda: np.ndarray, K: np.ndarray,
-               factor: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
-    """L, L⁻¹ (Λ = LLᵀ; ``factor`` if already known), v and Q (L⁻¹KL⁻ᵀ = Q diag(v) Qᵀ) in
-    eigh order."""
-    L, L_inv = factor if factor is not None else _inertia_factor(Lambda)
+def _decompose(Lambda: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, ...]:
+    """L, L⁻¹ (Λ = LLᵀ), v and Q (L⁻¹KL⁻ᵀ = Q diag(v) Qᵀ) in eigh order."""
+    L, L_inv = _inertia_factor(Lambda)
     S = L_inv @ K @ L_inv.T
     v, Q = np.linalg.eigh(0.5 * (S + S.T))
     if not v[0] > 0.0:
@@ -140,7 +138,6 @@ class ModeTracker:
 
     def __init__(self, initial_H: np.ndarray | None = None):
         self._H = None if initial_H is None else np.array(initial_H, dtype=float)
-        self._factor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # Λ, L, L⁻¹
 
     @property
     def H(self) -> np.ndarray | None:
@@ -166,26 +163,22 @@ class ModeTracker:
         bases = L @ vectors
         H, v = np.empty_like(bases), np.empty_like(values)
         for i in range(len(K)):
-            if self._H is None:
-                modes = order_by_axes(Modes(H=bases[i], v=values[i]))
-            else:
-                modes = _match((L_inv @ self._H).T @ vectors[i], bases[i], values[i])
-            self._H = H[i] = modes.H
-            v[i] = modes.v
-        self._factor = (Lambda, L, L_inv)
+            modes = self._continue(L_inv, bases[i], values[i], vectors[i])
+            H[i], v[i] = modes.H, modes.v
         return H, v
 
     def update(self, Lambda: np.ndarray, K: np.ndarray) -> Modes:
-        """Diagonalise (Λ, K) and keep the slots continuous with the previous call (Λ's
-        factor is reused while Λ stays the same, as over one horizon)."""
-        if self._factor is None or not np.array_equal(self._factor[0], Lambda):
-            Lambda = np.array(Lambda, dtype=float)
-            self._factor = (Lambda, *_inertia_factor(Lambda))
-        L, L_inv, v, Q = _decompose(Lambda, K, self._factor[1:])
+        """Diagonalise (Λ, K) and keep the slots continuous with the previous call."""
+        L, L_inv, v, Q = _decompose(Lambda, K)
+        return self._continue(L_inv, L @ Q, v, Q)
+
+    def _continue(self, L_inv: np.ndarray, H: np.ndarray, v: np.ndarray,
+                  Q: np.ndarray) -> Modes:
+        """Slots for the new diagonalisation H = L Q: by task axes at first, else continuing
+        the previous basis (H_prevᵀ Λ⁻¹ H = (L⁻¹ H_prev)ᵀ Q)."""
         if self._H is None:
-            modes = order_by_axes(Modes(H=L @ Q, v=v))
+            modes = order_by_axes(Modes(H=H, v=v))
         else:
-            # H_prevᵀ Λ⁻¹ H = (L⁻¹ H_prev)ᵀ Q since H = L Q
-            modes = _match((L_inv @ self._H).T @ Q, L @ Q, v)
+            modes = _match((L_inv @ self._H).T @ Q, H, v)
         self._H = modes.H
         return modes
