@@ -433,7 +433,7 @@ int vicmpc_accept(int nw, int ny, double **arg)
 /* ---- derivatives, KKT scalars and trial points: iteration.py's ``evaluate`` and ``trial``
  * The modes' exact steps and their derivatives are CasADi-generated functions prepended to
  * this file (riccati.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
- * vicmpc_mode_value_<regime>); VICMPC_MODE_WORK is their largest work array and
+ * vicmpc_mode_step_<regime>); VICMPC_MODE_WORK is their largest work array and
  * VICMPC_SERIES_LIMIT the regime switch of oscillator.regime_index_ca. */
 
 /* one mode's outputs (riccati.MODE_DERIVATIVES) and where each part starts */
@@ -459,9 +459,9 @@ static void mode_step(int derivatives, double eta, double eta_rate, double xv, d
     casadi_real *results[1] = {out};
     casadi_real work[VICMPC_MODE_WORK];
     switch (regime(xv * sv, xxi * sxi, dt) + 3 * derivatives) {
-    case 0: vicmpc_mode_value_oscillatory(args, results, 0, work, 0); break;
-    case 1: vicmpc_mode_value_overdamped(args, results, 0, work, 0); break;
-    case 2: vicmpc_mode_value_series(args, results, 0, work, 0); break;
+    case 0: vicmpc_mode_step_oscillatory(args, results, 0, work, 0); break;
+    case 1: vicmpc_mode_step_overdamped(args, results, 0, work, 0); break;
+    case 2: vicmpc_mode_step_series(args, results, 0, work, 0); break;
     case 3: vicmpc_mode_derivatives_oscillatory(args, results, 0, work, 0); break;
     case 4: vicmpc_mode_derivatives_overdamped(args, results, 0, work, 0); break;
     default: vicmpc_mode_derivatives_series(args, results, 0, work, 0); break;

@@ -166,6 +166,36 @@ def _stage_functions(m: int) -> tuple[ca.Function, ca.Function]:
     return forward, second
 
 
+#: the inputs of one mode's step, in order (modal position and rate, scaled plan entries,
+#: modal force, step length, the plan entries' scale)
+_MODE_INPUTS = ("eta", "eta_rate", "xv", "xxi", "f", "dt", "sv", "sxi")
+
+
+@lru_cache(maxsize=4)
+def _mode_steps() -> tuple[ca.Function, ...]:
+    """One mode's exact step, one function per regime (in :data:`REGIMES` order):
+    (η, η̇, x_v, x_ξ, f, Δt, s_v, s_ξ) ↦ ψ (2), with v = x_v s_v, ξ = x_ξ s_ξ (eq. 10)."""
+    eta, eta_rate, xv, xxi, f, dt, sv, sxi = inputs = [ca.SX.sym(n) for n in _MODE_INPUTS]
+    steps = []
+    for regime in REGIMES:
+        p11, p12, p21, p22 = transition_regime_ca(xv * sv, xxi * sxi, dt, regime)
+        offset = f / (xv * sv)
+        psi = ca.vertcat(offset + p11 * (eta - offset) + p12 * eta_rate,
+                         p21 * (eta - offset) + p22 * eta_rate)
+        steps.append(ca.Function(f"vicmpc_mode_step_{regime}", inputs, [psi]))
+    return tuple(steps)
+
+
+def _mode_symbols():
+    """Fresh symbols of one mode's inputs, ζ = (η, η̇) and x = (x_v, x_ξ)."""
+    inputs = [ca.SX.sym(name) for name in _MODE_INPUTS]
+    return inputs, ca.vertcat(*inputs[:2]), ca.vertcat(*inputs[2:4])
+
+
+def _vec(expression):
+    return ca.vec(ca.densify(expression))
+
+
 @lru_cache(maxsize=4)
 def _mode_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
     """One mode's step and its derivatives, as switches over the transition's regimes.
@@ -173,33 +203,25 @@ def _mode_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
     Each switch evaluates the formula of one regime only (:func:`transition_regime_ca`),
     chosen at run time by its first argument (:func:`regime_index_ca`), instead of all three
     as :func:`transition_ca` does: a third of the arithmetic of :func:`_stage_functions`.
-    step: (η, η̇, x_v, x_ξ, f, Δt, s_v, s_ξ) ↦ ψ (2);
+    step: (η, η̇, x_v, x_ξ, f, Δt, s_v, s_ξ) ↦ ψ (2) (:func:`_mode_steps`);
     forward: the same ↦ (ψ (2), vec Φ_i (4), vec Bψ_i (4));
     second: (…, λ_pos, λ_rate) ↦ (vec Huu_i (4), vec Huz_i (4), g_i (2)).
     """
-    eta, eta_rate, xv, xxi, f, dt, sv, sxi, lam_pos, lam_rate = (
-        ca.SX.sym(name) for name in ("eta", "eta_rate", "xv", "xxi", "f", "dt", "sv", "sxi",
-                                     "lam_pos", "lam_rate"))
-    zeta, x = ca.vertcat(eta, eta_rate), ca.vertcat(xv, xxi)
-    inputs = [eta, eta_rate, xv, xxi, f, dt, sv, sxi]
-    values, forwards, seconds = [], [], []
-    for regime in REGIMES:
-        v, xi = xv * sv, xxi * sxi
-        p11, p12, p21, p22 = transition_regime_ca(v, xi, dt, regime)
-        offset = f / v
-        psi = ca.vertcat(offset + p11 * (eta - offset) + p12 * eta_rate,
-                         p21 * (eta - offset) + p22 * eta_rate)
+    inputs, zeta, x = _mode_symbols()
+    lam_pos, lam_rate = ca.SX.sym("lam_pos"), ca.SX.sym("lam_rate")
+    steps, forwards, seconds = _mode_steps(), [], []
+    for regime, step in zip(REGIMES, steps, strict=True):
+        psi = step(*inputs)
         g = ca.gradient(lam_pos * psi[0] + lam_rate * psi[1], x)
-        values.append(ca.Function(f"vicmpc_mode_step_{regime}", inputs, [psi]))
         forwards.append(ca.Function(f"vicmpc_mode_fwd_{regime}", inputs,
-                                    [psi, ca.vec(ca.densify(ca.jacobian(psi, zeta))),
-                                     ca.vec(ca.densify(ca.jacobian(psi, x)))]))
+                                    [psi, _vec(ca.jacobian(psi, zeta)),
+                                     _vec(ca.jacobian(psi, x))]))
         seconds.append(ca.Function(f"vicmpc_mode_hess_{regime}",
                                    inputs + [lam_pos, lam_rate],
-                                   [ca.vec(ca.densify(ca.jacobian(g, x))),
-                                    ca.vec(ca.densify(ca.jacobian(g, zeta))), g]))
-    return tuple(ca.Function.conditional(f"vicmpc_mode_{kind}", functions[:2], functions[2])
-                 for kind, functions in (("step", values), ("fwd", forwards),
+                                   [_vec(ca.jacobian(g, x)), _vec(ca.jacobian(g, zeta)), g]))
+    return tuple(ca.Function.conditional(f"vicmpc_mode_{kind}", list(functions[:2]),
+                                         functions[2])
+                 for kind, functions in (("step", steps), ("fwd", forwards),
                                          ("hess", seconds)))
 
 
@@ -219,29 +241,18 @@ def mode_derivative_functions() -> tuple[tuple[ca.Function, ...], tuple[ca.Funct
     with the costate λ = (λ_pos, λ_rate) of the mode, Huu_i = λ_pos ∂²ψ_pos/∂x² + λ_rate
     ∂²ψ_rate/∂x², Huz_i likewise, g_i = Bψ_iᵀ λ (what :func:`_mode_functions`' ``hess``
     gives, from one evaluation of the transcendental parts instead of two);
-    values: the same inputs ↦ ψ (2).
+    values: the same inputs ↦ ψ (2), the functions of :func:`_mode_steps`.
     """
-    eta, eta_rate, xv, xxi, f, dt, sv, sxi = (
-        ca.SX.sym(name) for name in ("eta", "eta_rate", "xv", "xxi", "f", "dt", "sv", "sxi"))
-    zeta, x = ca.vertcat(eta, eta_rate), ca.vertcat(xv, xxi)
-    inputs = [eta, eta_rate, xv, xxi, f, dt, sv, sxi]
-
-    def vec(expression):
-        return ca.vec(ca.densify(expression))
-
-    derivatives, values = [], []
-    for regime in REGIMES:
-        p11, p12, p21, p22 = transition_regime_ca(xv * sv, xxi * sxi, dt, regime)
-        offset = f / (xv * sv)
-        psi = ca.vertcat(offset + p11 * (eta - offset) + p12 * eta_rate,
-                         p21 * (eta - offset) + p22 * eta_rate)
-        out = ca.vertcat(psi, vec(ca.jacobian(psi, zeta)), vec(ca.jacobian(psi, x)),
-                         vec(ca.hessian(psi[0], x)[0]), vec(ca.hessian(psi[1], x)[0]),
-                         vec(ca.jacobian(ca.gradient(psi[0], x), zeta)),
-                         vec(ca.jacobian(ca.gradient(psi[1], x), zeta)))
+    inputs, zeta, x = _mode_symbols()
+    derivatives = []
+    for regime, step in zip(REGIMES, _mode_steps(), strict=True):
+        psi = step(*inputs)
+        out = ca.vertcat(psi, _vec(ca.jacobian(psi, zeta)), _vec(ca.jacobian(psi, x)),
+                         _vec(ca.hessian(psi[0], x)[0]), _vec(ca.hessian(psi[1], x)[0]),
+                         _vec(ca.jacobian(ca.gradient(psi[0], x), zeta)),
+                         _vec(ca.jacobian(ca.gradient(psi[1], x), zeta)))
         derivatives.append(ca.Function(f"vicmpc_mode_derivatives_{regime}", inputs, [out]))
-        values.append(ca.Function(f"vicmpc_mode_value_{regime}", inputs, [psi]))
-    return tuple(derivatives), tuple(values)
+    return tuple(derivatives), _mode_steps()
 
 
 def _gather(sparsity: ca.Sparsity, m: int) -> list[int]:
