@@ -62,3 +62,11 @@ def test_a_warm_start_that_does_not_converge_is_retried_cold():
     assert cold.found and retried.found, retried.status
     assert retried.iterations == 1 + cold.iterations
     assert retried.cost == pytest.approx(cold.cost, rel=1e-9)
+
+
+@pytest.mark.parametrize("values", [[3.0, 1.0, 2.0], [4.0, 1.0, 3.0, 2.0], [5.0]])
+def test_the_partitioned_median_is_numpys(values):
+    from vicmpc.common.solvers.interior import _median
+
+    assert _median(np.array(values)) == np.median(values)
+    assert _median(np.array([])) == 1.0

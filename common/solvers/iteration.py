@@ -19,7 +19,7 @@ Newton kernels of :mod:`.riccati` and compiled like them (:func:`.kernels.compil
 
 With a C compiler the same functions run as hand-written C (:mod:`.native`,
 ``iteration.c``, tested equal to these; measured at m = 6, N = 30: ``newton`` 3–4×,
-``again`` 2–3×, ``evaluate`` 1.7–1.9× faster, ``trial`` about the same); these generated
+``again`` 2–3×, ``evaluate`` 1.6–2.1× faster, ``trial`` about the same); these generated
 ones are the fallback and the specification.
 
 The notation is that of :mod:`.interior`: w = [x; s] with x the scaled plan (N, 2m) in C
