@@ -21,7 +21,6 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
-import shutil
 from functools import lru_cache
 from pathlib import Path
 
@@ -108,9 +107,9 @@ def _library(m: int) -> ctypes.CDLL | None:
 
 
 def available(m: int) -> bool:
-    """Whether the hand-written iteration can be built (a C compiler) and was, for task
-    dimension m."""
-    return shutil.which(os.environ.get("CC", "gcc")) is not None and _library(m) is not None
+    """Whether the hand-written iteration is built for task dimension m (it needs a C
+    compiler: :func:`.kernels.build_library`)."""
+    return _library(m) is not None
 
 
 def _sizes(m: int, N: int) -> dict[str, int]:
