@@ -221,19 +221,35 @@ static void backward_vector(const double *L, double *v)
     }
 }
 
-/* Largest α ≤ 1 with d + α·sign·step ≥ (1 − τ)·d for all entries (iteration.
- * _fraction_to_boundary), given 1/d (``inverse``); sign = 0 takes d = ``inverse`` itself and
- * step as it is. */
-static double fraction_to_boundary(int size, const double *inverse, const double *step,
-                                   double sign, double tau)
+/* α = min(1, τ / the fastest relative approach to a boundary) (iteration._fraction_to_boundary;
+ * comparisons with NaN are false, so NaNs are ignored, as by fmax). */
+static double boundary_step(double fastest, double tau)
 {
-    double fastest = 0.0; /* comparisons with NaN are false: NaNs are ignored, as by fmax */
+    return fastest <= tau ? 1.0 : tau / fastest;
+}
+
+/* Largest α ≤ 1 with d + α·sign·step ≥ (1 − τ)·d for all entries, given 1/d. */
+static double fraction_to_boundary(int size, const double *inverse_distance,
+                                   const double *step, double sign, double tau)
+{
+    double fastest = 0.0;
     for (int j = 0; j < size; ++j) {
-        const double s = sign == 0.0 ? step[j] : sign * step[j];
-        const double rate = s >= 0.0 ? 0.0 : sign == 0.0 ? -s / inverse[j] : -s * inverse[j];
+        const double s = sign * step[j];
+        const double rate = s >= 0.0 ? 0.0 : -s * inverse_distance[j];
         fastest = rate > fastest ? rate : fastest;
     }
-    return fastest <= tau ? 1.0 : tau / fastest;
+    return boundary_step(fastest, tau);
+}
+
+/* The same for a multiplier z > 0 and its step: largest α ≤ 1 with z + α·dz ≥ (1 − τ)·z. */
+static double fraction_to_zero(int size, const double *z, const double *dz, double tau)
+{
+    double fastest = 0.0;
+    for (int j = 0; j < size; ++j) {
+        const double rate = dz[j] >= 0.0 ? 0.0 : -dz[j] / z[j];
+        fastest = rate > fastest ? rate : fastest;
+    }
+    return boundary_step(fastest, tau);
 }
 
 /* The arguments, in order (one pointer each; scalars as pointers to one double):
@@ -395,8 +411,8 @@ int vicmpc_newton(int N, int factor, double **arg)
     }
     const double alpha_primal = fmin(fraction_to_boundary(nw, inv_l, dw, 1.0, tau),
                                      fraction_to_boundary(nw, inv_u, dw, -1.0, tau));
-    const double alpha_dual = fmin(fraction_to_boundary(nw, zl, dzl, 0.0, tau),
-                                   fraction_to_boundary(nw, zu, dzu, 0.0, tau));
+    const double alpha_dual = fmin(fraction_to_zero(nw, zl, dzl, tau),
+                                   fraction_to_zero(nw, zu, dzu, tau));
     info[0] = !factor ? 0.0 : failed ? failed_pivot : least_pivot;
     info[1] = slope;
     info[2] = alpha_primal;
