@@ -4,7 +4,7 @@ import numpy as np
 
 from vicmpc.common import protocol as P
 from vicmpc.services.loop.inbox import PlanInbox
-from vicmpc.services.loop.main import RingStats
+from vicmpc.services.loop.realtime import RingStats
 
 
 class _Sample:

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import ctypes
-import gc
 import os
 import sys
 import time
@@ -25,80 +23,32 @@ import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import GainError, VicmpcError
-from vicmpc.common.loopcore import SOURCES, STRATEGIES, LoopCore, make_strategy, tick_fields
+from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy, tick_fields
 from vicmpc.common.plant import MujocoPlant
-from vicmpc.common.scenarios import SCENARIOS, Scenario, make_scenario
+from vicmpc.common.scenarios import Scenario, make_scenario
 from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.strategies import MpcStrategy, Plan
 
-from ..affinity import add_cpus_argument, apply_affinity
-from ..plant_flags import add_plant_arguments, choose_clock
+from ..affinity import apply_affinity
+from ..plant_flags import choose_clock
 from ..transport import (
-    add_zenoh_arguments,
-    command_arguments,
     open_session,
     publisher,
-    reply,
     serve,
 )
+from .arguments import parser
+from .commands import Commands
 from .inbox import PlanInbox
+from .realtime import RingStats, SlackCollector, lock_memory, realtime_priority
+from .wrenches import WrenchBoard
 
-#: Largest wrench the emulator accepts from the network [N], [Nm].
-MAX_FORCE, MAX_TORQUE = 200.0, 30.0
 #: Samples read per channel per tick (bounded work).
 READS_PER_TICK = 4
 #: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
 INPUT_EVERY = 10
-#: Seconds before a deadline the loop stops sleeping and spins (default of --spin).
-SPIN = 2e-4
-#: The loop clocks: deadlines on the host's clock, simulated time, the robot's packets.
-CLOCKS = ("realtime", "sim", "robot")
 
 
-class RingStats:
-    """The last ``size`` values of a quantity, for percentiles in status samples."""
-
-    def __init__(self, size: int = 4096):
-        self.values = np.zeros(size)
-        self.count = 0
-
-    def add(self, value: float) -> None:
-        self.values[self.count % len(self.values)] = value
-        self.count += 1
-
-    def summary(self, scale: float = 1e6) -> dict:
-        n = min(self.count, len(self.values))
-        if n == 0:
-            return {"count": 0}
-        v = self.values[:n] * scale
-        p50, p99, p999 = np.percentile(v, [50, 99, 99.9])
-        return {"count": self.count, "p50": float(p50), "p99": float(p99),
-                "p999": float(p999), "max": float(v.max())}
-
-
-def _lock_memory() -> str:
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        if libc.mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
-            return f"mlockall failed (errno {ctypes.get_errno()})"
-        return "locked"
-    except OSError as exc:
-        return f"mlockall unavailable ({exc})"
-
-
-def _realtime_priority(priority: int) -> str:
-    if priority <= 0:
-        return "normal scheduler (--rt-priority 0)"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (PermissionError, OSError, AttributeError) as exc:
-        print(f"vicmpc-loop: warning: SCHED_FIFO {priority} not permitted ({exc}); "
-              "running with the normal scheduler", file=sys.stderr)
-        return "normal scheduler (SCHED_FIFO refused)"
-
-
-class LoopService:
+class LoopService(Commands):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
@@ -146,11 +96,10 @@ class LoopService:
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
         self.plant_state = self.plant.state()
         self.k = 0
-        self.wrenches: list[tuple[float, float, np.ndarray]] = []
+        self.wrench_board = WrenchBoard()
         self.inbox.m = self.scenario.task.m
         self.inbox.reset()
         self.kref_guard = P.SequenceGuard()
-        self.wrench_guard = P.SequenceGuard()
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
         self.max_age = (self.plan_max_age if self.plan_max_age is not None
@@ -220,88 +169,11 @@ class LoopService:
 
     def _read_wrench(self, sample) -> None:
         try:
-            msg = P.decode("wrench", sample.payload.to_bytes())
-            self.wrench_guard.check(msg)
-            w = msg["wrench"]
-            if msg["frame"] != "world":
-                raise P.ProtocolError("invalid", "only frame 'world' is supported")
-            if np.linalg.norm(w[:3]) > MAX_FORCE or np.linalg.norm(w[3:]) > MAX_TORQUE:
-                raise P.ProtocolError("invalid", "wrench above the emulator's limits")
-            if not 0.0 < msg["duration"] <= 3600.0:
-                raise P.ProtocolError("invalid", "duration must be in (0, 3600] s")
+            self.wrench_board.read(sample.payload.to_bytes(), self.plant_state.t)
         except P.ProtocolError as exc:
             self._reject("wrench", exc.reason)
             return
-        self.wrenches = [x for x in self.wrenches if x[0] + x[1] > self.plant_state.t][-63:]
-        self.wrenches.append((msg["start"], msg["duration"], w))
         self.accepted["wrench"] += 1
-
-    def _wrench_at(self, t: float) -> np.ndarray:
-        total = np.zeros(6)
-        for start, duration, w in self.wrenches:
-            if start <= t < start + duration:
-                total += w
-        return total
-
-    # -- commands -------------------------------------------------------------------------
-    def _handle_commands(self) -> None:
-        for verb, queryable in self.commands.items():
-            query = queryable.try_recv()
-            if query is None:
-                continue
-            try:
-                answer = self._command(verb, command_arguments(query))
-            except Exception as exc:  # a bad command must not stop the loop
-                answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}"}
-            reply(query, answer)
-
-    def _command(self, verb: str, args: dict) -> dict:
-        if verb == "start":
-            until = args.get("until")
-            if until is not None and not (isinstance(until, int | float) and until >= 0):
-                return {"ok": False, "message": "until must be a loop time ≥ 0 in seconds"}
-            self.stop_at = None if until is None else float(until)
-            self.running = True
-        elif verb == "stop":
-            self.running = False
-        elif verb == "reset":
-            scenario = args.get("scenario", self.scenario.name)
-            strategy = args.get("strategy", self.strategy_name)
-            if scenario not in SCENARIOS or strategy not in STRATEGIES:
-                return {"ok": False, "message": f"unknown scenario or strategy: {args}"}
-            friction = args.get("friction", None)
-            self.reset(scenario, strategy, friction)
-            self.running = bool(args.get("start", False))
-        elif verb == "strategy":
-            name = args.get("name")
-            if name not in STRATEGIES:
-                return {"ok": False, "message": f"strategy must be one of {STRATEGIES}"}
-            self.strategy_name = name
-            self.strategy = make_strategy(name, self.scenario)
-            self.core.strategy = self.strategy
-        elif verb == "recover":  # a latched fault cleared: run again from here
-            if self.fault is None:
-                return {"ok": True, "message": "no fault to recover from", **self._config()}
-            self.fault = None
-            self.running = True
-        elif verb == "config":
-            for name, value in dict(args.get("set", {})).items():
-                if name == "decimation":
-                    self.decimation = max(1, int(value))
-                elif name == "plan_max_age":
-                    self.max_age = float(value)
-                else:
-                    return {"ok": False, "message": f"cannot set {name!r}"}
-        return {"ok": True, "message": verb, **self._config()}
-
-    def _config(self) -> dict:
-        return {
-            "scenario": self.scenario.name, "strategy": self.strategy_name,
-            "clock": self.clock, "friction": self.friction, "running": self.running,
-            "t": self.plant_state.t, "decimation": self.decimation, "plan_max_age": self.max_age,
-            "mpc_period": self.scenario.mpc.period, "T": self.scenario.mpc.T,
-            "N": self.scenario.mpc.N, "robot": self.robot, "plant": self.plant_name,
-        }
 
     # -- outputs --------------------------------------------------------------------------
     def encode_state(self, fields: dict, solve: bool) -> bytes:
@@ -390,7 +262,7 @@ class LoopService:
                 and self.k % self.period_ticks == 0):
             self._solve_request()
         tick = self.core.act(plant_state)
-        wrench = self._wrench_at(plant_state.t)
+        wrench = self.wrench_board.at(plant_state.t)
         if self.k % self.decimation == 0:
             self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
         self.step_plant(tick.tau, wrench)
@@ -407,8 +279,8 @@ class LoopService:
         dt = self.scenario.robot.dt
         self.affinity = apply_affinity(self.args.cpus, "loop")
         if self.clock in ("realtime", "robot"):
-            self.scheduling = _realtime_priority(self.args.rt_priority)
-            self.memory = _lock_memory()
+            self.scheduling = realtime_priority(self.args.rt_priority)
+            self.memory = lock_memory()
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
@@ -463,62 +335,6 @@ class LoopService:
             self.misses += 1
             deadline += np.floor(late / dt) * dt
         return deadline
-
-
-class SlackCollector:
-    """The garbage collector kept out of the ticks: everything alive at start frozen, automatic
-    collection off, the young generation collected only where called (between ticks)."""
-
-    def __init__(self):
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        self.frozen = gc.get_freeze_count()  # counted once: it walks every frozen object (ms)
-        self.collections = 0
-        self.longest_us = 0.0
-
-    def collect(self) -> None:
-        start = time.perf_counter()
-        gc.collect(0)
-        self.collections += 1
-        self.longest_us = max(self.longest_us, (time.perf_counter() - start) * 1e6)
-
-    def summary(self) -> dict:
-        return {"automatic": gc.isenabled(), "frozen": self.frozen,
-                "collections_between_ticks": self.collections, "longest_us": self.longest_us}
-
-    def close(self) -> None:
-        gc.enable()
-
-
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vicmpc-loop", description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
-    p.add_argument("--strategy", choices=STRATEGIES, default="mpc")
-    p.add_argument("--clock", choices=CLOCKS, default=None,
-                   help="realtime (default), sim, or robot (--plant franka: the robot paces)")
-    add_plant_arguments(p)
-    p.add_argument("--friction", choices=("on", "off"), default=None)
-    p.add_argument("--decimation", type=int, default=1, help="publish every k-th state")
-    p.add_argument("--plan-max-age", type=float, default=None,
-                   help="seconds after t_j a plan is still followed (default: its horizon T)")
-    p.add_argument("--sim-wait", type=float, default=30.0,
-                   help="sim clock: seconds to wait for the plan of a sample instant")
-    p.add_argument("--status-period", type=float, default=0.5, help="seconds between status")
-    p.add_argument("--duration", type=float, default=None, help="exit at this loop time [s]")
-    p.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority, 0 = off")
-    p.add_argument("--spin", type=float, default=SPIN,
-                   help="realtime clock: seconds before each deadline spent spinning instead "
-                        "of sleeping (default 0.0002; on a core of the loop's own, 0.001 keeps "
-                        "the core busy and its caches warm: ticks take about half as long)")
-    add_cpus_argument(p)
-    start = p.add_mutually_exclusive_group()
-    start.add_argument("--autostart", dest="autostart", action="store_true", default=None,
-                       help="run at once (default for the realtime and robot clocks)")
-    start.add_argument("--wait-start", dest="autostart", action="store_false",
-                       help="wait for cmd/start (default for the sim clock)")
-    add_zenoh_arguments(p, identity="loop")
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

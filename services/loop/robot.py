@@ -39,7 +39,8 @@ from vicmpc.common.impedance import NullSpacePosture
 from vicmpc.common.loopcore import LoopCore, tick_fields
 from vicmpc.common.scenarios import Scenario, make_scenario
 
-from .main import LoopService, RingStats
+from .main import LoopService
+from .realtime import RingStats
 
 #: Peak speeds of the approach to a scenario's reference: [m/s], [rad/s].
 APPROACH_SPEED, APPROACH_TURN = 0.1, 0.5

@@ -37,7 +37,7 @@ from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES
 
 from ..affinity import add_cpus_argument, apply_affinity
-from ..loop.main import RingStats
+from ..loop.realtime import RingStats
 from ..transport import (
     add_zenoh_arguments,
     command_arguments,

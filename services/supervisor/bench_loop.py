@@ -34,8 +34,8 @@ from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
+from ..loop.arguments import parser as loop_parser
 from ..loop.main import LoopService
-from ..loop.main import parser as loop_parser
 from ..transport import open_session
 
 SCENARIO = "paper-fr3-contact"
@@ -112,7 +112,7 @@ def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
     core.observe(plant_state, tau)
     marks.append(clock())
     result = TickResult(tau, gains, core.K_ref, core.modes.v, core.F_ext_hat)
-    wrench = service._wrench_at(plant_state.t)
+    wrench = service.wrench_board.at(plant_state.t)
     fields = tick_fields(core, plant_state, result, wrench)
     marks.append(clock())
     service.encode_state(fields, solve=False)

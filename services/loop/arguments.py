@@ -1,0 +1,47 @@
+"""``vicmpc-loop``'s command line, declared once for the service and the bench."""
+
+from __future__ import annotations
+
+import argparse
+
+from vicmpc.common.loopcore import STRATEGIES
+from vicmpc.common.scenarios import SCENARIOS
+
+from ..affinity import add_cpus_argument
+from ..plant_flags import add_plant_arguments
+from ..transport import add_zenoh_arguments
+
+#: Seconds before a deadline the loop stops sleeping and spins (default of --spin).
+SPIN = 2e-4
+#: The loop clocks: deadlines on the host's clock, simulated time, the robot's packets.
+CLOCKS = ("realtime", "sim", "robot")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vicmpc-loop", description="the 1 kHz impedance loop")
+    p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
+    p.add_argument("--strategy", choices=STRATEGIES, default="mpc")
+    p.add_argument("--clock", choices=CLOCKS, default=None,
+                   help="realtime (default), sim, or robot (--plant franka: the robot paces)")
+    add_plant_arguments(p)
+    p.add_argument("--friction", choices=("on", "off"), default=None)
+    p.add_argument("--decimation", type=int, default=1, help="publish every k-th state")
+    p.add_argument("--plan-max-age", type=float, default=None,
+                   help="seconds after t_j a plan is still followed (default: its horizon T)")
+    p.add_argument("--sim-wait", type=float, default=30.0,
+                   help="sim clock: seconds to wait for the plan of a sample instant")
+    p.add_argument("--status-period", type=float, default=0.5, help="seconds between status")
+    p.add_argument("--duration", type=float, default=None, help="exit at this loop time [s]")
+    p.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority, 0 = off")
+    p.add_argument("--spin", type=float, default=SPIN,
+                   help="realtime clock: seconds before each deadline spent spinning instead "
+                        "of sleeping (default 0.0002; on a core of the loop's own, 0.001 keeps "
+                        "the core busy and its caches warm: ticks take about half as long)")
+    add_cpus_argument(p)
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--autostart", dest="autostart", action="store_true", default=None,
+                       help="run at once (default for the realtime and robot clocks)")
+    start.add_argument("--wait-start", dest="autostart", action="store_false",
+                       help="wait for cmd/start (default for the sim clock)")
+    add_zenoh_arguments(p, identity="loop")
+    return p

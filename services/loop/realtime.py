@@ -1,0 +1,83 @@
+"""What the loop process needs of its host to hold 1 kHz deadlines: percentiles kept without
+allocation, memory locked, a realtime scheduler, the garbage collector kept between ticks."""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import sys
+import time
+
+import numpy as np
+
+
+class RingStats:
+    """The last ``size`` values of a quantity, for percentiles in status samples."""
+
+    def __init__(self, size: int = 4096):
+        self.values = np.zeros(size)
+        self.count = 0
+
+    def add(self, value: float) -> None:
+        self.values[self.count % len(self.values)] = value
+        self.count += 1
+
+    def summary(self, scale: float = 1e6) -> dict:
+        n = min(self.count, len(self.values))
+        if n == 0:
+            return {"count": 0}
+        v = self.values[:n] * scale
+        p50, p99, p999 = np.percentile(v, [50, 99, 99.9])
+        return {"count": self.count, "p50": float(p50), "p99": float(p99),
+                "p999": float(p999), "max": float(v.max())}
+
+
+def lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): what happened, for status/loop."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        if libc.mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
+            return f"mlockall failed (errno {ctypes.get_errno()})"
+        return "locked"
+    except OSError as exc:
+        return f"mlockall unavailable ({exc})"
+
+
+def realtime_priority(priority: int) -> str:
+    """SCHED_FIFO at ``priority`` (0: off) when permitted: what happened, for status/loop."""
+    if priority <= 0:
+        return "normal scheduler (--rt-priority 0)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        print(f"vicmpc-loop: warning: SCHED_FIFO {priority} not permitted ({exc}); "
+              "running with the normal scheduler", file=sys.stderr)
+        return "normal scheduler (SCHED_FIFO refused)"
+
+
+class SlackCollector:
+    """The garbage collector kept out of the ticks: everything alive at start frozen, automatic
+    collection off, the young generation collected only where called (between ticks)."""
+
+    def __init__(self):
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self.frozen = gc.get_freeze_count()  # counted once: it walks every frozen object (ms)
+        self.collections = 0
+        self.longest_us = 0.0
+
+    def collect(self) -> None:
+        start = time.perf_counter()
+        gc.collect(0)
+        self.collections += 1
+        self.longest_us = max(self.longest_us, (time.perf_counter() - start) * 1e6)
+
+    def summary(self) -> dict:
+        return {"automatic": gc.isenabled(), "frozen": self.frozen,
+                "collections_between_ticks": self.collections, "longest_us": self.longest_us}
+
+    def close(self) -> None:
+        gc.enable()
