@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .diagonalisation import Modes, ModeTracker
-from .dynamics import TaskDynamics, TaskState, rotation_maps
+from .dynamics import TaskDynamics, TaskState
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
@@ -207,10 +207,6 @@ class LoopCore:
         k.position[:], k.rotation[:] = terms.position, terms.rotation
         k.ref_position[:], k.ref_velocity[:] = ref.position, ref.velocity
         k.ref_acceleration[:], k.ref_rotation[:] = ref.acceleration, ref.rotation
-        if self.scenario.task.orientation:
-            maps = rotation_maps(terms, ref, plant.qd)
-            k.A[:], k.dA[:], k.J_body[:] = maps.A, maps.dA, maps.J_body
-            k.omega_body[:], k.rotation_error[:] = maps.omega_body, maps.error
         if k.dynamics() != TICK["OK"]:
             raise GainError(_SINGULAR)
         return TaskState(

@@ -80,6 +80,7 @@ class MujocoPlant:
         self._wrench = np.zeros(6)
         self._tau = np.zeros(self.n)
         self._pushed = False  # whether qfrc_applied holds a wrench
+        self._pushing = False  # whether the wrench to apply is nonzero
         self.data.qpos[:] = q0
         self.data.qvel[:] = np.zeros(self.n) if qd0 is None else qd0
         mujoco.mj_forward(self.model, self.data)
@@ -99,12 +100,13 @@ class MujocoPlant:
         if wrench.shape != (6,) or not np.isfinite(wrench).all():
             raise ValueError(f"a wrench is 6 finite numbers [fx fy fz tx ty tz], got {wrench}")
         self._wrench = wrench.copy()
+        self._pushing = bool(wrench.any())
 
     def step(self, tau: np.ndarray) -> PlantState:
         m, d = self.model, self.data
         self._tau = np.array(tau, dtype=float)
-        d.ctrl[:] = self._tau
-        if self._wrench.any():
+        d.ctrl = self._tau
+        if self._pushing:
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._site)

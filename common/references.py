@@ -32,13 +32,19 @@ class SinusoidalPose:
     omega: np.ndarray = field(default_factory=lambda: np.zeros(3))
     phase: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
+    def __post_init__(self):
+        # the derivatives' factors a ⊙ ω and −a ⊙ ω², once: at() runs every tick
+        object.__setattr__(self, "_rate", self.amplitude * self.omega)
+        object.__setattr__(self, "_curvature", -self.amplitude * self.omega**2)
+
     def at(self, t: float) -> PoseReference:
         """The reference pose, velocity and acceleration at time t in [s]."""
-        arg = self.omega * t + self.phase
+        arg = self.omega * t
+        arg += self.phase
         sin = np.sin(arg)
         return PoseReference(
             position=self.position + self.amplitude * sin,
-            velocity=self.amplitude * self.omega * np.cos(arg),
-            acceleration=-self.amplitude * self.omega**2 * sin,
+            velocity=self._rate * np.cos(arg),
+            acceleration=self._curvature * sin,
             rotation=self.rotation,
         )

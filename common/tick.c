@@ -1,7 +1,7 @@
 /* The 1 kHz tick's linear algebra in C: eq. 2 and the task error, the double diagonalisation
  * with continuous slots (eq. 6), eq. 3 with the null-space posture, the torque guards and the
- * momentum observer. The rotation maps (log₃, Jlog₃ and its rate) stay Pinocchio's, computed
- * before the call, so that the loop's numbers are Pinocchio's own. The same computations as dynamics.py, diagonalisation.py, impedance.py,
+ * momentum observer, with the rotation maps (log₃, Jlog₃ and its rate) by Pinocchio's own
+ * formulas. The same computations as dynamics.py, diagonalisation.py, impedance.py,
  * guards.py and observer.py (the readable statement, and the fallback without a compiler);
  * tests/test_tick.py checks they agree.
  *
@@ -189,6 +189,138 @@ static void skew(const double *w, double *S) {
     S[6] = -w[1]; S[7] = w[0];  S[8] = 0.0;
 }
 
+/* ---- log₃, Jlog₃ and exp₃ as Pinocchio computes them ------------------------------------
+ * Pinocchio's formulas, branches and Taylor thresholds (its spatial/log.hxx and explog.hxx),
+ * in its order of operations: Ȧ below is a central difference, which turns any difference
+ * in Jlog₃ into a hundred-thousand-fold larger one, so the formulas must be the same ones.
+ * Matrices are row-major 3×3; M[i * 3 + j] is Pinocchio's M(i, j). */
+
+#define EPS 2.220446049250313e-16 /* DBL_EPSILON */
+#define PI 3.141592653589793
+
+static double taylor_precision(int degree) { return pow(EPS, 1.0 / (double)(degree + 1)); }
+
+static double norm3(const double *v) { return sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
+
+static void cross3(const double *a, const double *b, double *out) {
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* renormalize_rotation_matrix: columns 0 and 1 normalised, 2 = 0 × 1, then 0 = 1 × 2 */
+static void renormalize(const double *R, double *out) {
+    double c0[3], c1[3], c2[3], n0, n1;
+    for (int i = 0; i < 3; i++) { c0[i] = R[i * 3]; c1[i] = R[i * 3 + 1]; }
+    n0 = norm3(c0); n1 = norm3(c1);
+    for (int i = 0; i < 3; i++) { c0[i] /= n0; c1[i] /= n1; }
+    cross3(c0, c1, c2);
+    cross3(c1, c2, c0);
+    for (int i = 0; i < 3; i++) { out[i * 3] = c0[i]; out[i * 3 + 1] = c1[i]; out[i * 3 + 2] = c2[i]; }
+}
+
+/* internal::compute_theta_axis<i0>: angle and axis near θ = π from the largest diagonal term */
+static void theta_axis(int i0, double val, const double *R, double *angle, double *axis) {
+    const int i1 = (i0 + 1) % 3, i2 = (i0 + 2) % 3;
+    const double s = sqrt(val + EPS + EPS * EPS) * (R[i2 * 3 + i1] >= R[i1 * 3 + i2] ? 1.0 : -1.0);
+    axis[i0] = s / 2.0;
+    axis[i1] = 1.0 / (2.0 * s) * (R[i1 * 3 + i0] + R[i0 * 3 + i1]);
+    axis[i2] = 1.0 / (2.0 * s) * (R[i2 * 3 + i0] + R[i0 * 3 + i2]);
+    const double w = 1.0 / (2.0 * s) * (R[i2 * 3 + i1] - R[i1 * 3 + i2]);
+    const double axis_norm = norm3(axis);
+    *angle = 2.0 * atan2(axis_norm, w);
+    for (int i = 0; i < 3; i++) axis[i] /= axis_norm;
+}
+
+/* log3_impl: the rotation vector of R and its angle θ */
+static void log3(const double *R, double *theta, double *out) {
+    const double prec = taylor_precision(2);
+    double Rn[9];
+    renormalize(R, Rn);
+    const double tr = Rn[0] + Rn[4] + Rn[8];
+    const double cos_value = (tr - 1.0) / 2.0;
+    double val[3];
+    for (int k = 0; k < 3; k++) val[k] = 2.0 * Rn[k * 4] - tr + 1.0;
+    int i0 = val[0] >= val[1] ? (val[0] >= val[2] ? 0 : 2) : (val[1] >= val[2] ? 1 : 2);
+    double theta_singular, axis_singular[3];
+    theta_axis(i0, val[i0], Rn, &theta_singular, axis_singular);
+    const double acos_expansion = sqrt(2.0 * (1.0 - cos_value) + EPS * EPS);
+    const double theta_nominal = tr <= 3.0 - prec
+        ? (tr >= -1.0 + prec ? acos(cos_value) : PI - acos_expansion) : acos_expansion;
+    double antisym[3];
+    antisym[0] = 0.5 * (Rn[7] - Rn[5]);
+    antisym[1] = 0.5 * (Rn[2] - Rn[6]);
+    antisym[2] = 0.5 * (Rn[3] - Rn[1]);
+    const double n2 = antisym[0] * antisym[0] + antisym[1] * antisym[1] + antisym[2] * antisym[2];
+    const double t = theta_nominal >= prec ? theta_nominal / sin(theta_nominal)
+                                           : 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0;
+    const int nominal = cos_value >= -1.0 + prec;
+    *theta = nominal ? theta_nominal : theta_singular;
+    for (int k = 0; k < 3; k++) out[k] = nominal ? t * antisym[k] : theta_singular * axis_singular[k];
+}
+
+/* Jlog3(R): the right Jacobian of log₃ at R */
+static void jlog3(const double *R, double *J) {
+    double theta, l[3];
+    log3(R, &theta, l);
+    const double st = sin(theta), ct = cos(theta);
+    const double st_1mct = st / (1.0 - ct);
+    const double prec = taylor_precision(3);
+    const double alpha = theta < prec ? 1.0 / 12.0 + theta * theta / 720.0
+                                      : 1.0 / (theta * theta) - st_1mct / (2.0 * theta);
+    const double diag = theta < prec ? 0.5 * (2.0 - theta * theta / 6.0) : 0.5 * (theta * st_1mct);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) J[i * 3 + j] = (alpha * l[i]) * l[j];
+    for (int i = 0; i < 3; i++) J[i * 4] += diag;
+    const double h0 = 0.5 * l[0], h1 = 0.5 * l[1], h2 = 0.5 * l[2];
+    J[1] -= h2; J[2] += h1; J[3] += h2; J[5] -= h0; J[6] -= h1; J[7] += h0;
+}
+
+/* exp3: the rotation of rotation vector v */
+static void exp3(const double *v, double *out) {
+    const double prec = taylor_precision(3);
+    const double t2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + EPS * EPS;
+    const double t = sqrt(t2), st = sin(t);
+    double ct = cos(t);
+    const double a_vxvx = t > prec ? (1 - ct) / t2 : 1.0 / 2.0 - t2 / 24;
+    const double a_vx = t > prec ? st / t : 1.0 - t2 / 6;
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) out[i * 3 + j] = (a_vxvx * v[i]) * v[j];
+    out[1] -= a_vx * v[2]; out[3] += a_vx * v[2];
+    out[2] += a_vx * v[1]; out[6] -= a_vx * v[1];
+    out[5] -= a_vx * v[0]; out[7] += a_vx * v[0];
+    ct = t > prec ? ct : 1.0 - t2 / 2;
+    for (int i = 0; i < 3; i++) out[i * 4] += ct;
+}
+
+/* dynamics.rotation_maps: E = R_refᵀ R, J_body = Rᵀ J_ω, ω_b = J_body q̇, log₃(E), A = Jlog₃(E)
+ * and Ȧ by the central difference of dynamics._orientation_map_rate */
+static void rotation_maps(vicmpc_tick *c) {
+    const int n = c->n;
+    double E[9], theta, step[3], Es[9], S[9], plus[9], minus[9];
+    matmul_tn(c->ref_rotation, c->rotation, E, 3, 3, 3);
+    matmul_tn(c->rotation, c->J6 + 3 * n, c->J_body, 3, 3, n);
+    matvec(c->J_body, c->qd, c->omega_body, 3, n);
+    log3(E, &theta, c->rotation_error);
+    jlog3(E, c->A);
+    const double *w = c->omega_body;
+    const double speed = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    if (speed < 1e-12) {
+        memset(c->dA, 0, sizeof(double) * 9);
+        return;
+    }
+    const double h = 1e-5 / speed;
+    for (int i = 0; i < 3; i++) step[i] = w[i] * h;
+    exp3(step, S);
+    matmul(E, S, Es, 3, 3, 3);
+    jlog3(Es, plus);
+    for (int i = 0; i < 3; i++) step[i] = -w[i] * h;
+    exp3(step, S);
+    matmul(E, S, Es, 3, 3, 3);
+    jlog3(Es, minus);
+    for (int i = 0; i < 9; i++) c->dA[i] = (plus[i] - minus[i]) / (2.0 * h);
+}
+
 /* ---- eq. 2 and the task error --------------------------------------------------------- */
 
 static void task_rows(vicmpc_tick *c, double *dJ) {
@@ -200,7 +332,7 @@ static void task_rows(vicmpc_tick *c, double *dJ) {
         c->x_err[i] = c->position[row] - c->ref_position[row];
     }
     if (!c->orientation) return;
-    /* the rotational rows from what Pinocchio gave (tick.py): A = Jlog₃(E), Ȧ, J_body, ω_b */
+    rotation_maps(c);                                           /* A, Ȧ, J_body, ω_b, log₃ */
     double dJb[3 * NMAX], W[9], tmp[3 * NMAX];
     matmul_tn(c->rotation, c->dJ6 + 3 * n, dJb, 3, 3, n);
     skew(c->omega_body, W);

@@ -63,7 +63,7 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("ref_position", "double*", (3,)), ("ref_velocity", "double*", (3,)),
     ("ref_acceleration", "double*", (3,)), ("ref_rotation", "double*", (3, 3)),
     ("K_ref", "double*", ("m", "m")),
-    # the rotation maps (Pinocchio's): A = Jlog₃(R_refᵀR), Ȧ, J_body = Rᵀ J_ω, ω_b, log₃
+    # the rotation maps, computed in the kernel: A = Jlog₃(R_refᵀR), Ȧ, J_body = Rᵀ J_ω, ω_b, log₃
     ("A", "double*", (3, 3)), ("dA", "double*", (3, 3)), ("J_body", "double*", (3, "n")),
     ("omega_body", "double*", (3,)), ("rotation_error", "double*", (3,)),
     # outputs of dynamics and modes (H is also the tracker's state: the previous basis)

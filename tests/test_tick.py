@@ -5,9 +5,11 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from vicmpc.common import tick
+from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.plant import PlantState
@@ -75,6 +77,28 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
     assert fast_core.guard.counters == numpy_core.guard.counters
     if np.isfinite(scenario.robot.tau_rate_max):  # random states hit the FR3's rate guard
         assert fast_core.guard.counters.rate_limited > 0
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1.8e-4, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-7])
+def test_kernel_rotation_maps_are_pinocchio_s(angle):
+    """log₃, Jlog₃ and the central-difference Ȧ in C against dynamics.rotation_maps (Pinocchio's
+    own functions), at orientation errors from none through the small-angle branches to ~π."""
+    scenario = make_scenario("paper-fr3-contact")
+    core = LoopCore(scenario, make_strategy("naive", scenario))
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        axis = rng.normal(size=3)
+        state = next(_random_states(scenario, 1, seed=int(rng.integers(1000))))
+        terms = core.dynamics.terms(state.q, state.qd)
+        rotation = terms.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)).T
+        ref = PoseReference(position=terms.position, rotation=rotation)
+        core._compiled_dynamics(state, ref)
+        expected = rotation_maps(terms, ref, state.qd)
+        k = core.kernel
+        for got, want in ((k.rotation_error, expected.error), (k.A, expected.A),
+                          (k.J_body, expected.J_body), (k.omega_body, expected.omega_body)):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(k.dA, expected.dA, rtol=1e-8, atol=1e-9)
 
 
 def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
