@@ -2,10 +2,12 @@ import json
 import os
 import random
 import select
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -13,7 +15,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from vicmpc.common import protocol as P
 from vicmpc.common.robot import load_robot
+from vicmpc.common.scenarios import Scenario
 
 
 @pytest.fixture(scope="session")
@@ -176,3 +180,199 @@ class System:
                 return status
         raise AssertionError(f"timed out waiting for {what}; last status {status}\n"
                              f"{self.logs()}")
+
+
+# -- the attack tests' read-back of what the loop applied ------------------------------------
+
+
+class StateWatch:
+    """The loop's state samples as heard on zenoh: the read-back of what it applied.
+
+    Keeps, per sample of a ``loop-*`` sender (each sender's sequence increasing: replays and
+    the fuzzer's forgeries, marked ``gain_source: fuzz``, are skipped), the wall time, seq, loop
+    time, watchdog, gain source, fault and sender, the raw bytes of :data:`ARRAYS`, and the
+    newest sample whole (:meth:`now`, what a forger copies).
+    """
+
+    ARRAYS = ("K_d", "D_d", "v", "xi", "v_ref", "K_ref", "tau")
+
+    def __init__(self, session: zenoh.Session, robot: str = "fr3"):
+        self._lock = threading.Lock()
+        self.rows: list[tuple] = []
+        self._raw: dict[str, list[bytes]] = {name: [] for name in self.ARRAYS}
+        self._last_seq: dict[str, int] = {}
+        self.latest: dict | None = None
+        self.sub = session.declare_subscriber(P.key(robot, "state"), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        try:
+            body = P.unpack(sample.payload.to_bytes())
+        except P.ProtocolError:
+            return
+        sender, seq = body.get("sender"), body.get("seq")
+        if (body.get("gain_source") == "fuzz" or not isinstance(sender, str)
+                or not sender.startswith("loop-") or type(seq) is not int
+                or seq <= self._last_seq.get(sender, -1)):
+            return
+        self._last_seq[sender] = seq
+        with self._lock:
+            self.rows.append((time.monotonic(), seq, body["t"], body["watchdog"],
+                              body["gain_source"], body["fault"], sender))
+            for name in self.ARRAYS:
+                self._raw[name].append(body[name])
+            self.latest = body
+
+    def now(self) -> tuple[float, dict]:
+        """The loop's newest time [s] as heard, and its newest sample (raw body)."""
+        latest = self.latest
+        if latest is None:
+            raise AssertionError("no state sample from the loop heard yet")
+        return latest["t"], latest
+
+    def wait(self, predicate, timeout: float, what: str) -> tuple:
+        """The first row heard from now on for which ``predicate(row)`` holds (rows are
+        (wall, seq, t, watchdog, gain_source, fault, sender))."""
+        with self._lock:
+            start = len(self.rows)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                rows = self.rows[start:]
+            for row in rows:
+                if predicate(row):
+                    return row
+            start += len(rows)
+            time.sleep(0.02)
+        last = self.rows[-1] if self.rows else None
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}; last row {last}")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+    def arrays(self, m: int, n: int, since: float = -np.inf) -> dict[str, np.ndarray]:
+        """Everything heard (from wall time ``since`` on) as arrays: ``wall``, ``seq``, ``t``,
+        ``watchdog``, ``source``, ``fault``, ``sender`` and :data:`ARRAYS` reshaped."""
+        shapes = {"K_d": (m, m), "D_d": (m, m), "K_ref": (m, m), "v": (m,), "xi": (m,),
+                  "v_ref": (m,), "tau": (n,)}
+        with self._lock:
+            rows = list(self.rows)
+            raw = {name: list(values) for name, values in self._raw.items()}
+        keep = [i for i, row in enumerate(rows) if row[0] >= since]
+        out: dict[str, np.ndarray] = {
+            name: np.array([rows[i][k] for i in keep])
+            for k, name in enumerate(("wall", "seq", "t", "watchdog", "source", "fault",
+                                      "sender"))}
+        for name, shape in shapes.items():
+            data = b"".join(raw[name][i] for i in keep)
+            out[name] = np.frombuffer(data, dtype="<f8").reshape(-1, *shape)
+        return out
+
+
+def limit_violations(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, int]:
+    """Samples of :meth:`StateWatch.arrays` where what the loop applied left its bounds.
+
+    - ``v``: a plan's v outside [v_min, v_max]·v_ref (allowing the drift of v_ref(t) within a
+      plan, at most :data:`V_REF_DRIFT`), ``xi``: ξ outside [ξ_min, ξ_max];
+    - ``K_d``: an eigenvalue of K_d negative or above the loop's absolute bound;
+    - ``tau``: |τ| above τ_max, ``tau_rate``: a step between consecutive samples of one loop
+      above τ̇_max·Δt per tick.
+    """
+    b, robot = scenario.mpc.bounds, scenario.robot
+    plan = a["source"] == "plan"
+    ratio = a["v"][plan] / a["v_ref"][plan]
+    xi = a["xi"][~np.isnan(a["xi"]).any(axis=1)]
+    eig = np.linalg.eigvalsh(a["K_d"]) if len(a["K_d"]) else np.zeros((0, 1))
+    K_max = absolute_stiffness_bound(scenario)
+    tau = np.abs(a["tau"]) > robot.tau_max * (1 + 1e-9)
+    same = (np.diff(a["seq"]) > 0) & (a["sender"][1:] == a["sender"][:-1])
+    step = np.abs(np.diff(a["tau"], axis=0))[same]
+    allowed = (robot.tau_rate_max * robot.dt * np.diff(a["seq"])[same])[:, None]
+    return {
+        "v": int(((ratio < b.v_min_ratio / V_REF_DRIFT)
+                  | (ratio > b.v_max_ratio * V_REF_DRIFT)).any(axis=1).sum()),
+        "xi": int(((xi < b.xi_min - 1e-12) | (xi > b.xi_max + 1e-12)).any(axis=1).sum()),
+        "K_d": int(((eig < -1e-9) | (eig > K_max)).any(axis=1).sum()),
+        "tau": int(tau.any(axis=1).sum()),
+        "tau_rate": int((step > allowed * (1 + 1e-6) + 1e-9).any(axis=1).sum()),
+    }
+
+
+#: How far v_ref(t) may drift from the instant a plan was checked to a tick that follows it
+#: (Λ(q) and K_ref(t) change within a plan's span; scenario C: about 10 %).
+V_REF_DRIFT = 1.25
+
+
+def absolute_stiffness_bound(scenario: Scenario) -> float:
+    """The largest stiffness eigenvalue the loop may apply [N/m or Nm/rad]."""
+    from vicmpc.common import guards
+
+    bound = getattr(guards, "K_MAX", None)
+    if bound is None:
+        raise AssertionError("the loop's absolute stiffness bound is not on this branch yet "
+                             "(issue 10, the loop's last line)")
+    return float(np.max(bound))
+
+
+# -- two hosts: network namespaces --------------------------------------------------------------
+
+#: Addresses that exist only inside the two namespaces :class:`TwoHosts` creates.
+HUB_ADDRESS, CELL_ADDRESS = "10.213.0.1", "10.213.0.2"
+
+
+class TwoHosts:
+    """Network namespaces ``hub`` (10.213.0.1/24) and ``cell`` (10.213.0.2/24) joined by a veth
+    pair; nothing outside them is ever addressed."""
+
+    def __init__(self):
+        tag = os.getpid()
+        self.hub, self.cell = f"vicmpc-hub-{tag}", f"vicmpc-cell-{tag}"
+        self.hub_link, self.cell_link = f"vh{tag}"[:15], f"vc{tag}"[:15]
+        self.created: list[str] = []
+
+    def _ip(self, *args: str) -> None:
+        done = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+        if done.returncode != 0:
+            raise OSError(f"ip {' '.join(args)}: {done.stderr.strip()}")
+
+    def create(self) -> None:
+        for name in (self.hub, self.cell):
+            self._ip("netns", "add", name)
+            self.created.append(name)
+        self._ip("link", "add", self.hub_link, "netns", self.hub, "type", "veth",
+                 "peer", "name", self.cell_link, "netns", self.cell)
+        for ns, link, address in ((self.hub, self.hub_link, HUB_ADDRESS),
+                                  (self.cell, self.cell_link, CELL_ADDRESS)):
+            self._ip("-n", ns, "addr", "add", f"{address}/24", "dev", link)
+            self._ip("-n", ns, "link", "set", "lo", "up")
+            self._ip("-n", ns, "link", "set", link, "up")
+
+    def set_link(self, up: bool) -> None:
+        self._ip("-n", self.cell, "link", "set", self.cell_link, "up" if up else "down")
+
+    def delete(self) -> None:
+        for name in self.created:
+            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
+        self.created.clear()
+
+    def prefix(self, ns: str) -> list[str]:
+        return ["ip", "netns", "exec", ns]
+
+
+@pytest.fixture
+def two_hosts():
+    if not sys.platform.startswith("linux") or shutil.which("ip") is None:
+        pytest.skip("two hosts need Linux network namespaces and iproute2's 'ip'")
+    if os.geteuid() != 0:
+        pytest.skip("two hosts need root to create network namespaces (ip netns add)")
+    hosts = TwoHosts()
+    try:
+        hosts.create()
+    except OSError as exc:
+        hosts.delete()
+        pytest.skip(f"network namespaces are not permitted here: {exc}")
+    try:
+        yield hosts
+    finally:
+        hosts.delete()
+
+

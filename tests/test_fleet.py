@@ -9,7 +9,6 @@ import argparse
 import contextlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.supervisor.live import cmd_down
 from vicmpc.services.transport import open_session, wait_for_peers
 
-from .conftest import free_port
+from .conftest import HUB_ADDRESS, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -33,8 +32,6 @@ REPO = Path(__file__).resolve().parents[1]
 CLIENT_CONFIG = REPO / "deploy" / "zenoh" / "zenoh-multihost-client.json5"
 ROUTER_CONFIG = REPO / "deploy" / "zenoh" / "zenoh-router.json5"
 CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]
-#: Addresses that exist only inside the two namespaces the test creates.
-HUB_ADDRESS, CELL_ADDRESS = "10.213.0.1", "10.213.0.2"
 #: A fixed port is safe here: nothing else can listen inside a namespace just created.
 ROUTER = f"tcp/{HUB_ADDRESS}:7447"
 CUT_S = 2.0
@@ -128,63 +125,6 @@ def test_fleet_lists_every_robot_and_up_starts_only_the_chosen_services(tmp_path
 
 
 # -- two hosts: two network namespaces ---------------------------------------------------------
-
-
-class TwoHosts:
-    """Network namespaces ``hub`` (10.213.0.1/24) and ``cell`` (10.213.0.2/24) joined by a veth
-    pair; nothing outside them is ever addressed."""
-
-    def __init__(self):
-        tag = os.getpid()
-        self.hub, self.cell = f"vicmpc-hub-{tag}", f"vicmpc-cell-{tag}"
-        self.hub_link, self.cell_link = f"vh{tag}"[:15], f"vc{tag}"[:15]
-        self.created: list[str] = []
-
-    def _ip(self, *args: str) -> None:
-        done = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
-        if done.returncode != 0:
-            raise OSError(f"ip {' '.join(args)}: {done.stderr.strip()}")
-
-    def create(self) -> None:
-        for name in (self.hub, self.cell):
-            self._ip("netns", "add", name)
-            self.created.append(name)
-        self._ip("link", "add", self.hub_link, "netns", self.hub, "type", "veth",
-                 "peer", "name", self.cell_link, "netns", self.cell)
-        for ns, link, address in ((self.hub, self.hub_link, HUB_ADDRESS),
-                                  (self.cell, self.cell_link, CELL_ADDRESS)):
-            self._ip("-n", ns, "addr", "add", f"{address}/24", "dev", link)
-            self._ip("-n", ns, "link", "set", "lo", "up")
-            self._ip("-n", ns, "link", "set", link, "up")
-
-    def set_link(self, up: bool) -> None:
-        self._ip("-n", self.cell, "link", "set", self.cell_link, "up" if up else "down")
-
-    def delete(self) -> None:
-        for name in self.created:
-            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
-        self.created.clear()
-
-    def prefix(self, ns: str) -> list[str]:
-        return ["ip", "netns", "exec", ns]
-
-
-@pytest.fixture
-def two_hosts():
-    if not sys.platform.startswith("linux") or shutil.which("ip") is None:
-        pytest.skip("two hosts need Linux network namespaces and iproute2's 'ip'")
-    if os.geteuid() != 0:
-        pytest.skip("two hosts need root to create network namespaces (ip netns add)")
-    hosts = TwoHosts()
-    try:
-        hosts.create()
-    except OSError as exc:
-        hosts.delete()
-        pytest.skip(f"network namespaces are not permitted here: {exc}")
-    try:
-        yield hosts
-    finally:
-        hosts.delete()
 
 
 def observe(out: str, robots: str, decimate: str) -> None:

@@ -10,6 +10,7 @@ from vicmpc.common.loopcore import STRATEGIES, make_strategy
 from vicmpc.common.scenarios import SCENARIOS
 
 from ..transport import command_arguments, reply
+from ..verbs import check_arguments
 
 
 class Commands:
@@ -21,9 +22,11 @@ class Commands:
             if query is None:
                 continue
             try:
-                answer = self._command(verb, command_arguments(query))
+                answer = self._command(verb, check_arguments(verb, command_arguments(query)))
             except Exception as exc:  # a bad command must not stop the loop
                 answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}"}
+            if not answer.get("ok"):
+                self._reject(f"cmd/{verb}", "refused")
             reply(query, answer)
 
     def _command(self, verb: str, args: dict) -> dict:

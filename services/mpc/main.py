@@ -46,6 +46,7 @@ from ..transport import (
     reply,
     serve,
 )
+from ..verbs import check_arguments
 
 
 class HangGuard(threading.Thread):
@@ -224,7 +225,7 @@ class MpcService:
             if query is None:
                 continue
             try:
-                args = command_arguments(query)
+                args = check_arguments(verb, command_arguments(query))
                 if verb == "reset":
                     scenario = args.get("scenario", self.scenario.name)
                     if scenario not in SCENARIOS:
@@ -234,6 +235,7 @@ class MpcService:
                           "scenario": self.scenario.name, "solver": self.args.solver,
                           "clock": self.args.clock}
             except Exception as exc:
+                self.rejections[f"cmd/{verb}:refused"] += 1
                 answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}",
                           "service": "mpc"}
             reply(query, answer)
