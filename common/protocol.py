@@ -302,8 +302,9 @@ def decode_kref(payload: bytes, m: int, guard: SequenceGuard):
 
     The loop and the MPC both call this, so they accept exactly the same schedules (they keep
     their copies in step by counting them). The check is bounded (16 samples over the first
-    second): the sender validates the whole span before sending, and the loop drops a schedule
-    that turns out not to be SPD later.
+    second, whatever the schedule's frequencies: it runs inside a tick): the sender validates
+    the whole span before sending, and the loop drops a schedule that turns out not to be SPD
+    later.
 
     Raises:
         ProtocolError: the reasons of :func:`decode`, ``replay``, or ``schedule``.
@@ -314,7 +315,7 @@ def decode_kref(payload: bytes, m: int, guard: SequenceGuard):
     guard.check(msg)
     try:
         schedule = from_dict(msg["schedule"], m=m)
-        validate(schedule, 0.0, 1.0, min_samples=16)
+        validate(schedule, 0.0, 1.0, min_samples=16, max_samples=16)
     except (ScheduleError, ValueError) as exc:
         raise ProtocolError("schedule", str(exc)) from None
     return msg["start"], schedule

@@ -255,10 +255,14 @@ def _numbers(kind: str, name: str, value: Any) -> Any:
     return numeric_array(value, what, 1 if name == "times" else 2, ScheduleError)
 
 
+#: Most instants :func:`validate` samples a span at (each costs an eigen-decomposition).
+MAX_SAMPLES = 200_000
+
+
 def _check_times(schedule: Schedule, t_start: float, t_end: float,
-                 min_samples: int = 200) -> np.ndarray:
+                 min_samples: int = 200, max_samples: int = MAX_SAMPLES) -> np.ndarray:
     """Instants that cover the span: breakpoints and a grid of at least ``min_samples`` points,
-    fine enough for the fastest sinusoid (24 samples per period)."""
+    fine enough for the fastest sinusoid (24 samples per period), of at most ``max_samples``."""
     times = [t_start, t_end]
     step = (t_end - t_start) / min_samples if t_end > t_start else 1.0
     match schedule:
@@ -270,18 +274,21 @@ def _check_times(schedule: Schedule, t_start: float, t_end: float,
             times += [t for t in br.tolist() if t_start <= t <= t_end]
         case Ramp(t0=t0, t1=t1):
             times += [t for t in (t0, t1) if t_start <= t <= t_end]
-    count = min(int(np.ceil((t_end - t_start) / step)) + 1, 200_000) if t_end > t_start else 1
+    count = min(int(np.ceil((t_end - t_start) / step)) + 1, max_samples) \
+        if t_end > t_start else 1
     grid = np.linspace(t_start, t_end, max(count, 2))
     return np.unique(np.concatenate([grid, times]))
 
 
 def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
-             min_samples: int = 200) -> None:
+             min_samples: int = 200, max_samples: int = MAX_SAMPLES) -> None:
     """Check K_ref(t) is finite, symmetric and positive definite on [t_start, t_end].
 
     The span is sampled at every breakpoint and on a grid of 24 samples per period of the
-    fastest sinusoid (at least ``min_samples`` samples). For a sinusoid whose offset and
-    amplitude are diagonal the worst case offset − |amplitude| is also checked exactly.
+    fastest sinusoid (at least ``min_samples`` samples, at most ``max_samples``: a receiver
+    bounds its work, as a sinusoid of 1e9 rad/s would otherwise ask for the cap). For a
+    sinusoid whose offset and amplitude are diagonal the worst case offset − |amplitude| is
+    also checked exactly.
 
     Raises:
         ScheduleError: naming the entry, the instant and what to change.
@@ -308,7 +315,7 @@ def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
                     f"{o[k, k]:g}, amplitude {a[k, k]:g}); K_ref must stay positive definite: "
                     "make |amplitude| smaller than the offset"
                 )
-    for t in _check_times(schedule, t_start, t_end, min_samples):
+    for t in _check_times(schedule, t_start, t_end, min_samples, max_samples):
         K = evaluate(schedule, float(t))
         asym = np.abs(K - K.T)
         scale = max(1.0, float(np.abs(K).max()))
