@@ -19,14 +19,20 @@ from vicmpc.common.scenarios import SCENARIOS
 
 #: Largest --decimation the loop accepts over the network (a state sample every 1000 ticks).
 MAX_DECIMATION = 1000
+#: Longest plan age settable over the network [s] (a plan spans its horizon T, a second or
+#: so; only ``hold_first`` follows one longer).
+MAX_PLAN_AGE = 60.0
 
 
-def _number(low: float, low_open: bool = False) -> Callable[[Any], str | None]:
+def _number(low: float, low_open: bool = False,
+            high: float = math.inf) -> Callable[[Any], str | None]:
     def check(value: Any) -> str | None:
         if isinstance(value, bool) or not isinstance(value, int | float):
             return "must be a number"
-        if not math.isfinite(value) or value < low or (low_open and value == low):
-            return f"must be a finite number {'>' if low_open else '≥'} {low:g}"
+        if not math.isfinite(value) or value < low or (low_open and value == low) \
+                or value > high:
+            upper = f" and ≤ {high:g}" if math.isfinite(high) else ""
+            return f"must be a finite number {'>' if low_open else '≥'} {low:g}{upper}"
         return None
     return check
 
@@ -55,7 +61,7 @@ def _decimation(value: Any) -> str | None:
 #: The settings ``config {"set": {...}}`` may change, and their checks.
 SETTINGS: dict[str, Callable[[Any], str | None]] = {
     "decimation": _decimation,
-    "plan_max_age": _number(0.0, low_open=True),  # seconds
+    "plan_max_age": _number(0.0, low_open=True, high=MAX_PLAN_AGE),  # seconds
 }
 
 

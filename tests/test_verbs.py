@@ -43,6 +43,7 @@ def test_what_the_supervisor_sends_is_taken(verb, args):
     ("config", {"set": {"plan_max_age": math.nan}}, "plan_max_age must be a finite number > 0"),
     ("config", {"set": {"plan_max_age": 0.0}}, "> 0"),
     ("config", {"set": {"plan_max_age": math.inf}}, "finite"),
+    ("config", {"set": {"plan_max_age": 1e308}}, "≤ 60"),
     ("config", {"set": {"x": 1}}, "cannot set 'x'"),
     ("config", {"set": [1, 2]}, "set must be a map"),
 ])
