@@ -8,7 +8,7 @@ In one process:
     vicmpc export TRACE.npz --format mcap --out FILE.mcap
 
 Against the running services (see :mod:`.live`): up, down, status, kref, force, scenario,
-record, recover, watch, router, fleet.
+record, recover, watch, router, fleet, soak (:mod:`.soak`).
 """
 
 from __future__ import annotations
@@ -249,6 +249,10 @@ def _live_parsers(sub) -> None:
     fleet.add_argument("--json", action="store_true")
     fleet.add_argument("--wait", type=float, default=1.2, help="seconds to listen")
     fleet.set_defaults(func=cmd_fleet)
+
+    from .soak import add_parser as add_soak
+
+    add_soak(sub, _zenoh)
 
 
 def _bench(args: argparse.Namespace) -> int:
