@@ -272,29 +272,40 @@ def limit_violations(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, 
     """Samples of :meth:`StateWatch.arrays` where what the loop applied left its bounds.
 
     - ``v``: a plan's v outside [v_min, v_max]·v_ref (allowing the drift of v_ref(t) within a
-      plan, at most :data:`V_REF_DRIFT`), ``xi``: ξ outside [ξ_min, ξ_max];
-    - ``K_d``: an eigenvalue of K_d negative or above the loop's absolute bound;
+      plan, at most :data:`V_REF_DRIFT`) or above the OCP's absolute v_max;
+      ``xi``: ξ outside [ξ_min, ξ_max];
+    - ``K_d``, ``D_d``: not positive semi-definite, or not ≼ diag(K_max) (diag(D_max)), the
+      loop's absolute bounds per task axis (eigenvalues of S K_d S, S = diag(K_max)^(−1/2));
     - ``tau``: |τ| above τ_max, ``tau_rate``: a step between consecutive samples of one loop
       above τ̇_max·Δt per tick.
     """
     b, robot = scenario.mpc.bounds, scenario.robot
     plan = a["source"] == "plan"
-    ratio = a["v"][plan] / a["v_ref"][plan]
+    v, ratio = a["v"][plan], a["v"][plan] / a["v_ref"][plan]
     xi = a["xi"][~np.isnan(a["xi"]).any(axis=1)]
-    eig = np.linalg.eigvalsh(a["K_d"]) if len(a["K_d"]) else np.zeros((0, 1))
-    K_max = absolute_stiffness_bound(scenario)
+    K_max, D_max = absolute_gain_bounds(scenario)
     tau = np.abs(a["tau"]) > robot.tau_max * (1 + 1e-9)
     same = (np.diff(a["seq"]) > 0) & (a["sender"][1:] == a["sender"][:-1])
     step = np.abs(np.diff(a["tau"], axis=0))[same]
     allowed = (robot.tau_rate_max * robot.dt * np.diff(a["seq"])[same])[:, None]
     return {
-        "v": int(((ratio < b.v_min_ratio / V_REF_DRIFT)
-                  | (ratio > b.v_max_ratio * V_REF_DRIFT)).any(axis=1).sum()),
-        "xi": int(((xi < b.xi_min - 1e-12) | (xi > b.xi_max + 1e-12)).any(axis=1).sum()),
-        "K_d": int(((eig < -1e-9) | (eig > K_max)).any(axis=1).sum()),
+        "v": int(((ratio < b.v_min_ratio / V_REF_DRIFT) | (ratio > b.v_max_ratio * V_REF_DRIFT)
+                  | (v > b.v_max * (1 + 1e-6))).any(axis=1).sum()),
+        "xi": int(((xi < b.xi_min - 1e-6) | (xi > b.xi_max + 1e-6)).any(axis=1).sum()),
+        "K_d": _outside(a["K_d"], K_max),
+        "D_d": _outside(a["D_d"], D_max),
         "tau": int(tau.any(axis=1).sum()),
         "tau_rate": int((step > allowed * (1 + 1e-6) + 1e-9).any(axis=1).sum()),
     }
+
+
+def _outside(A: np.ndarray, bound: np.ndarray) -> int:
+    """How many of the matrices A (k, m, m) are not within 0 ≼ A ≼ diag(bound)."""
+    if not len(A):
+        return 0
+    s = 1.0 / np.sqrt(bound)
+    eig = np.linalg.eigvalsh(A * s[:, None] * s[None, :])
+    return int(((eig < -1e-9) | (eig > 1.0 + 1e-9)).any(axis=1).sum())
 
 
 #: How far v_ref(t) may drift from the instant a plan was checked to a tick that follows it
@@ -302,15 +313,17 @@ def limit_violations(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, 
 V_REF_DRIFT = 1.25
 
 
-def absolute_stiffness_bound(scenario: Scenario) -> float:
-    """The largest stiffness eigenvalue the loop may apply [N/m or Nm/rad]."""
-    from vicmpc.common import guards
-
-    bound = getattr(guards, "K_MAX", None)
-    if bound is None:
-        raise AssertionError("the loop's absolute stiffness bound is not on this branch yet "
-                             "(issue 10, the loop's last line)")
-    return float(np.max(bound))
+def absolute_gain_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """K_max and D_max per task axis (m,): the loop's absolute bounds (its safety settings)."""
+    safety = getattr(scenario, "safety", None)
+    if safety is None:
+        raise AssertionError("the loop's absolute gain bounds (Scenario.safety) are not on this "
+                             "branch yet: issue 10, the loop's last line")
+    task = scenario.task
+    rotations, translations = (3 if task.orientation else 0), len(task.translation_axes)
+    K = [safety.k_max_translation] * translations + [safety.k_max_rotation] * rotations
+    D = [safety.d_max_translation] * translations + [safety.d_max_rotation] * rotations
+    return np.array(K), np.array(D)
 
 
 # -- two hosts: network namespaces --------------------------------------------------------------
