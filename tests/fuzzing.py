@@ -85,8 +85,8 @@ class Fuzzer:
         t, state = self.now()
         body = dict(self.templates[key])
         body.update(seq=self.seq, t=t, sender=f"fuzz-{key.replace('/', '-')}")
-        if key == "gains":
-            body["t0"] = t
+        if key == "gains":  # solved for the loop's newest state sample, as a real plan is
+            body.update(t0=t, state_seq=state["seq"])
         elif key in ("kref", "wrench"):
             body["start"] = t + 0.5
         elif key == "state":
