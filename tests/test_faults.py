@@ -1,0 +1,327 @@
+"""Process faults of the running system, and a network partition, as an operator meets them.
+
+One realtime system (``vicmpc up --clock realtime``, three processes on a loopback port of its
+own) takes, in order: the MPC stopped (SIGSTOP) for 3 s and continued; a schedule change, then
+the MPC killed (SIGKILL) and restarted; the supervisor killed and restarted; the loop killed and
+restarted. Restarts are ``vicmpc up --services NAME`` on the same run directory, as an operator
+(or systemd) would. A read-back of every state sample (:class:`conftest.StateWatch`) times the
+watchdog: time to hold after the fault, time to follow plans again. The partition test puts the
+loop in one network namespace and the MPC in another and takes their veth down for 2 s.
+
+Times are printed (pytest -s); what is asserted is what the design promises in loop time (the
+watchdog holds once the newest plan is older than the plan age) and generous wall-clock bounds.
+"""
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from vicmpc.common import protocol as P
+from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.schedules import evaluate
+
+from .conftest import CELL_ADDRESS, StateWatch, System
+
+pytestmark = pytest.mark.integration
+
+SCENARIO = make_scenario("paper-fr3-contact")
+T = SCENARIO.mpc.T  # the default plan age
+STOP_S = 3.0
+#: How close to 1 the median v/v_ref of the first plans followed after a restart must be
+#: (plans solved for another K_ref than the loop's give the ratio of the two: 1/1.5 here).
+RATIO_TOLERANCE = 0.15
+
+
+class Faults:
+    """The system under test, its read-back, and the plans and tokens heard."""
+
+    def __init__(self, system: System):
+        self.system = system
+        self.session = system.session()
+        self.watch = StateWatch(self.session)
+        self.plans: list[tuple[float, float, str, float]] = []  # wall, t0, sender, loop t
+        self.tokens: list[tuple[float, str, bool]] = []  # wall, service, put
+        self._subs = [
+            self.session.declare_subscriber(P.key("fr3", "gains"), self._on_plan),
+            self.session.liveliness().declare_subscriber(P.key("fr3", "alive/*"),
+                                                         self._on_token),
+        ]
+
+    def _on_plan(self, sample) -> None:
+        body = P.unpack(sample.payload.to_bytes())
+        latest = self.watch.latest
+        self.plans.append((time.monotonic(), body["t0"], body["sender"],
+                           latest["t"] if latest else 0.0))
+
+    def _on_token(self, sample) -> None:
+        self.tokens.append((time.monotonic(), str(sample.key_expr).rsplit("/", 1)[-1],
+                            sample.kind == zenoh.SampleKind.PUT))
+
+    def token(self, service: str, since: float, timeout: float = 60.0) -> float:
+        """The wall time the service's liveliness token appeared after ``since``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for wall, name, put in list(self.tokens):
+                if name == service and put and wall > since:
+                    return wall
+            time.sleep(0.02)
+        raise AssertionError(f"no {service} token after {since}: {self.tokens[-5:]}\n"
+                             f"{self.system.logs()}")
+
+    def restart(self, service: str) -> None:
+        """``vicmpc up --services SERVICE`` on the system's run directory."""
+        s = self.system
+        s.cli("up", "--clock", s.clock, "--run-dir", str(s.run_dir), "--services", service,
+              "--listen", s.endpoint, *s.zenoh_flags())
+
+    def following(self, since: float, timeout: float = 60.0, sender: str | None = None):
+        """The first state row after wall time ``since`` whose watchdog follows a plan."""
+        return self.watch.wait(lambda r: r[3] == "plan" and r[0] > since
+                               and (sender is None or r[6] == sender), timeout,
+                               "the loop following a plan")
+
+    def holding(self, since: float, timeout: float = 30.0):
+        return self.watch.wait(lambda r: r[3] == "hold" and r[0] > since, timeout,
+                               "the watchdog holding")
+
+    def ratio(self, since: float, seconds: float = 0.5) -> float:
+        """The median v/v_ref of the plans followed within ``seconds`` after wall time
+        ``since``."""
+        a = self.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=since)
+        keep = (a["source"] == "plan") & (a["wall"] <= since + seconds)
+        assert keep.sum() > 10, "too few plan samples to compare with v_ref"
+        return float(np.median(a["v"][keep] / a["v_ref"][keep]))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.watch.close()
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory):
+    system = System(tmp_path_factory.mktemp("faults"), "realtime")
+    system.up()
+    f = Faults(system)
+    try:
+        f.following(0.0, timeout=90)
+        yield f
+    finally:
+        f.close()
+        system.down()
+
+
+def _status(system: System) -> dict:
+    return system.wait_for(lambda s: "loop" in s["status"], 20, "the loop's status")["status"]
+
+
+def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
+    system, mpc = faults.system, faults.system.pids()["mpc"]
+    before = _status(system)["loop"]["rejections"]
+    stopped_at, t_stopped = time.monotonic(), faults.watch.now()[0]
+    os.kill(mpc, signal.SIGSTOP)
+    try:
+        hold = faults.holding(stopped_at)
+        time.sleep(max(0.0, stopped_at + STOP_S - time.monotonic()))
+    finally:
+        os.kill(mpc, signal.SIGCONT)
+    continued = time.monotonic()
+    resumed = faults.following(continued)
+    time.sleep(1.0)  # the late plans have arrived and the counters are published
+    after = _status(system)["loop"]
+    held = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=hold[0])
+    while_stopped = held["watchdog"][held["wall"] <= continued]
+    late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
+    stale = after["rejections"].get("gains:stale", 0) - before.get("gains:stale", 0)
+    print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall, "
+          f"{hold[2] - t_stopped:.2f} s loop time after the stop; plans again "
+          f"{resumed[0] - continued:.2f} s after SIGCONT; late plans heard {len(late)}, "
+          f"gains:stale +{stale}")
+    assert hold[2] - t_stopped <= T + 0.05  # the newest plan, solved before the stop, ran out
+    assert set(while_stopped) == {"hold"}  # nothing applied while the MPC was stopped
+    assert stale >= len(late)
+    assert after["running"] and after["fault"] is None
+
+
+def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
+    system = faults.system
+    K = 1.5 * np.diag(evaluate(SCENARIO.schedule, 0.0))
+    system.cli("kref", "set", "--diag", *map(str, K), "--in", "0", *system.zenoh_flags())
+    changed = time.monotonic()
+    faults.watch.wait(lambda r: r[0] > changed, 10, "a state sample")
+    time.sleep(1.5)  # the MPC solves for the new schedule
+    killed_at, t_killed = time.monotonic(), faults.watch.now()[0]
+    os.kill(system.pids()["mpc"], signal.SIGKILL)
+    hold = faults.holding(killed_at)
+    faults.restart("mpc")
+    up = faults.token("mpc", killed_at)
+    resumed = faults.following(up, timeout=30)
+    ratio = faults.ratio(resumed[0])
+    K_ref = np.diagonal(faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n,
+                                            since=resumed[0])["K_ref"][0])
+    print(f"\nMPC killed after kref set: hold {hold[0] - killed_at:.2f} s wall "
+          f"({hold[2] - t_killed:.2f} s loop time); restarted MPC's token → plans followed "
+          f"{resumed[0] - up:.2f} s; median v/v_ref {ratio:.3f}; the loop's K_ref {K_ref}")
+    assert hold[2] - t_killed <= T + 0.05
+    assert np.allclose(K_ref, K)  # the schedule set before the kill is the loop's
+    assert resumed[0] - up <= 3.0
+    assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # solved for the loop's K_ref
+
+
+def test_killing_the_supervisor_leaves_the_loop_following(faults):
+    system = faults.system
+    killed_at = time.monotonic()
+    os.kill(system.pids()["supervisor"], signal.SIGKILL)
+    time.sleep(2.0)
+    status = system.status()
+    rows = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=killed_at)
+    print(f"\nsupervisor killed: {len(rows['t'])} state samples in the next 2 s, "
+          f"{np.mean(rows['watchdog'] == 'plan'):.0%} following a plan")
+    assert not status["alive"]["supervisor"] and status["alive"]["loop"]
+    assert len(rows["t"]) > 500 and np.mean(rows["watchdog"] == "plan") > 0.5
+    faults.restart("supervisor")
+    assert system.status()["alive"]["supervisor"]
+
+
+def test_a_restarted_loop_is_followed_by_the_mpc(faults):
+    system = faults.system
+    old = f"loop-{system.pids()['loop']}"
+    killed_at = time.monotonic()
+    os.kill(system.pids()["loop"], signal.SIGKILL)
+    faults.restart("loop")
+    up = faults.token("loop", killed_at)
+    new = f"loop-{system.pids()['loop']}"
+    resumed = faults.following(up, timeout=60, sender=new)
+    ratio = faults.ratio(resumed[0])
+    status = _status(system)
+    print(f"\nloop killed and restarted: token {up - killed_at:.2f} s after the kill, plans "
+          f"followed {resumed[0] - up:.2f} s after the new loop's token; median v/v_ref "
+          f"{ratio:.3f}")
+    assert new != old and status["loop"]["running"] and status["loop"]["fault"] is None
+    assert resumed[0] - up <= 15.0
+    assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # for the new loop's K_ref (the scenario's)
+
+
+# -- a network partition between two namespaces ---------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]
+LOOP_ENDPOINT = f"tcp/{CELL_ADDRESS}:7447"  # fixed ports: the namespaces are the test's own
+OBSERVER_ENDPOINT = "tcp/127.0.0.1:7448"  # the cell's own loopback: heard through the cut
+LEASE_MS = 1000
+#: Every process is a peer with a 1 s lease (zenoh's default: 10 s) that retries its
+#: connections every 0.2–1 s once the lease has run out.
+PEER_CONFIG = ("{mode: 'peer', scouting: {multicast: {enabled: false}}, "
+               f"transport: {{link: {{tx: {{lease: {LEASE_MS}}}}}}}, "
+               "connect: {retry: {period_init_ms: 200, period_max_ms: 1000, "
+               "period_increase_factor: 2}}}")
+
+
+def record(out: str, endpoint: str) -> None:
+    """Run in the loop's namespace: every state sample's (wall time, loop time, watchdog) until
+    SIGTERM, into ``out`` as JSON; ``out``.now holds the newest row and the loop's speed."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    session = zenoh.open(config)
+    ring = session.declare_subscriber(P.key("fr3", "state"), zenoh.handlers.RingChannel(1 << 16))
+    rows: list[list] = []
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    next_progress = time.time()
+    while not stop["now"]:
+        while (sample := ring.try_recv()) is not None:
+            body = P.unpack(sample.payload.to_bytes())
+            rows.append([time.time(), body["t"], body["watchdog"]])
+        if rows and time.time() >= next_progress:
+            recent = [r for r in rows[-3000:] if r[0] > rows[-1][0] - 1.5]
+            span = recent[-1][0] - recent[0][0]
+            speed = (recent[-1][1] - recent[0][1]) / span if span > 0.5 else None
+            Path(out + ".tmp").write_text(json.dumps({"row": rows[-1], "speed": speed}))
+            os.replace(out + ".tmp", out + ".now")
+            next_progress = time.time() + 0.2
+        time.sleep(0.005)
+    session.close()
+    Path(out).write_text(json.dumps(rows))
+
+
+def _wait_now(path: Path, predicate, timeout: float, what: str, logs) -> dict:
+    deadline = time.monotonic() + timeout
+    now: dict = {}
+    while time.monotonic() < deadline:
+        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):
+            now = json.loads(path.read_text())
+            if predicate(now):
+                return now
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}; last {now}\n{logs()}")
+
+
+def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_hosts, tmp_path):
+    hub, cell = two_hosts.prefix(two_hosts.hub), two_hosts.prefix(two_hosts.cell)
+    config = tmp_path / "peer.json5"
+    config.write_text(PEER_CONFIG)
+    dirs = {"cell": tmp_path / "cell", "hub": tmp_path / "hub"}
+    records = tmp_path / "states.json"
+
+    def logs() -> str:
+        return "\n".join(f"--- {p}\n{p.read_text()[-1500:]}" for d in dirs.values()
+                         for p in sorted(d.glob("*.log")))
+
+    def up(prefix, run_dir, *flags):
+        done = subprocess.run([*prefix, *CLI, "up", "--config", str(config), "--rt-priority",
+                               "0", "--run-dir", str(run_dir), *flags],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, f"{done.stderr}\n{logs()}"
+
+    observer = None
+    try:
+        up(cell, dirs["cell"], "--services", "loop", "--listen", LOOP_ENDPOINT,
+           "--listen", OBSERVER_ENDPOINT)
+        up(hub, dirs["hub"], "--services", "mpc,supervisor", "--connect", LOOP_ENDPOINT)
+        observer = subprocess.Popen(
+            [*cell, sys.executable, "-c", "import sys; from tests.test_faults import record; "
+             "record(*sys.argv[1:])", str(records), OBSERVER_ENDPOINT], cwd=REPO)
+        now_file = Path(f"{records}.now")
+        now = _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["speed"], 90,
+                        "the loop following plans", logs)
+        cut_s = min(max(2.0, (T + 0.5) / now["speed"]), 8.0)  # the plan runs out in the cut
+        cut = time.time()
+        two_hosts.set_link(up=False)
+        time.sleep(cut_s)
+        two_hosts.set_link(up=True)
+        restored = time.time()
+        _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["row"][0] > restored, 60,
+                  "the loop following plans again", logs)
+        observer.send_signal(signal.SIGTERM)
+        observer.wait(30)
+    finally:
+        if observer is not None and observer.poll() is None:
+            observer.kill()
+        for run_dir in dirs.values():
+            subprocess.run([*CLI, "down", "--run-dir", str(run_dir)], capture_output=True,
+                           timeout=60)
+    rows = json.loads(records.read_text())
+    before = [r for r in rows if r[0] < cut]
+    held = next(r for r in rows if r[0] >= cut and r[2] == "hold")
+    resumed = next(r for r in rows if r[0] > restored and r[2] == "plan")
+    during = [r[2] for r in rows if held[0] <= r[0] <= restored]
+    lease = LEASE_MS / 1000.0
+    print(f"\npartition {cut_s:.1f} s (lease {lease} s, plan age {T} s, loop speed "
+          f"{now['speed']:.2f}): hold {held[0] - cut:.2f} s wall, {held[1] - before[-1][1]:.2f} s "
+          f"loop time after the cut; plans again {resumed[0] - restored:.2f} s after the link "
+          f"came back; {len(rows)} state samples heard in the loop's namespace")
+    assert held[1] - before[-1][1] <= lease + T
+    assert set(during) == {"hold"}  # no plan reached the loop through the cut
+    assert resumed[0] - restored <= 30.0
