@@ -180,15 +180,21 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
 
 def test_killing_the_supervisor_leaves_the_loop_following(faults):
     system = faults.system
+    time.sleep(2.0)
     killed_at = time.monotonic()
     os.kill(system.pids()["supervisor"], signal.SIGKILL)
     time.sleep(2.0)
     status = system.status()
-    rows = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=killed_at)
-    print(f"\nsupervisor killed: {len(rows['t'])} state samples in the next 2 s, "
-          f"{np.mean(rows['watchdog'] == 'plan'):.0%} following a plan")
+    heard = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=killed_at - 2.0)
+    before, after = heard["wall"] < killed_at, heard["wall"] <= killed_at + 2.0
+    after &= ~before
+    share = {name: float(np.mean(heard["watchdog"][when] == "plan"))
+             for name, when in (("before", before), ("after", after))}
+    print(f"\nsupervisor killed: state samples 2 s before / after {before.sum()} / "
+          f"{after.sum()}, share following a plan {share}")
     assert not status["alive"]["supervisor"] and status["alive"]["loop"]
-    assert len(rows["t"]) > 500 and np.mean(rows["watchdog"] == "plan") > 0.5
+    assert after.sum() >= 0.8 * before.sum() > 0  # the loop runs on ...
+    assert share["after"] >= share["before"] - 0.2  # ... and follows plans as before
     faults.restart("supervisor")
     assert system.status()["alive"]["supervisor"]
 
@@ -280,8 +286,8 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
                          for p in sorted(d.glob("*.log")))
 
     def up(prefix, run_dir, *flags):
-        done = subprocess.run([*prefix, *CLI, "up", "--config", str(config), "--rt-priority",
-                               "0", "--run-dir", str(run_dir), *flags],
+        done = subprocess.run([*prefix, *CLI, "up", "--config", str(config),
+                               "--run-dir", str(run_dir), *flags],
                               capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, f"{done.stderr}\n{logs()}"
 
@@ -296,7 +302,7 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
         now_file = Path(f"{records}.now")
         now = _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["speed"], 90,
                         "the loop following plans", logs)
-        cut_s = min(max(2.0, (T + 0.5) / now["speed"]), 8.0)  # the plan runs out in the cut
+        cut_s = min(max(2.0, (T + 0.5) / now["speed"]), 15.0)  # the plan runs out in the cut
         cut = time.time()
         two_hosts.set_link(up=False)
         time.sleep(cut_s)
@@ -323,5 +329,5 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
           f"loop time after the cut; plans again {resumed[0] - restored:.2f} s after the link "
           f"came back; {len(rows)} state samples heard in the loop's namespace")
     assert held[1] - before[-1][1] <= lease + T
-    assert set(during) == {"hold"}  # no plan reached the loop through the cut
+    assert held[0] < restored and set(during) == {"hold"}  # held through the rest of the cut
     assert resumed[0] - restored <= 30.0
