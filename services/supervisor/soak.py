@@ -211,6 +211,7 @@ def _run(args: argparse.Namespace, link: live.Link, pids: dict[str, int]) -> dic
                 sent["wrench"] += 1
             next_event = now + args.every
         time.sleep(0.02)
+    time.sleep(1.0)  # a status period or two: the counters include the last inputs
     watch.poll()
     loop, mpc = watch.status.get("loop", {}), watch.status.get("mpc", {})
     growth = {name: _growth(samples, args.minutes) for name, samples in rss.items()}
