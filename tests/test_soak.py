@@ -69,8 +69,10 @@ def test_random_inputs_are_valid_and_vary():
 
 
 def test_rss_growth_is_measured_from_the_end_of_the_warm_up():
-    samples = [(0.0, 100), (10.0, 200), (14.9, 210), (30.0, 230), (59.0, 220.5)]
-    assert _growth(samples, minutes=1.0) == pytest.approx(220.5 / 210 - 1.0)
+    samples = [(0.0, 100), (10.0, 200), (19.9, 210), (30.0, 230), (59.0, 220.5)]
+    assert _growth(samples, minutes=1.0) == pytest.approx(220.5 / 210 - 1.0)  # 20 s at least
+    samples = [(0.0, 100), (20.0, 150), (59.0, 200), (200.0, 210)]
+    assert _growth(samples, minutes=4.0) == pytest.approx(210 / 200 - 1.0)  # a quarter
     assert _growth([(0.0, None)], minutes=1.0) is None
 
 

@@ -8,7 +8,8 @@ push (``wrench``: up to :data:`PUSH_MAX` N for up to 3 s). Meanwhile it samples,
 reads every state sample (watchdog holds) and status sample (misses, rejections, faults).
 
 The report (stdout, and ``--json FILE``) gives RSS over time per process and its growth from
-the end of the warm-up (the first :data:`WARMUP` of the run) to the end, the loop's misses and
+the end of the warm-up (the first :data:`WARMUP` of the run, at least :data:`WARMUP_S`) to
+the end, the loop's misses and
 ticks, the watchdog's holds (entries into ``hold``) and the time spent holding, the
 rejections of the loop and of the MPC, and what was sent. The exit status is 1 on a fault — a
 service gone, the loop stopped or faulted (its ``fault`` or safety stop) — or an RSS growth of
@@ -35,8 +36,9 @@ from vicmpc.common.schedules import Constant, Sinusoid, evaluate, to_dict, valid
 
 from . import live
 
-#: The share of the run before RSS growth is measured (start-up allocations settle).
-WARMUP = 0.25
+#: The share of the run, and the least time [s], before RSS growth is measured (start-up
+#: allocations settle: the first solves of each kind, the first pushes and schedules).
+WARMUP, WARMUP_S = 0.25, 20.0
 #: RSS growth (end over end of warm-up) that fails the soak.
 RSS_GROWTH_MAX = 0.05
 #: Largest push the soak sends [N].
@@ -172,8 +174,9 @@ def _faults(pids: dict[str, int], watch: Watch) -> list[str]:
 
 
 def _growth(samples: list[tuple[float, int | None]], minutes: float) -> float | None:
-    """RSS growth of one process: its last sample over its last one within the warm-up."""
-    warm = [kb for t, kb in samples if t <= WARMUP * 60.0 * minutes and kb]
+    """RSS growth of one process: its last sample over its last one within the warm-up
+    (samples are (seconds since the start, kB))."""
+    warm = [kb for t, kb in samples if t <= max(WARMUP * 60.0 * minutes, WARMUP_S) and kb]
     after = [kb for t, kb in samples if kb]
     if not warm or not after:
         return None
