@@ -1,9 +1,9 @@
 """Process faults of the running system, and a network partition, as an operator meets them.
 
 One realtime system (``vicmpc up --clock realtime``, three processes on a loopback port of its
-own) takes, in order: the MPC stopped (SIGSTOP) for 3 s and continued; a schedule change, then
-the MPC killed (SIGKILL) and restarted; the supervisor killed and restarted; the loop killed and
-restarted. Restarts are ``vicmpc up --services NAME`` on the same run directory, as an operator
+own) takes, in order: the MPC stopped (SIGSTOP) for 3 s and continued; the supervisor killed
+(SIGKILL) and restarted; a schedule change, then the MPC killed and restarted; the loop killed
+and restarted. Restarts are ``vicmpc up --services NAME`` on the same run directory, as an operator
 (or systemd) would. A read-back of every state sample (:class:`conftest.StateWatch`) times the
 watchdog: time to hold after the fault, time to follow plans again. The partition test puts the
 loop in one network namespace and the MPC in another and takes their veth down for 2 s.
@@ -76,6 +76,16 @@ class Faults:
             time.sleep(0.02)
         raise AssertionError(f"no {service} token after {since}: {self.tokens[-5:]}\n"
                              f"{self.system.logs()}")
+
+    def kill(self, service: str) -> float:
+        """SIGKILL the service; returns the wall time of the kill once the process has ended
+        (a loop's locked memory takes a while to go)."""
+        pid, killed_at = self.system.pids()[service], time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30.0
+        while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return killed_at
 
     def restart(self, service: str) -> None:
         """``vicmpc up --services SERVICE`` on the system's run directory."""
@@ -153,6 +163,26 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     assert after["running"] and after["fault"] is None
 
 
+def test_killing_the_supervisor_leaves_the_loop_following(faults):
+    system = faults.system
+    time.sleep(2.0)
+    killed_at = faults.kill("supervisor")
+    time.sleep(max(0.0, killed_at + 2.0 - time.monotonic()))
+    status = system.status()
+    heard = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=killed_at - 2.0)
+    before, after = heard["wall"] < killed_at, heard["wall"] <= killed_at + 2.0
+    after &= ~before
+    share = {name: float(np.mean(heard["watchdog"][when] == "plan"))
+             for name, when in (("before", before), ("after", after))}
+    print(f"\nsupervisor killed: state samples 2 s before / after {before.sum()} / "
+          f"{after.sum()}, share following a plan {share}")
+    assert not status["alive"]["supervisor"] and status["alive"]["loop"]
+    assert after.sum() >= 0.8 * before.sum() > 0  # the loop runs on, and follows plans
+    faults.following(killed_at)  # (how much of the time varies with the machine's load)
+    faults.restart("supervisor")
+    assert system.status()["alive"]["supervisor"]
+
+
 def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
     system = faults.system
     K = 1.5 * np.diag(evaluate(SCENARIO.schedule, 0.0))
@@ -160,8 +190,8 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
     changed = time.monotonic()
     faults.watch.wait(lambda r: r[0] > changed, 10, "a state sample")
     time.sleep(1.5)  # the MPC solves for the new schedule
-    killed_at, t_killed = time.monotonic(), faults.watch.now()[0]
-    os.kill(system.pids()["mpc"], signal.SIGKILL)
+    t_killed = faults.watch.now()[0]
+    killed_at = faults.kill("mpc")
     hold = faults.holding(killed_at)
     faults.restart("mpc")
     up = faults.token("mpc", killed_at)
@@ -178,32 +208,10 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
     assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # solved for the loop's K_ref
 
 
-def test_killing_the_supervisor_leaves_the_loop_following(faults):
-    system = faults.system
-    time.sleep(2.0)
-    killed_at = time.monotonic()
-    os.kill(system.pids()["supervisor"], signal.SIGKILL)
-    time.sleep(2.0)
-    status = system.status()
-    heard = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=killed_at - 2.0)
-    before, after = heard["wall"] < killed_at, heard["wall"] <= killed_at + 2.0
-    after &= ~before
-    share = {name: float(np.mean(heard["watchdog"][when] == "plan"))
-             for name, when in (("before", before), ("after", after))}
-    print(f"\nsupervisor killed: state samples 2 s before / after {before.sum()} / "
-          f"{after.sum()}, share following a plan {share}")
-    assert not status["alive"]["supervisor"] and status["alive"]["loop"]
-    assert after.sum() >= 0.8 * before.sum() > 0  # the loop runs on, and follows plans
-    faults.following(killed_at)  # (how much of the time varies with the machine's load)
-    faults.restart("supervisor")
-    assert system.status()["alive"]["supervisor"]
-
-
 def test_a_restarted_loop_is_followed_by_the_mpc(faults):
     system = faults.system
     old = f"loop-{system.pids()['loop']}"
-    killed_at = time.monotonic()
-    os.kill(system.pids()["loop"], signal.SIGKILL)
+    killed_at = faults.kill("loop")
     faults.restart("loop")
     up = faults.token("loop", killed_at)
     new = f"loop-{system.pids()['loop']}"
@@ -303,9 +311,11 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
         now = _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["speed"], 90,
                         "the loop following plans", logs)
         cut_s = min(max(2.0, (T + 0.5) / now["speed"]), 15.0)  # the plan runs out in the cut
+        asked = time.time()
+        two_hosts.set_link(up=False)  # namespace operations can take a while on a busy host
         cut = time.time()
-        two_hosts.set_link(up=False)
         time.sleep(cut_s)
+        restoring = time.time()
         two_hosts.set_link(up=True)
         restored = time.time()
         _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["row"][0] > restored, 60,
@@ -322,12 +332,13 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
     before = [r for r in rows if r[0] < cut]
     held = next(r for r in rows if r[0] >= cut and r[2] == "hold")
     resumed = next(r for r in rows if r[0] > restored and r[2] == "plan")
-    during = [r[2] for r in rows if held[0] <= r[0] <= restored]
+    during = [r[2] for r in rows if held[0] <= r[0] <= restoring]
     lease = LEASE_MS / 1000.0
     print(f"\npartition {cut_s:.1f} s (lease {lease} s, plan age {T} s, loop speed "
           f"{now['speed']:.2f}): hold {held[0] - cut:.2f} s wall, {held[1] - before[-1][1]:.2f} s "
           f"loop time after the cut; plans again {resumed[0] - restored:.2f} s after the link "
-          f"came back; {len(rows)} state samples heard in the loop's namespace")
+          f"came back; {len(rows)} state samples heard in the loop's namespace; 'ip link set' "
+          f"took {cut - asked:.2f} s / {restored - restoring:.2f} s")
     assert held[1] - before[-1][1] <= lease + T
-    assert held[0] < restored and set(during) == {"hold"}  # held through the rest of the cut
+    assert held[0] < restoring and set(during) == {"hold"}  # held through the rest of the cut
     assert resumed[0] - restored <= 30.0
