@@ -77,6 +77,10 @@ class Faults:
         raise AssertionError(f"no {service} token after {since}: {self.tokens[-5:]}\n"
                              f"{self.system.logs()}")
 
+    def last_t0(self, sender: str, before: float) -> float:
+        """The newest t_j [s] of the plans from ``sender`` heard before wall time ``before``."""
+        return max(t0 for wall, t0, who, _ in self.plans if who == sender and wall < before)
+
     def kill(self, service: str) -> float:
         """SIGKILL the service; returns the wall time of the kill once the process has ended
         (a loop's locked memory takes a while to go)."""
@@ -138,7 +142,7 @@ def _status(system: System) -> dict:
 def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     system, mpc = faults.system, faults.system.pids()["mpc"]
     before = _status(system)["loop"]["rejections"]
-    stopped_at, t_stopped = time.monotonic(), faults.watch.now()[0]
+    stopped_at = time.monotonic()
     os.kill(mpc, signal.SIGSTOP)
     try:
         hold = faults.holding(stopped_at)
@@ -153,11 +157,12 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     while_stopped = held["watchdog"][held["wall"] <= continued]
     late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
     stale = after["rejections"].get("gains:stale", 0) - before.get("gains:stale", 0)
-    print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall, "
-          f"{hold[2] - t_stopped:.2f} s loop time after the stop; plans again "
+    t0 = faults.last_t0(f"mpc-{mpc}", hold[0])
+    print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall after the stop, "
+          f"{hold[2] - t0:.3f} s loop time after the newest plan's t_j; plans again "
           f"{resumed[0] - continued:.2f} s after SIGCONT; late plans heard {len(late)}, "
           f"gains:stale +{stale}")
-    assert hold[2] - t_stopped <= T + 0.05  # the newest plan, solved before the stop, ran out
+    assert hold[2] <= t0 + T + 0.002  # once the newest plan, solved before the stop, ran out
     assert set(while_stopped) == {"hold"}  # nothing applied while the MPC was stopped
     assert stale >= len(late)
     assert after["running"] and after["fault"] is None
@@ -190,19 +195,21 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
     changed = time.monotonic()
     faults.watch.wait(lambda r: r[0] > changed, 10, "a state sample")
     time.sleep(1.5)  # the MPC solves for the new schedule
-    t_killed = faults.watch.now()[0]
+    killed = f"mpc-{system.pids()['mpc']}"
     killed_at = faults.kill("mpc")
     hold = faults.holding(killed_at)
+    t0 = faults.last_t0(killed, hold[0])
     faults.restart("mpc")
     up = faults.token("mpc", killed_at)
     resumed = faults.following(up, timeout=30)
     ratio = faults.ratio(resumed[0])
     K_ref = np.diagonal(faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n,
                                             since=resumed[0])["K_ref"][0])
-    print(f"\nMPC killed after kref set: hold {hold[0] - killed_at:.2f} s wall "
-          f"({hold[2] - t_killed:.2f} s loop time); restarted MPC's token → plans followed "
+    print(f"\nMPC killed after kref set: hold {hold[0] - killed_at:.2f} s wall after the "
+          f"kill ({hold[2] - t0:.3f} s loop time after the newest plan's t_j); restarted MPC's "
+          f"token → plans followed "
           f"{resumed[0] - up:.2f} s; median v/v_ref {ratio:.3f}; the loop's K_ref {K_ref}")
-    assert hold[2] - t_killed <= T + 0.05
+    assert hold[2] <= t0 + T + 0.002
     assert np.allclose(K_ref, K)  # the schedule set before the kill is the loop's
     assert resumed[0] - up <= 3.0
     assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # solved for the loop's K_ref
