@@ -1,3 +1,4 @@
+import bisect
 import json
 import os
 import random
@@ -229,11 +230,13 @@ class StateWatch:
             raise AssertionError("no state sample from the loop heard yet")
         return latest["t"], latest
 
-    def wait(self, predicate, timeout: float, what: str) -> tuple:
-        """The first row heard from now on for which ``predicate(row)`` holds (rows are
-        (wall, seq, t, watchdog, gain_source, fault, sender))."""
+    def wait(self, predicate, timeout: float, what: str, since: float | None = None) -> tuple:
+        """The first row heard from wall time ``since`` on (default: from now on) for which
+        ``predicate(row)`` holds (rows are (wall, seq, t, watchdog, gain_source, fault,
+        sender))."""
         with self._lock:
-            start = len(self.rows)
+            start = len(self.rows) if since is None else \
+                bisect.bisect_right(self.rows, since, key=lambda row: row[0])
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:

@@ -99,13 +99,13 @@ class Faults:
 
     def following(self, since: float, timeout: float = 60.0, sender: str | None = None):
         """The first state row after wall time ``since`` whose watchdog follows a plan."""
-        return self.watch.wait(lambda r: r[3] == "plan" and r[0] > since
-                               and (sender is None or r[6] == sender), timeout,
-                               "the loop following a plan")
+        return self.watch.wait(lambda r: r[3] == "plan" and (sender is None or r[6] == sender),
+                               timeout, "the loop following a plan", since=since)
 
     def holding(self, since: float, timeout: float = 30.0):
-        return self.watch.wait(lambda r: r[3] == "hold" and r[0] > since, timeout,
-                               "the watchdog holding")
+        """The first state row after wall time ``since`` whose watchdog holds."""
+        return self.watch.wait(lambda r: r[3] == "hold", timeout, "the watchdog holding",
+                               since=since)
 
     def ratio(self, since: float, seconds: float = 0.5) -> float:
         """The median v/v_ref of the plans followed within ``seconds`` after wall time
