@@ -39,7 +39,13 @@ from ..transport import (
 from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
-from .realtime import RingStats, SlackCollector, lock_memory, realtime_priority
+from .realtime import (
+    HelperThreads,
+    RingStats,
+    SlackCollector,
+    lock_memory,
+    realtime_priority,
+)
 from .wrenches import WrenchBoard
 
 #: Samples read per channel per tick (bounded work).
@@ -80,6 +86,7 @@ class LoopService(Commands):
         self.scheduling = "n/a"
         self.memory = "n/a"
         self.affinity = "n/a"
+        self.threads = "n/a"
         self.collector: SlackCollector | None = None
         self.stop_at: float | None = None
         self.reset(args.scenario, args.strategy, args.friction)
@@ -227,7 +234,7 @@ class LoopService(Commands):
         data = {
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
-            "memory": self.memory, "affinity": self.affinity,
+            "memory": self.memory, "affinity": self.affinity, "threads": self.threads,
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
@@ -281,9 +288,12 @@ class LoopService(Commands):
         if self.clock in ("realtime", "robot"):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()
+            helpers = HelperThreads(self.args.rt_priority - 1)
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
+        else:
+            helpers = None
         collector = SlackCollector()
         self.collector = collector
         next_status = time.monotonic()
@@ -294,6 +304,8 @@ class LoopService(Commands):
             if now_mono >= next_status:  # in the slack before this tick's deadline
                 self._publish_status()
                 collector.collect()
+                if helpers is not None:
+                    self.threads = helpers.apply()
                 next_status = now_mono + self.status_period
             if not self.running or self.k % INPUT_EVERY == 0:
                 self._handle_commands()
