@@ -26,6 +26,7 @@ pinned by ``tests/data/protocol_golden.json``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -272,14 +273,42 @@ def validate_body(kind: str, body: dict[str, Any], dims: dict[str, int] | None =
                 raise ProtocolError("shape", f"{d} = {value}, expected {dims[d]}")
             dims[d] = value
     out: dict[str, Any] = {}
-    for name, f in {**HEADER, **spec}.items():
-        if name not in body:
-            if f.optional:
-                out[name] = None
-                continue
-            raise ProtocolError("missing", f"field {name!r} is missing")
-        out[name] = _check_field(name, f, body[name], dims)
+    finite: list[tuple[str, np.ndarray]] = []  # bin arrays whose finiteness is checked at once
+    sizes = (dims.get("m"), dims.get("n"), dims.get("N"))
+    for name, f in _FIELDS[kind]:
+        value = body.get(name)
+        if value is None:
+            if name not in body and not f.optional:
+                raise ProtocolError("missing", f"field {name!r} is missing")
+            out[name] = _check_field(name, f, value, dims) if name in body else None
+        elif f.kind == "array" and type(value) is bytes and not f.nan_ok and not f.spd:
+            shape = _resolved(f.shape, sizes)
+            if shape is None or len(value) != 8 * math.prod(shape):
+                arr = _array(name, f, value, dims)  # raises, saying what is wrong
+            else:
+                arr = np.frombuffer(value, dtype=_WIRE_FLOAT).reshape(shape)
+            finite.append((name, arr))
+            if f.positive and not (arr > 0).all():
+                raise ProtocolError("invalid", f"{name} must be positive")
+            out[name] = arr
+        else:
+            out[name] = _check_field(name, f, value, dims)
+    if finite and not np.isfinite(np.concatenate([a.ravel() for _, a in finite])).all():
+        bad = next(name for name, a in finite if not np.isfinite(a).all())
+        raise ProtocolError("non_finite", f"{bad} has non-finite entries")
     return out
+
+
+@functools.lru_cache(maxsize=256)
+def _resolved(shape: tuple, sizes: tuple) -> tuple[int, ...] | None:
+    """A field's shape with m, n, N = ``sizes`` put in; None if one of them is unknown."""
+    names = dict(zip(("m", "n", "N"), sizes, strict=True))
+    out = tuple(names.get(d) if isinstance(d, str) else d for d in shape)
+    return None if None in out else out
+
+
+#: Each message's fields, header first, in the order they are checked.
+_FIELDS = {kind: tuple({**HEADER, **spec}.items()) for kind, spec in MESSAGES.items()}
 
 
 def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dict[str, Any]:
