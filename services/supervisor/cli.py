@@ -34,6 +34,7 @@ from vicmpc.common.trace import check_trace
 from ..plant_flags import add_plant_arguments, choose_clock
 from ..transport import add_zenoh_arguments, robot_id
 from .arguments import check_bench_arguments, check_placement, check_seconds, load_run
+from .tracefile import write_trace
 
 
 def _on_off(value: str) -> bool:
@@ -82,7 +83,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     result = run(scenario, args.strategy, args.duration, args.latency, progress)
     check_trace(result.trace)
-    np.savez_compressed(out / "trace.npz", **result.trace)
+    write_trace(out / "trace.npz", result.trace)
     metrics = summarise(result.trace, result.info)
     metrics["wall_s"] = time.perf_counter() - started
     metrics["info"] = result.info

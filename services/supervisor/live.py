@@ -40,6 +40,7 @@ from vicmpc.common.trace import TraceBuilder, check_trace
 from ..security import credentials
 from ..transport import open_session, publisher, wait_for_peers
 from .fleet import SERVICES, collect, report, rows
+from .tracefile import write_trace
 
 
 class Link:
@@ -418,7 +419,7 @@ class Recorder:
 def write_run(trace: dict, info: dict, out: Path, plots: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     check_trace(trace)
-    np.savez_compressed(out / "trace.npz", **trace)
+    write_trace(out / "trace.npz", trace)
     metrics = summarise(trace, info)
     metrics["info"] = info
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
