@@ -156,9 +156,11 @@ class TaskDynamics:
         # Pinocchio 3+ returns the full symmetric M from crba and M⁻¹ from computeMinverse
         M = keep(pin.crba(model, data, q))
         M_inv = keep(pin.computeMinverse(model, data, q))
+        # computeCoriolisMatrix's forward pass leaves the joint Jacobians J, J̇ and the joint
+        # placements and velocities that computeJointJacobiansTimeVariation would (the same
+        # operations, bit for bit): the frame's Jacobians are read from there
         C = keep(pin.computeCoriolisMatrix(model, data, q, qd))
         gravity = keep(pin.computeGeneralizedGravity(model, data, q))
-        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
         pin.updateFramePlacements(model, data)
         # reshape: for a 1-DoF model the bindings return (6,) instead of (6, 1)
         J6 = pin.getFrameJacobian(model, data, self.frame, _LWA).reshape(6, -1)

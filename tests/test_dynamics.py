@@ -81,3 +81,21 @@ def test_ik_reaches_pose_and_keeps_orientation(dyn):
     p2, R2 = dyn.pose(q)
     assert np.allclose(p2, target, atol=1e-9)
     assert np.allclose(R2, R, atol=1e-9)
+
+
+def test_terms_frame_jacobians_equal_pinocchio_s_own_time_variation_pass(dyn, rng):
+    """terms() reads J and J̇ from computeCoriolisMatrix's forward pass: they must be what
+    computeJointJacobiansTimeVariation computes, bit for bit (a Pinocchio upgrade that changes
+    this fails here)."""
+    model, data, frame = dyn.model, dyn.data, dyn.frame
+    lwa = pin.LOCAL_WORLD_ALIGNED
+    for _ in range(50):
+        q = rng.normal(0.0, 1.0, model.nq)
+        qd = rng.normal(0.0, 2.0, model.nv)
+        terms = dyn.terms(q, qd)
+        pin.computeJointJacobiansTimeVariation(model, data, q, qd)
+        pin.updateFramePlacements(model, data)
+        np.testing.assert_array_equal(terms.J6, pin.getFrameJacobian(model, data, frame, lwa))
+        np.testing.assert_array_equal(
+            terms.dJ6, pin.getFrameJacobianTimeVariation(model, data, frame, lwa))
+        np.testing.assert_array_equal(terms.position, data.oMf[frame].translation)
