@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from vicmpc.services.loop.realtime import HelperThreads, SlackCollector
+from vicmpc.services.loop.realtime import HelperThreads, SlackCollector, StealMeter
 
 
 def _fifo_permitted() -> bool:
@@ -77,3 +77,31 @@ def test_slack_collector_turns_automatic_collection_off_until_closed():
     finally:
         collector.close()
     assert gc.isenabled()
+
+
+def _stat_file(path, steal_ticks: dict[int, int]) -> str:
+    lines = [f"cpu  100 0 50 900 3 0 7 {sum(steal_ticks.values())} 0 0"]
+    lines += [f"cpu{c} 50 0 25 450 1 0 3 {s} 0 0" for c, s in steal_ticks.items()]
+    path.write_text("\n".join(lines + ["intr 12345", "ctxt 999"]) + "\n")
+    return str(path)
+
+
+def test_steal_meter_files_misses_by_whether_the_period_had_steal(tmp_path):
+    stat = tmp_path / "stat"
+    meter = StealMeter({1}, _stat_file(stat, {0: 5, 1: 10}))
+    tick_ms = 1e3 / os.sysconf("SC_CLK_TCK")
+    _stat_file(stat, {0: 9, 1: 10})  # steal on another CPU only: these misses are clean
+    meter.period(3)
+    _stat_file(stat, {0: 9, 1: 12})  # two ticks stolen from the loop's CPU
+    meter.period(5)
+    summary = meter.summary()
+    assert summary["misses_in_periods_without"] == 3
+    assert summary["misses_in_periods_with_steal"] == 2
+    assert abs(summary["stolen_ms"] - 2 * tick_ms) < 1e-9
+
+
+def test_steal_meter_reads_this_machine_s_proc_stat():
+    meter = StealMeter(os.sched_getaffinity(0))
+    assert meter._read() >= 0.0
+    meter.period(0)
+    assert meter.summary()["stolen_ms"] >= 0.0

@@ -43,6 +43,7 @@ from .realtime import (
     HelperThreads,
     RingStats,
     SlackCollector,
+    StealMeter,
     lock_memory,
     realtime_priority,
 )
@@ -87,6 +88,7 @@ class LoopService(Commands):
         self.memory = "n/a"
         self.affinity = "n/a"
         self.threads = "n/a"
+        self.steal: StealMeter | None = None
         self.collector: SlackCollector | None = None
         self.stop_at: float | None = None
         self.reset(args.scenario, args.strategy, args.friction)
@@ -235,6 +237,7 @@ class LoopService(Commands):
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "memory": self.memory, "affinity": self.affinity, "threads": self.threads,
+            "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
@@ -289,6 +292,7 @@ class LoopService(Commands):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()
             helpers = HelperThreads(self.args.rt_priority - 1)
+            self.steal = StealMeter(os.sched_getaffinity(0))
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
@@ -306,6 +310,7 @@ class LoopService(Commands):
                 collector.collect()
                 if helpers is not None:
                     self.threads = helpers.apply()
+                    self.steal.period(self.misses)
                 next_status = now_mono + self.status_period
             if not self.running or self.k % INPUT_EVERY == 0:
                 self._handle_commands()

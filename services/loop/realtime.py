@@ -89,6 +89,49 @@ class HelperThreads:
         return f"{len(self.done) - 1} at SCHED_FIFO {self.priority}"
 
 
+class StealMeter:
+    """Time the hypervisor took from the loop's CPUs (``steal`` in /proc/stat), split by
+    whether a status period lost slots: on a virtual machine a missed slot is often a stall
+    of the VM, which no scheduling inside it can prevent. Resolution: one clock tick (10 ms).
+
+    Args:
+        cpus: the CPUs the loop runs on.
+        stat: the kernel's CPU statistics file.
+    """
+
+    def __init__(self, cpus: set[int], stat: str = "/proc/stat"):
+        self.names = {f"cpu{c}" for c in cpus}
+        self.stat = stat
+        self.tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+        self.start = self.last = self._read()
+        self.last_misses = 0
+        self.misses_stolen = self.misses_clean = 0
+
+    def _read(self) -> float:
+        """Seconds stolen from the CPUs so far (0 where /proc/stat is unreadable)."""
+        try:
+            with open(self.stat) as stat:
+                rows = [line.split() for line in stat if line.startswith("cpu")]
+        except OSError:
+            return 0.0
+        return sum(int(row[8]) for row in rows if row[0] in self.names) * self.tick_s
+
+    def period(self, misses: int) -> None:
+        """End of a status period with ``misses`` missed slots so far: file the new ones."""
+        now = self._read()
+        new = misses - self.last_misses
+        if now > self.last:
+            self.misses_stolen += new
+        else:
+            self.misses_clean += new
+        self.last, self.last_misses = now, misses
+
+    def summary(self) -> dict:
+        return {"stolen_ms": (self.last - self.start) * 1e3,
+                "misses_in_periods_with_steal": self.misses_stolen,
+                "misses_in_periods_without": self.misses_clean}
+
+
 class SlackCollector:
     """The garbage collector kept out of the ticks: everything alive at start frozen, automatic
     collection off, the young generation collected only where called (between ticks)."""
