@@ -1,70 +1,9 @@
-"""services/loop/realtime.py: the loop's helper threads raised to SCHED_FIFO, the GC between
-ticks."""
+"""services/loop/realtime.py: the garbage collector between ticks, the hypervisor's steal."""
 
 import gc
 import os
-import threading
 
-import pytest
-
-from vicmpc.services.loop.realtime import HelperThreads, SlackCollector, StealMeter
-
-
-def _fifo_permitted() -> bool:
-    try:
-        before = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, before[0], before[1])
-        return True
-    except (PermissionError, OSError):
-        return False
-
-
-def _parked_thread() -> tuple[threading.Thread, threading.Event, list[int]]:
-    release, tid = threading.Event(), []
-    started = threading.Event()
-
-    def body():
-        tid.append(threading.get_native_id())
-        started.set()
-        release.wait(10)
-
-    thread = threading.Thread(target=body, daemon=True)
-    thread.start()
-    started.wait(5)
-    return thread, release, tid
-
-
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted here")
-def test_helper_threads_are_raised_including_those_started_later_but_not_the_caller():
-    helpers = HelperThreads(3)
-    first, release_first, (first_tid,) = _parked_thread()
-    try:
-        assert helpers.apply().endswith("at SCHED_FIFO 3")
-        assert os.sched_getscheduler(first_tid) == os.SCHED_FIFO
-        assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the loop thread sets its own
-        later, release_later, (later_tid,) = _parked_thread()
-        try:
-            assert os.sched_getscheduler(later_tid) != os.SCHED_FIFO
-            helpers.apply()
-            assert os.sched_getscheduler(later_tid) == os.SCHED_FIFO
-            assert os.sched_getparam(later_tid).sched_priority == 3
-        finally:
-            release_later.set()
-            later.join()
-    finally:
-        release_first.set()
-        first.join()
-
-
-def test_priority_zero_leaves_the_scheduler_alone():
-    thread, release, (tid,) = _parked_thread()
-    try:
-        assert HelperThreads(0).apply() == "normal scheduler"
-        assert os.sched_getscheduler(tid) == os.SCHED_OTHER
-    finally:
-        release.set()
-        thread.join()
+from vicmpc.services.loop.realtime import SlackCollector, StealMeter
 
 
 def test_slack_collector_turns_automatic_collection_off_until_closed():

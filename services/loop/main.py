@@ -40,7 +40,6 @@ from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
 from .realtime import (
-    HelperThreads,
     RingStats,
     SlackCollector,
     StealMeter,
@@ -87,7 +86,6 @@ class LoopService(Commands):
         self.scheduling = "n/a"
         self.memory = "n/a"
         self.affinity = "n/a"
-        self.threads = "n/a"
         self.steal: StealMeter | None = None
         self.collector: SlackCollector | None = None
         self.stop_at: float | None = None
@@ -236,7 +234,7 @@ class LoopService(Commands):
         data = {
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
-            "memory": self.memory, "affinity": self.affinity, "threads": self.threads,
+            "memory": self.memory, "affinity": self.affinity,
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
@@ -291,13 +289,10 @@ class LoopService(Commands):
         if self.clock in ("realtime", "robot"):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()
-            helpers = HelperThreads(self.args.rt_priority - 1)
             self.steal = StealMeter(os.sched_getaffinity(0))
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
-        else:
-            helpers = None
         collector = SlackCollector()
         self.collector = collector
         next_status = time.monotonic()
@@ -308,8 +303,7 @@ class LoopService(Commands):
             if now_mono >= next_status:  # in the slack before this tick's deadline
                 self._publish_status()
                 collector.collect()
-                if helpers is not None:
-                    self.threads = helpers.apply()
+                if self.steal is not None:
                     self.steal.period(self.misses)
                 next_status = now_mono + self.status_period
             if not self.running or self.k % INPUT_EVERY == 0:

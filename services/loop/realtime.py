@@ -7,7 +7,6 @@ import ctypes
 import gc
 import os
 import sys
-import threading
 import time
 
 import numpy as np
@@ -56,37 +55,6 @@ def realtime_priority(priority: int) -> str:
         print(f"vicmpc-loop: warning: SCHED_FIFO {priority} not permitted ({exc}); "
               "running with the normal scheduler", file=sys.stderr)
         return "normal scheduler (SCHED_FIFO refused)"
-
-
-class HelperThreads:
-    """The process's other threads (zenoh's) at SCHED_FIFO ``priority``: one holding the GIL
-    can then not be preempted by ordinary processes while the loop waits for it. zenoh starts
-    threads as it goes, so :meth:`apply` is called again between ticks; it sets new ones only.
-    """
-
-    def __init__(self, priority: int):
-        self.priority = priority
-        self.done: set[int] = {threading.get_native_id()}
-        self.error: str | None = None
-
-    def apply(self) -> str:
-        """Raise the threads not raised yet; what has been done, for status/loop."""
-        if self.priority <= 0:
-            return "normal scheduler"
-        try:
-            for tid in map(int, os.listdir("/proc/self/task")):
-                if tid in self.done:
-                    continue
-                try:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
-                except ProcessLookupError:  # a thread that has ended since
-                    continue
-                self.done.add(tid)
-        except (PermissionError, OSError) as exc:
-            self.error = f"normal scheduler ({exc})"
-        if self.error is not None:
-            return self.error
-        return f"{len(self.done) - 1} at SCHED_FIFO {self.priority}"
 
 
 class StealMeter:

@@ -23,6 +23,8 @@ The tick is :class:`~.main.LoopService`'s; what changes with a robot:
 from __future__ import annotations
 
 import argparse
+import os
+import threading
 import time
 from dataclasses import replace
 
@@ -139,6 +141,26 @@ def restart_core(core: LoopCore, tau: np.ndarray) -> None:
         k.F_ext_hat[:] = 0.0
 
 
+def _helpers_realtime(priority: int) -> str:
+    """The process's other threads (zenoh's) at SCHED_FIFO ``priority``: one holding the GIL
+    can then not be preempted by ordinary processes while the loop waits for it."""
+    if priority <= 0:
+        return "normal scheduler"
+    me, count = threading.get_native_id(), 0
+    try:
+        for tid in map(int, os.listdir("/proc/self/task")):
+            if tid == me:
+                continue
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:  # a thread that has ended since
+                continue
+            count += 1
+    except (PermissionError, OSError) as exc:
+        return f"normal scheduler ({exc})"
+    return f"{count} at SCHED_FIFO {priority}"
+
+
 def connect_franka(args: argparse.Namespace) -> FrankaPlant:
     """The robot at ``--robot-ip``, its motion paused until the loop starts it.
 
@@ -168,6 +190,7 @@ class FrankaLoopService(LoopService):
         self._warm = False
         self.recoveries: list[dict] = []
         self.compute = CachedStats()  # a tick's own time, the wait for the robot excluded [s]
+        self.threads = "n/a"
         super().__init__(args, session)
         self.latency = self.inbox.latency = CachedStats()
 
@@ -242,6 +265,7 @@ class FrankaLoopService(LoopService):
                            if first is not None else None),
             "approach_s": self.approach.duration if self.approach is not None else None,
             "recoveries": self.recoveries[-8:], "compute_us": self.compute.summary(),
+            "threads": self.threads,
         }
 
     def _read_wrench(self, sample) -> None:
@@ -286,6 +310,7 @@ class FrankaLoopService(LoopService):
                 **self._config()}
 
     def run(self) -> None:
+        self.threads = _helpers_realtime(self.args.rt_priority - 1)
         try:
             super().run()
         finally:
