@@ -75,9 +75,13 @@ def test_rows_compare_against_fatrop_when_it_runs():
     assert row["cost_ratio_fatrop_median"] == 1.0
     row = _row("fast", "closed-loop", 3, 10, "cold", worse, records, yardstick=records)
     assert row["no_worse_fatrop_fraction"] == 0.0 and row["found_where_fatrop_found"] == 1.0
+    assert row["better_than_fatrop_fraction"] == 0.0
+    assert _row("fast", "closed-loop", 3, 10, "cold", records, records,
+                yardstick=worse)["better_than_fatrop_fraction"] == 1.0
     assert robustness([row, {**row, "solver": "fatrop"}]) == [{
         key: row[key] for key in ("solver", "family", "m", "N", "start", "problems",
-                                  "found_where_fatrop_found", "no_worse_fatrop_fraction")}]
+                                  "found_where_fatrop_found", "no_worse_fatrop_fraction",
+                                  "better_than_fatrop_fraction")}]
     assert "no_worse_fatrop_fraction" not in _row("fast", "f", 3, 10, "cold", records, records)
 
 

@@ -91,13 +91,16 @@ class InteriorSettings:
     warm_duals: bool = True
 
 
-#: The ``fast-multistart`` backend: three cold starts, the first also after a warm start. It
-#: finds better local optima in the non-convex transient (the bench's rows against FATROP) at
-#: the cost of more work per solve; how many starts run depends on the wall clock
-#: (``more_starts_within_s``), so a run is not reproducible across machines — ``fast`` (one
-#: start, a cold one only when the warm start fails) stays the deterministic default.
-MULTISTART = InteriorSettings(cold_starts=((1e-1, 10.0), (1.0, 10.0), (1e-1, 100.0)),
-                              cold_starts_when_warm=1)
+#: The ``fast-multistart`` backend: five cold starts (barrier 0.1, 1 and 10; curvature 1, 10
+#: and 100), all of them also after a warm start. The transient's problems are not convex:
+#: a large first barrier and a flat scaling each reach optima the default start misses
+#: (against FATROP's, m = 6 and the recorded N = 26 problems). More work per solve, and how
+#: many starts run depends on the wall clock (``more_starts_within_s``), so a run is not
+#: reproducible across machines — ``fast`` (one start, a cold one only when the warm start
+#: fails) stays the deterministic default.
+MULTISTART = InteriorSettings(
+    cold_starts=((1e-1, 10.0), (1.0, 10.0), (1e-1, 100.0), (10.0, 10.0), (1e-1, 1.0)),
+    cold_starts_when_warm=5)
 
 
 @dataclass

@@ -149,6 +149,7 @@ def _row(solver: str, family: str, m: int, N: int, start: str, results, referenc
         row.update({
             "cost_ratio_fatrop_median": float(np.median(versus)),
             "no_worse_fatrop_fraction": float(np.mean(found & (versus <= 1.01))),
+            "better_than_fatrop_fraction": float(np.mean(found & (versus < 0.99))),
             "found_where_fatrop_found": float(np.mean(found | ~fatrop_found)),
         })
     return row
@@ -250,9 +251,12 @@ def _ratios(rows: list[dict]) -> list[dict]:
 def robustness(rows: list[dict], solvers: tuple[str, ...] = ("fast", "fast-multistart")
                ) -> list[dict]:
     """Each of ``solvers`` against FATROP per family (m, N, start): where FATROP found, it
-    found too, and how often its cost is ≤ 1.01 × FATROP's (the bar: 1.0 and ≥ 0.95)."""
+    found too, how often its cost is ≤ 1.01 × FATROP's (the bar: 1.0 and ≥ 0.95) and how
+    often < 0.99 × (the problems are not convex: each solver's warm path reaches optima of
+    its own, better or worse)."""
     return [{key: r[key] for key in ("solver", "family", "m", "N", "start", "problems",
-                                     "found_where_fatrop_found", "no_worse_fatrop_fraction")}
+                                     "found_where_fatrop_found", "no_worse_fatrop_fraction",
+                                     "better_than_fatrop_fraction")}
             for r in rows if r["solver"] in solvers and "no_worse_fatrop_fraction" in r]
 
 
@@ -296,7 +300,8 @@ def cmd_bench(args) -> int:
     for r in report["robustness"]:
         print(f"  {r['solver']:<16}{r['family']:<12} m={r['m']:<2} N={r['N']:<4} {r['start']:<10} "
               f"{r['problems']:3d} problems  found {r['found_where_fatrop_found']:.2f}  "
-              f"no worse {r['no_worse_fatrop_fraction']:.2f}")
+              f"no worse {r['no_worse_fatrop_fraction']:.2f}  better "
+              f"{r['better_than_fatrop_fraction']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(report["rows"] if args.rows_only else report,
                                               indent=2))
