@@ -133,6 +133,39 @@ def push_summary(trace: dict, pushes: list[dict], settle: float = 4.0) -> list[d
     return out
 
 
+def passivity_summary(trace: dict) -> dict[str, float]:
+    """The passivity monitor's totals over a run [J] (:mod:`.passivity`): the headline
+    ``energy_injected_by_stiffness_variation`` (Σ of the positive steps ½ x̃ᵀΔK_d x̃), the
+    net stiffness term, switches, damping, port, the storage's change and what the balance
+    V(T) − V(0) = stiffness + port − dissipated leaves over (``balance_residual``)."""
+    if "storage" not in trace or len(trace["t"]) == 0:
+        return {}
+    last = {k: float(trace[k][-1]) for k in (
+        "stiffness_energy_injected", "stiffness_energy", "switch_energy", "dissipated_energy",
+        "port_energy")}
+    change = float(trace["storage"][-1] - trace["storage"][0])
+    explained = last["stiffness_energy"] + last["port_energy"] - last["dissipated_energy"]
+    return {
+        "energy_injected_by_stiffness_variation": last["stiffness_energy_injected"],
+        "net_stiffness_energy": last["stiffness_energy"],
+        "switch_energy": last["switch_energy"],
+        "dissipated_energy": last["dissipated_energy"],
+        "port_energy": last["port_energy"],
+        "storage_change": change,
+        "balance_residual": change - explained,
+    }
+
+
+def stiffness_tracking(trace: dict, t_from: float = 0.0) -> float:
+    """mean over ticks of ‖K_d − K_ref‖_F / ‖K_ref‖_F from ``t_from`` [s] (0 = follows K_ref)."""
+    sel = _window(trace, t_from)
+    K, K_ref = trace["K_d"][sel], trace["K_ref"][sel]
+    if len(K) == 0:
+        return float("nan")
+    return float(np.mean(np.linalg.norm(K - K_ref, axis=(1, 2))
+                         / np.linalg.norm(K_ref, axis=(1, 2))))
+
+
 def summarise(trace: dict, info: dict) -> dict[str, Any]:
     """The metrics.json of a run: generic figures plus the scenario's own windows."""
     t_end = float(trace["t"][-1]) if len(trace["t"]) else 0.0
@@ -147,6 +180,7 @@ def summarise(trace: dict, info: dict) -> dict[str, Any]:
         "error_last_20s": error_summary(trace, max(0.0, t_end - 20.0)),
         "torque": torque_summary(trace, info["tau_max"], info["tau_rate_max"], info["dt"]),
         "solve": solve_summary(trace),
+        "passivity": passivity_summary(trace),
     }
     scenario = info.get("scenario")
     if scenario == "paper-1dof":

@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import VicmpcError
 
-SCHEMA = 2
+SCHEMA = 3
 #: Largest payload a receiver decodes, in bytes; larger ones are rejected unread.
 MAX_PAYLOAD = 256 * 1024
 PREFIX = "vicmpc"
@@ -105,6 +105,17 @@ MESSAGES: dict[str, dict[str, Field]] = {
         "F_ext": Field("array", ("m",), optional=True),
         "wrench": Field("array", (6,), optional=True),
         "plant": Field("str"), "fault": Field("str"),
+        # the passivity monitor (vicmpc.common.passivity.PASSIVITY_FIELDS), [J] and [W];
+        # absent from the loop's solve requests
+        "storage": Field("float", optional=True),
+        "dissipation_power": Field("float", optional=True),
+        "port_power": Field("float", optional=True),
+        "stiffness_power": Field("float", optional=True),
+        "dissipated_energy": Field("float", optional=True),
+        "port_energy": Field("float", optional=True),
+        "stiffness_energy": Field("float", optional=True),
+        "stiffness_energy_injected": Field("float", optional=True),
+        "switch_energy": Field("float", optional=True),
     },
     "gains": {
         "t0": Field("float"), "dt": Field("float"), "N": Field("int"), "m": Field("int"),

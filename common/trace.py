@@ -17,7 +17,17 @@ v, xi              (T, m)       applied transformed eigenvalues / damping ratios
                                 (NaN where the strategy does not use them)
 v_ref              (T, m)       reference transformed eigenvalues per slot
 ee_position        (T, 3)       end-effector position, world frame [m]
-gain_source        (T,)         index into SOURCES: initial, constant, reference, plan, hold
+gain_source        (T,)         index into SOURCES: initial, constant, reference, plan, hold,
+                                filtered, tank, condition
+storage            (T,)         V = ½ x̃̇ᵀΛx̃̇ + ½ x̃ᵀK_d x̃ [J] (:mod:`.passivity`)
+dissipation_power  (T,)         x̃̇ᵀD_d x̃̇ [W]
+port_power         (T,)         x̃̇ᵀF̂_ext [W]
+stiffness_power    (T,)         ½ x̃ᵀK̇_d x̃ [W], K̇_d the change of K_d at the tick over Δt
+dissipated_energy  (T,)         ∫ dissipation_power dt since the start [J]
+port_energy        (T,)         ∫ port_power dt since the start [J]
+stiffness_energy   (T,)         Σ ½ x̃ᵀΔK_d x̃ since the start, net [J]
+stiffness_energy_injected (T,)  the same, positive steps only [J]
+switch_energy      (T,)         the same, at strategy switches only [J]
 solve_t            (S,)         sample time t_j of each MPC solve [s]
 solve_wall_s       (S,)         its wall time [s]
 solve_found        (S,)         whether it was found (converged and terminal box met)
@@ -33,6 +43,8 @@ stiffness is in [Nm/rad] and their wrench part in [Nm] (see :mod:`.dynamics`).
 from __future__ import annotations
 
 import numpy as np
+
+from .passivity import PASSIVITY_FIELDS
 
 REQUIRED = (
     "t", "x_err", "xd_err", "K_d", "D_d", "K_ref", "tau", "q", "F_ext", "F_ext_hat",
@@ -54,7 +66,7 @@ def check_trace(trace: dict[str, np.ndarray]) -> None:
 #: Per-tick arrays of a trace, in the order the loop produces them.
 TICK_FIELDS = (
     "t", "x_err", "xd_err", "K_d", "D_d", "K_ref", "tau", "q", "qd", "F_ext", "F_ext_hat",
-    "wrench", "v", "xi", "v_ref", "ee_position", "gain_source",
+    "wrench", "v", "xi", "v_ref", "ee_position", "gain_source", *PASSIVITY_FIELDS,
 )
 #: Per-solve arrays of a trace.
 SOLVE_FIELDS = (

@@ -24,6 +24,7 @@ import pinocchio as pin
 from vicmpc.common.dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.loopcore import SOURCES
+from vicmpc.common.passivity import PASSIVITY_UNITS
 from vicmpc.common.robot import load_robot
 
 #: what ``pip install`` needs for MCAP output
@@ -49,6 +50,7 @@ QUANTITIES: dict[str, tuple[str, str, str]] = {
     "xi": ("slot", "1", "applied damping ratios (NaN if unused)"),
     "v_ref": ("slot", "1/s^2", "reference transformed stiffness eigenvalues"),
     "ee_position": ("position", "{d}", "flange position, world frame"),
+    **{name: ("scalar", unit, text) for name, (unit, text) in PASSIVITY_UNITS.items()},
 }
 _UNITS = {"lin": {"d": "m", "f": "N"}, "ang": {"d": "rad", "f": "Nm"}}
 _MODELS = {7: "fr3", 1: "mass1d"}
@@ -101,6 +103,8 @@ def _components(kind: str, task: Components,
         return Components(["x", "y", "z"], ["lin"] * 3), None
     if kind == "slot":
         return Components([f"slot_{n}" for n in task.names], task.kinds), None
+    if kind == "scalar":
+        return Components(["value"], ["lin"]), None
     return task, None
 
 
