@@ -8,12 +8,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .baselines import BASELINES, make_baseline
 from .diagonalisation import Modes, ModeTracker
 from .dynamics import TaskDynamics, TaskState, rotation_maps
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
 from .observer import MomentumObserver
+from .passivity import PassivityMonitor
 from .plant import PlantState
 from .scenarios import Scenario
 from .schedules import TimedSchedule
@@ -21,20 +23,23 @@ from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Str
 from .tick import CONSTANTS as TICK
 from .tick import SINGULAR_INERTIA, tick_kernel
 
-STRATEGIES = ("constant", "naive", "mpc")
-SOURCES = ("initial", "constant", "reference", "plan", "hold")
+STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
+SOURCES = ("initial", "constant", "reference", "plan", "hold", *BASELINES)
 
 _SINGULAR = "the arm reached a singular configuration (Λ diverges)"
 
 
-def make_strategy(name: str, scenario: Scenario) -> Strategy:
-    """A strategy by name for a scenario."""
+def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -> Strategy:
+    """A strategy by name for a scenario; a baseline starts from the ``current`` gains (those
+    applied when it is switched in) when given."""
     if name == "constant":
         return ConstantStrategy(scenario.naive_damping)
     if name == "naive":
         return NaiveStrategy(scenario.naive_damping)
     if name == "mpc":
         return MpcStrategy(scenario.mpc.xi_ref, hold_first=scenario.mpc.hold_first)
+    if name in BASELINES:
+        return make_baseline(name, scenario, current)
     raise ScenarioError(f"unknown strategy {name!r}: choose one of {', '.join(STRATEGIES)}")
 
 
@@ -84,6 +89,9 @@ class LoopCore:
         self.state = None
         self.modes = None
         self.K_ref = None
+        self.gains: Gains | None = None  #: the gains of the last tick
+        self.monitor = PassivityMonitor(robot.dt)
+        self._attach(strategy)
 
     def _configure_kernel(self) -> None:
         k, c, scenario = self.kernel, self.kernel.context, self.scenario
@@ -119,7 +127,23 @@ class LoopCore:
         gains = self.strategy.gains(plant.t, self.modes, self.K_ref)
         tau = self.command(plant, gains)
         self.observe(plant, tau)
+        state = self.state
+        self.monitor.update(state.x_err, state.xd_err, state.Lambda, gains.K, gains.D,
+                            self.F_ext_hat)
+        self.gains = gains
         return TickResult(tau, gains, self.K_ref, self.modes.v, self.F_ext_hat)
+
+    def switch(self, strategy: Strategy) -> None:
+        """Apply ``strategy`` from the next tick on (its first step is booked as a switch)."""
+        self.strategy = strategy
+        self._attach(strategy)
+        self.monitor.mark_switch()
+
+    def _attach(self, strategy: Strategy) -> None:
+        """Give a strategy that reads the loop's state (``attach``) this core."""
+        attach = getattr(strategy, "attach", None)
+        if attach is not None:
+            attach(self)
 
     # -- the steps of a tick, in order ---------------------------------------------------
     def task_dynamics(self, plant: PlantState) -> TaskState:
@@ -230,5 +254,5 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
         "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,
         "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
         "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
-        "gain_source": SOURCES.index(tick.gains.source),
+        "gain_source": SOURCES.index(tick.gains.source), **core.monitor.fields(),
     }

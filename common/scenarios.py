@@ -4,6 +4,12 @@
 - ``paper-fr3`` (B): FR3 in simulation, x_ref,1(t) = 0.3 + 0.1 sin(2πt), no joint friction.
 - ``paper-fr3-contact`` (C): FR3 physical interaction on the emulator with joint friction,
   K_ref(t) = diag(600, 600 + 100 sin t, 600, 80, 80, 80) and three held pushes.
+
+And one of ours, which separates the gain strategies (``vicmpc compare``):
+
+- ``stiffen-while-pushed``: FR3 held at home and pushed with 15 N along x from 0.5 s to
+  6.5 s while the x stiffness rises tenfold in 0.1 s (200 → 2000 N/m at 2.0–2.1 s) and falls
+  back at 4.0–4.1 s; no joint friction, so the push displaces the arm by K_ref⁻¹F.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from .impedance import NullSpacePosture
 from .mpc import MpcSettings
 from .references import SinusoidalPose
 from .robot import FR3_HOME, RobotModel, load_robot
-from .schedules import Schedule, Sinusoid, as_matrix
+from .schedules import Schedule, Sinusoid, Table, as_matrix
 from .strategies import DampingRule
 
 
@@ -84,7 +90,7 @@ class Scenario:
         return total
 
 
-SCENARIOS = ("paper-1dof", "paper-fr3", "paper-fr3-contact")
+SCENARIOS = ("paper-1dof", "paper-fr3", "paper-fr3-contact", "stiffen-while-pushed")
 
 
 def _paper_1dof() -> Scenario:
@@ -180,15 +186,39 @@ def _paper_fr3_contact() -> Scenario:
     )
 
 
+def _stiffen_while_pushed() -> Scenario:
+    robot = load_robot("fr3")
+    dynamics = TaskDynamics(robot)
+    p_home, R_home = dynamics.pose(FR3_HOME)
+    settings = _fr3_settings(30)
+    low, high = np.diag([200.0, 600, 600, 80, 80, 80]), np.diag([2000.0, 600, 600, 80, 80, 80])
+    return Scenario(
+        name="stiffen-while-pushed",
+        robot=robot,
+        task=FULL_TASK,
+        q0=FR3_HOME.copy(),
+        qd0=np.zeros(robot.n),
+        reference=SinusoidalPose(position=p_home, rotation=R_home),
+        schedule=Table(times=[2.0, 2.1, 4.0, 4.1], values=[low, high, high, low]),
+        duration=8.0,
+        mpc=settings,
+        naive_damping=DampingRule(ratio=settings.xi_ref),
+        friction=False,
+        pushes=(Push(0.5, 6.0, np.array([15.0, 0, 0, 0, 0, 0])),),
+        posture=NullSpacePosture(q_nominal=FR3_HOME.copy()),
+    )
+
+
 _BUILDERS = {
     "paper-1dof": _paper_1dof,
     "paper-fr3": _paper_fr3,
     "paper-fr3-contact": _paper_fr3_contact,
+    "stiffen-while-pushed": _stiffen_while_pushed,
 }
 
 
 def make_scenario(name: str, *, friction: bool | None = None, **mpc_overrides) -> Scenario:
-    """A paper scenario by name, optionally with friction and MPC settings overridden.
+    """A scenario by name, optionally with friction and MPC settings overridden.
 
     Args:
         name: one of :data:`SCENARIOS`.

@@ -50,7 +50,7 @@ def run(
 
     Args:
         scenario: the scenario.
-        strategy: ``constant``, ``naive`` or ``mpc``.
+        strategy: one of :data:`.loopcore.STRATEGIES`.
         duration: run length in [s] (default: the scenario's).
         latency: modelled solve latency: seconds, or ``"measured"`` (each solve's wall time).
         progress: called with the simulated time about once per simulated second.
@@ -121,4 +121,7 @@ def run(
     }
     if isinstance(chosen, MpcStrategy):
         info["watchdog_transitions"] = chosen.transitions
+    describe = getattr(chosen, "describe", None)
+    if describe is not None:
+        info["strategy_parameters"] = describe()
     return RunResult(trace=arrays, info=info)

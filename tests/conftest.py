@@ -176,3 +176,29 @@ class System:
                 return status
         raise AssertionError(f"timed out waiting for {what}; last status {status}\n"
                              f"{self.logs()}")
+
+
+
+class ClosedLoop:
+    """A LoopCore of a scenario on a fresh emulator, run tick by tick without an optimiser
+    (the simulator's loop), so a test can look at, or switch, the core between ticks."""
+
+    def __init__(self, core, scenario):
+        from vicmpc.common.plant import MujocoPlant
+
+        self.core, self.scenario = core, scenario
+        self.plant = MujocoPlant(scenario.robot, scenario.q0, scenario.qd0,
+                                 friction=scenario.friction)
+        self.state = self.plant.state()
+
+    def run(self, duration: float, on_tick=None) -> None:
+        """``duration`` [s] of ticks; ``on_tick(core, tick)`` after each tick's torque."""
+        for _ in range(int(round(duration / self.scenario.robot.dt))):
+            self.core.prepare(self.state)
+            tick = self.core.act(self.state)
+            if on_tick is not None:
+                on_tick(self.core, tick)
+            wrench = self.scenario.wrench_at(self.state.t)
+            if (wrench != self.plant.applied_wrench).any():
+                self.plant.set_wrench(wrench)
+            self.state = self.plant.step(tick.tau)

@@ -80,7 +80,7 @@ def test_modelled_latency_delays_the_plan():
 
 def test_unknown_strategy():
     with pytest.raises(ScenarioError, match="unknown strategy"):
-        run(make_scenario("paper-1dof"), "tank", duration=0.01)
+        run(make_scenario("paper-1dof"), "no-such-strategy", duration=0.01)
 
 
 @pytest.mark.slow

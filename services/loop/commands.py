@@ -48,8 +48,8 @@ class Commands:
             if name not in STRATEGIES:
                 return {"ok": False, "message": f"strategy must be one of {STRATEGIES}"}
             self.strategy_name = name
-            self.strategy = make_strategy(name, self.scenario)
-            self.core.strategy = self.strategy
+            self.strategy = make_strategy(name, self.scenario, current=self.core.gains)
+            self.core.switch(self.strategy)
         elif verb == "recover":  # a latched fault cleared: run again from here
             if self.fault is None:
                 return {"ok": True, "message": "no fault to recover from", **self._config()}

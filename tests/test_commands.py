@@ -1,0 +1,64 @@
+"""The loop's cmd/strategy on a real loop service (its own zenoh session, ticked in this
+process): a strategy switched in starts from the applied gains, so the torque does not jump,
+and the state samples carry the passivity monitor."""
+
+import numpy as np
+import pytest
+
+from vicmpc.common import protocol as P
+from vicmpc.common.loopcore import tick_fields
+from vicmpc.common.passivity import PASSIVITY_FIELDS
+from vicmpc.services.loop.arguments import parser
+from vicmpc.services.loop.main import LoopService
+from vicmpc.services.transport import open_session
+
+
+@pytest.fixture
+def service():
+    args = parser().parse_args(["--scenario", "paper-fr3-contact", "--strategy", "constant",
+                                "--clock", "sim", "--listen", "tcp/127.0.0.1:0"])
+    args.friction, args.autostart = None, True
+    loop = LoopService(args, open_session(args, listens_by_default=True))
+    yield loop
+    loop.session.close()
+
+
+def _ticks(loop, count):
+    applied = []
+    for _ in range(count):
+        loop.tick()
+        applied.append((loop.core.gains.K, loop.plant_state.tau))
+    return applied
+
+
+@pytest.mark.parametrize("name, continuous", [("filtered", True), ("condition", True),
+                                              ("tank", False)])
+def test_a_baseline_switched_in_starts_from_the_applied_gains(service, name, continuous):
+    """filtered and condition continue from the applied gains; the tank has no such state:
+    it pays the step to K_ref at once when it holds enough (½ x̃ᵀΔK x̃, here millijoules)."""
+    before = _ticks(service, 1500)  # pushed since 1 s; K_ref,yy ≠ K_ref(0) held by constant
+    rate_limited = service.core.guard.counters.rate_limited
+    answer = service._command("strategy", {"name": name})
+    assert answer["ok"] and answer["strategy"] == name
+    after = _ticks(service, 200)
+    assert np.allclose(after[0][0], before[-1][0], rtol=1e-9, atol=1e-9) == continuous
+    steps = np.abs(np.diff([tau for _, tau in before[-50:] + after], axis=0)).max(axis=1)
+    assert steps.max() < 0.2  # Nm per tick; the guard allows 1
+    assert service.core.guard.counters.rate_limited == rate_limited
+    if continuous:
+        assert abs(service.core.monitor.switch_energy) < 1e-12
+    assert not np.allclose(after[-1][0], before[-1][0])  # and it moves on towards K_ref
+
+
+def test_a_switch_to_naive_is_booked_and_samples_carry_the_monitor(service):
+    _ticks(service, 1500)
+    assert service._command("strategy", {"name": "naive"})["ok"]
+    _ticks(service, 1)
+    assert service.core.monitor.switch_energy != 0.0
+    core = service.core
+    fields = tick_fields(core, service.plant_state, core.act(service.plant_state), np.zeros(6))
+    message = P.decode("state", service.encode_state(fields, solve=False))
+    for name in PASSIVITY_FIELDS:
+        assert isinstance(message[name], float), name
+    assert message["switch_energy"] == core.monitor.switch_energy
+    assert service._command("strategy", {"name": "bogus"})["ok"] is False
