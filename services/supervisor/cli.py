@@ -2,10 +2,11 @@
 
 In one process:
 
-    vicmpc sim SCENARIO --strategy {constant,naive,mpc} [--duration S] --out DIR
+    vicmpc sim SCENARIO --strategy STRATEGY [--duration S] --out DIR
     vicmpc solve PROBLEM.json [--solver reference]
     vicmpc plot DIR
     vicmpc export TRACE.npz --format mcap --out FILE.mcap
+    vicmpc compare SCENARIO… [--strategies a,b,…] [--duration S] --out DIR
 
 Against the running services (see :mod:`.live`): up, down, status, kref, force, scenario,
 record, recover, watch, router, fleet.
@@ -317,6 +318,9 @@ def parser() -> argparse.ArgumentParser:
                         help="mcap: protobuf channels for Foxglove and Rerun")
     export.add_argument("--out", required=True, help="the file to write, e.g. run.mcap")
     export.set_defaults(func=cmd_export)
+    from .compare import add_parser as add_compare
+
+    add_compare(sub)
     bench = sub.add_parser("bench", help="benchmarks, side by side in one run")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     mpc = bench_sub.add_parser("mpc", help="the solvers side by side, cold and warm")
