@@ -1,7 +1,11 @@
 """The loop's cmd/strategy on a real loop service (its own zenoh session, ticked in this
-process): a strategy switched in starts from the applied gains, so the torque does not jump,
-and the state samples carry the passivity monitor."""
+process, asked over zenoh): a strategy switched in starts from the applied gains, so the
+torque does not jump, and the state samples carry the passivity monitor."""
 
+import threading
+import time
+
+import msgpack
 import numpy as np
 import pytest
 
@@ -23,6 +27,26 @@ def service():
     loop.session.close()
 
 
+def _ask(loop, verb, args):
+    """Query cmd/<verb> over zenoh while the loop handles its commands; the loop's reply."""
+    replies = []
+
+    def ask():
+        payload = msgpack.packb(args, use_bin_type=True)
+        for answer in loop.session.get(P.key(loop.robot, f"cmd/{verb}"), payload=payload,
+                                       timeout=5.0):
+            if answer.ok is not None:
+                replies.append(msgpack.unpackb(answer.ok.payload.to_bytes(), raw=False))
+
+    thread = threading.Thread(target=ask)
+    thread.start()
+    while thread.is_alive():
+        loop._handle_commands()
+        time.sleep(0.001)
+    assert len(replies) == 1
+    return replies[0]
+
+
 def _ticks(loop, count):
     applied = []
     for _ in range(count):
@@ -38,7 +62,7 @@ def test_a_baseline_switched_in_starts_from_the_applied_gains(service, name, con
     it pays the step to K_ref at once when it holds enough (½ x̃ᵀΔK x̃, here millijoules)."""
     before = _ticks(service, 1500)  # pushed since 1 s; K_ref,yy ≠ K_ref(0) held by constant
     rate_limited = service.core.guard.counters.rate_limited
-    answer = service._command("strategy", {"name": name})
+    answer = _ask(service, "strategy", {"name": name})
     assert answer["ok"] and answer["strategy"] == name
     after = _ticks(service, 200)
     assert np.allclose(after[0][0], before[-1][0], rtol=1e-9, atol=1e-9) == continuous
@@ -52,7 +76,7 @@ def test_a_baseline_switched_in_starts_from_the_applied_gains(service, name, con
 
 def test_a_switch_to_naive_is_booked_and_samples_carry_the_monitor(service):
     _ticks(service, 1500)
-    assert service._command("strategy", {"name": "naive"})["ok"]
+    assert _ask(service, "strategy", {"name": "naive"})["ok"]
     _ticks(service, 1)
     assert service.core.monitor.switch_energy != 0.0
     core = service.core
@@ -61,4 +85,4 @@ def test_a_switch_to_naive_is_booked_and_samples_carry_the_monitor(service):
     for name in PASSIVITY_FIELDS:
         assert isinstance(message[name], float), name
     assert message["switch_energy"] == core.monitor.switch_energy
-    assert service._command("strategy", {"name": "bogus"})["ok"] is False
+    assert _ask(service, "strategy", {"name": "bogus"})["ok"] is False
