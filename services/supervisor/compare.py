@@ -31,6 +31,7 @@ from vicmpc.common.scenarios import SCENARIOS, make_scenario
 from vicmpc.common.simulator import run
 
 from .cli import _jsonable
+from .tracefile import write_trace
 
 #: The figures of a row: key → (unit, meaning).
 KEYS: dict[str, tuple[str, str]] = {
@@ -146,7 +147,7 @@ def compare(scenarios: list[str], strategies: list[str], out: Path,
             wall = time.perf_counter() - started
             run_dir = out / scenario.name / strategy
             run_dir.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(run_dir / "trace.npz", **result.trace)
+            write_trace(run_dir / "trace.npz", result.trace)
             metrics = summarise(result.trace, result.info) | {"wall_s": wall,
                                                               "info": result.info}
             (run_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
