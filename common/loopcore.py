@@ -13,10 +13,10 @@ from .dynamics import TaskDynamics, TaskState, rotation_maps
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
+from .kref import TimedSchedule
 from .observer import MomentumObserver
 from .plant import PlantState
 from .scenarios import Scenario
-from .schedules import TimedSchedule
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
 from .tick import CONSTANTS as TICK
 from .tick import SINGULAR_INERTIA, tick_kernel

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .kref import TimedSchedule
 from .ocp import OcpBounds, OcpProblem, Solution, prepare
-from .schedules import TimedSchedule
 from .solvers import DEFAULT_SOLVER, make_solver
 
 

@@ -7,11 +7,13 @@ Keys (``<robot>`` defaults to ``fr3``)::
 
     vicmpc/<robot>/state            loop → all       1 kHz (or decimated) state samples
     vicmpc/<robot>/gains            MPC → loop       plans v_0..v_{N−1}, ξ_0..ξ_{N−1}
-    vicmpc/<robot>/kref             supervisor → loop, MPC   a K_ref schedule from a start time
+    vicmpc/<robot>/kref             supervisor → loop        a K_ref schedule from a start time
     vicmpc/<robot>/wrench           supervisor → emulator    an external wrench for a while
     vicmpc/<robot>/status/<service> periodic counters and timings (msgpack map)
     vicmpc/<robot>/alive/<service>  liveliness tokens
     vicmpc/<robot>/cmd/<verb>       queryables: start, stop, reset, strategy, config, recover
+    vicmpc/<robot>/cmd/settings     loop → MPC (read-only query): the MPC settings and the
+                                    active K_ref schedules, versioned (``settings`` below)
 
 Every payload is a msgpack map with ``schema`` (:data:`SCHEMA`), ``seq`` (per sender, strictly
 increasing), ``t`` (the loop clock in [s], or the sender's best estimate of it) and
@@ -22,6 +24,11 @@ received payload against :data:`MESSAGES` (size, version, fields, types, shapes,
 SPD where required) and raises :class:`ProtocolError` with a short ``reason`` that receivers
 count; :class:`SequenceGuard` rejects replayed or reordered samples per sender. The layout is
 pinned by ``tests/data/protocol_golden.json``.
+
+K_ref has one owner, the loop: every ``state`` sample carries ``kref_version``, the version of
+the loop's schedule store, and the ``settings`` reply of ``cmd/settings`` (its header's
+``sender`` is the loop's) carries that version with the schedules and the MPC settings, so an
+MPC holding (sender, version) knows whether what it solves for is the loop's.
 """
 
 from __future__ import annotations
@@ -40,7 +47,13 @@ SCHEMA = 2
 MAX_PAYLOAD = 256 * 1024
 PREFIX = "vicmpc"
 DEFAULT_ROBOT = "fr3"
-VERBS = ("start", "stop", "reset", "strategy", "config", "recover")
+#: Verbs that act on the services; their replies are ``{"ok", "message", ...}`` maps.
+COMMANDS = ("start", "stop", "reset", "strategy", "config", "recover")
+#: Verbs that only read: the reply is the message of the same name in :data:`MESSAGES`.
+READ_ONLY = ("settings",)
+VERBS = COMMANDS + READ_ONLY
+#: Most items a ``list`` field may hold.
+MAX_LIST = 64
 #: How an array field travels (see the module docstring).
 ARRAYS = "msgpack bin of float64 little-endian row-major, or nested lists of numbers"
 _WIRE_FLOAT = np.dtype("<f8")
@@ -66,7 +79,8 @@ class Field:
     """One field of a message.
 
     Attributes:
-        kind: ``float``, ``int``, ``str``, ``bool``, ``array`` or ``map``.
+        kind: ``float``, ``int``, ``str``, ``bool``, ``array``, ``map`` or ``list`` (at most
+            :data:`MAX_LIST` items).
         shape: for arrays, dimension names (``m``, ``n``, ``N``) or numbers.
         spd: the (square) array must be symmetric positive definite.
         positive: every entry must be > 0.
@@ -105,6 +119,7 @@ MESSAGES: dict[str, dict[str, Field]] = {
         "F_ext": Field("array", ("m",), optional=True),
         "wrench": Field("array", (6,), optional=True),
         "plant": Field("str"), "fault": Field("str"),
+        "kref_version": Field("int"),
     },
     "gains": {
         "t0": Field("float"), "dt": Field("float"), "N": Field("int"), "m": Field("int"),
@@ -124,6 +139,17 @@ MESSAGES: dict[str, dict[str, Field]] = {
     "status": {
         "service": Field("str"),
         "data": Field("map"),
+    },
+    # the loop's reply to cmd/settings: what an MPC builds eq. 12-13 from (common/mpc.py
+    # MpcSettings, common/ocp.py OcpBounds) and the schedule store at ``version``
+    # (common/kref.py: [{start, id, schedule}] in the order they take over)
+    "settings": {
+        "version": Field("int"), "scenario": Field("str"), "m": Field("int"), "N": Field("int"),
+        "T": Field("float"), "period": Field("float"),
+        "w": Field("array", ("m",)), "eta": Field("float"), "xi_ref": Field("array", ("m",)),
+        "eps": Field("array", (2, "m")), "bounds": Field("map"),
+        "cold_after_failures": Field("int"),
+        "schedules": Field("list"),
     },
 }
 
@@ -204,6 +230,10 @@ def _check_field(name: str, spec: Field, value: Any, dims: dict[str, int]) -> An
     if spec.kind == "map":
         if not isinstance(value, dict):
             raise ProtocolError("type", f"{name} must be a map")
+        return value
+    if spec.kind == "list":
+        if not isinstance(value, list) or len(value) > MAX_LIST:
+            raise ProtocolError("type", f"{name} must be a list of at most {MAX_LIST} items")
         return value
     arr = _array(name, spec, value, dims)
     if np.isinf(arr).any() if spec.nan_ok else not np.isfinite(arr).all():
@@ -300,24 +330,37 @@ def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dic
 def decode_kref(payload: bytes, m: int, guard: SequenceGuard):
     """A validated ``kref`` sample: (start time [s], schedule).
 
-    The loop and the MPC both call this, so they accept exactly the same schedules (they keep
-    their copies in step by counting them). The check is bounded (16 samples over the first
-    second): the sender validates the whole span before sending, and the loop drops a schedule
-    that turns out not to be SPD later.
+    The schedule gets :func:`check_schedule`'s bounded check: the sender validates the whole
+    span before sending, and the loop drops a schedule that turns out not to be SPD later.
 
     Raises:
         ProtocolError: the reasons of :func:`decode`, ``replay``, or ``schedule``.
     """
-    from .schedules import ScheduleError, from_dict, validate
+    from .schedules import ScheduleError, from_dict
 
     msg = decode("kref", payload)
     guard.check(msg)
     try:
         schedule = from_dict(msg["schedule"], m=m)
+    except (ScheduleError, ValueError) as exc:
+        raise ProtocolError("schedule", str(exc)) from None
+    check_schedule(schedule)
+    return msg["start"], schedule
+
+
+def check_schedule(schedule) -> None:
+    """Raise unless ``schedule`` is finite, symmetric and SPD at 16 instants over its first
+    second (bounded work, for whoever receives one).
+
+    Raises:
+        ProtocolError: ``schedule``, with the schedule's own message.
+    """
+    from .schedules import ScheduleError, validate
+
+    try:
         validate(schedule, 0.0, 1.0, min_samples=16)
     except (ScheduleError, ValueError) as exc:
         raise ProtocolError("schedule", str(exc)) from None
-    return msg["start"], schedule
 
 
 @dataclass

@@ -176,3 +176,25 @@ class System:
                 return status
         raise AssertionError(f"timed out waiting for {what}; last status {status}\n"
                              f"{self.logs()}")
+
+
+@pytest.fixture
+def peer_sessions():
+    """Two zenoh peer sessions of this process linked on a free loopback port: (the
+    listener, the one that connects to it)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sessions = []
+    for kind in ("listen", "connect"):
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5(f"{kind}/endpoints", json.dumps([endpoint]))
+        sessions.append(zenoh.open(config))
+    deadline = time.monotonic() + 10.0
+    while not list(sessions[1].info.peers_zid()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    try:
+        yield tuple(sessions)
+    finally:
+        for session in sessions:
+            session.close()

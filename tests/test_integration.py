@@ -208,7 +208,6 @@ def test_malformed_samples_are_rejected_and_counted(realtime):
     assert sum(v for k, v in rejected.items() if k.startswith("wrench:")) >= 4
     assert rejected.get("wrench:replay", 0) == 1
     assert sum(v for k, v in mpc["rejections"].items() if k.startswith("state:")) >= 2
-    assert sum(v for k, v in mpc["rejections"].items() if k.startswith("kref:")) >= 3
     assert loop["running"] and loop["watchdog"] == "plan" and loop["fault"] is None
 
 

@@ -89,7 +89,7 @@ def test_state_lambda_must_be_spd():
                   H=np.eye(m), v=np.full(m, np.nan), xi=np.ones(m), v_ref=np.ones(m),
                   tau=np.zeros(n), ee_position=np.zeros(3), gain_source="plan",
                   watchdog="plan", strategy="mpc", solve=False, kref_count=0,
-                  plant="mujoco", fault="")
+                  plant="mujoco", fault="", kref_version=3)
     with pytest.raises(P.ProtocolError) as info:
         P.decode("state", P.encode("state", seq=1, t=0.0, sender="l", **fields))
     assert info.value.reason == "not_spd"

@@ -77,28 +77,3 @@ def test_malformed_schedules(data, message):
     with pytest.raises(ScheduleError, match=message):
         S.from_dict(data, m=2)
 
-
-def test_timed_schedule_switches_at_start_times():
-    timed = S.TimedSchedule(S.from_dict({"kind": "constant", "K": 100.0}, m=1))
-    ramp = S.from_dict({"kind": "ramp", "start": 100.0, "end": 200.0, "t0": 0.0, "t1": 1.0}, m=1)
-    ident = timed.add(5.0, ramp)
-    assert timed.at(4.9)[0, 0] == 100.0
-    assert timed.at(5.5)[0, 0] == pytest.approx(150.0)  # evaluated at t − start
-    assert timed.id_at(6.0) == ident and timed.count == 1
-    assert timed.drop(ident) and timed.at(6.0)[0, 0] == 100.0
-    with pytest.raises(ScheduleError, match="dimensional"):
-        timed.add(0.0, S.from_dict({"kind": "constant", "K": [1.0, 1.0]}, m=2))
-
-
-def test_at_many_equals_at_at_every_instant_across_schedule_changes():
-    from vicmpc.common.schedules import Constant, Sinusoid, Steps, TimedSchedule
-
-    timed = TimedSchedule(Sinusoid(np.diag([600.0, 500.0]), np.diag([100.0, 50.0]), 1.0, 0.3))
-    timed.add(0.55, Steps([0.0, 0.1], [np.eye(2) * 300.0, np.eye(2) * 400.0]))
-    timed.add(0.8, Constant(np.eye(2) * 200.0))
-    times = np.linspace(0.0, 1.2, 31)
-    many = timed.at_many(times)
-    for k, t in enumerate(times):
-        np.testing.assert_allclose(many[k], timed.at(float(t)), rtol=1e-15, atol=1e-12)
-    np.testing.assert_allclose(timed.at_many(times[:5]), [timed.at(float(t)) for t in times[:5]],
-                               rtol=1e-15)

@@ -1,4 +1,4 @@
-"""The secure profile (services/security.py, ``--secure``; the MPC's loop-sender check).
+"""The secure profile (services/security.py, ``--secure``).
 
 The attack test brings the system up under ``--secure`` in the simulated clock (deterministic)
 and records a short scenario twice: once undisturbed and once while strangers (plain TCP, TLS
@@ -25,7 +25,6 @@ from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import Constant, evaluate, to_dict
-from vicmpc.services.mpc.main import LoopSender
 from vicmpc.services.security import IDENTITIES, SENDS, access_control
 from vicmpc.services.transport import add_zenoh_arguments, has_peers, make_config
 
@@ -78,6 +77,9 @@ def test_acl_allows_only_the_listed_sends_and_reads_for_everyone():
     assert ("put", "vicmpc/fr3/gains") in allowed["mpc"]
     assert ("put", "vicmpc/fr3/state") in allowed["loop"]
     assert ("query", "vicmpc/fr3/cmd/*") in allowed["supervisor"]
+    # the MPC asks the loop for its settings and schedules; it may not command anything
+    assert {(m, k) for m, k in allowed["mpc"] if m == "query"} == {
+        ("query", "vicmpc/fr3/cmd/settings")}
     puts = {i: {k for m, k in allowed[i] if m == "put"} for i in IDENTITIES}
     assert puts["loop"] & puts["mpc"] == set() and puts["supervisor"] & puts["loop"] == set()
     assert {k.rsplit("/", 1)[-1] for k in puts["supervisor"]} == {"kref", "wrench",
@@ -122,14 +124,6 @@ def test_missing_credentials_name_the_file_and_the_script(tmp_path):
     (tmp_path / "ca.pem").write_text("x")
     with pytest.raises(VicmpcError, match=r"mpc/cert.pem is missing.*make-credentials.sh"):
         make_config(_args("--secure", str(tmp_path), "--identity", "mpc"), False)
-
-
-def test_mpc_follows_the_announced_loop_only():
-    loop = LoopSender()
-    assert loop.accept("loop-1")  # the first sender, before any status
-    assert not loop.accept("evil")
-    loop.announce("loop-2")  # a restarted loop's first status
-    assert loop.accept("loop-2") and not loop.accept("loop-1")
 
 
 # -- the attack ----------------------------------------------------------------------------------

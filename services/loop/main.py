@@ -23,10 +23,10 @@ import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import GainError, VicmpcError
+from vicmpc.common.kref import TimedSchedule, TooManySchedules
 from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy, tick_fields
 from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.scenarios import Scenario, make_scenario
-from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.strategies import MpcStrategy, Plan
 
 from ..affinity import apply_affinity
@@ -40,6 +40,7 @@ from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
 from .realtime import RingStats, SlackCollector, lock_memory, realtime_priority
+from .settings_server import SettingsServer, Snapshot
 from .wrenches import WrenchBoard
 
 #: Samples read per channel per tick (bounded work).
@@ -67,7 +68,11 @@ class LoopService(Commands):
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
         self.commands = {verb: session.declare_queryable(P.key(self.robot, f"cmd/{verb}"),
-                                                         ring(8)) for verb in P.VERBS}
+                                                         ring(8)) for verb in P.COMMANDS}
+        self.kref: TimedSchedule | None = None  # the one owner of K_ref (set by reset)
+        self.settings = SettingsServer(self.sender, lambda: self.plant_state.t)
+        self.settings_q = session.declare_queryable(P.key(self.robot, "cmd/settings"),
+                                                    self.settings)
         self.token = session.liveliness().declare_token(P.key(self.robot, "alive/loop"))
         self.shutdown = False
         self.status_period = args.status_period
@@ -91,7 +96,10 @@ class LoopService(Commands):
         self.scenario, self.plant = self.start_plant(make_scenario(scenario, friction=friction))
         self.strategy_name = strategy
         self.friction = self.scenario.friction
-        self.kref = TimedSchedule(self.scenario.schedule)
+        if self.kref is None:
+            self.kref = TimedSchedule(self.scenario.schedule)
+        else:  # the same store: its version moves on, so an MPC sees the change
+            self.kref.reset(self.scenario.schedule)
         self.strategy = make_strategy(strategy, self.scenario)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
         self.plant_state = self.plant.state()
@@ -108,6 +116,7 @@ class LoopService(Commands):
         self.misses = self.overruns = self.sim_timeouts = 0
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
         self._tau_peak = np.zeros(self.scenario.robot.n)  # largest |τ| per joint since reset
+        self._offer_settings()
 
     def start_plant(self, scenario: Scenario) -> tuple[Scenario, MujocoPlant]:
         """The scenario as run and a new emulator at its initial state."""
@@ -147,6 +156,7 @@ class LoopService(Commands):
         self._apply_plan(self._timely(self.inbox.take()))
         if self.k % INPUT_EVERY:
             return
+        self.kref.prune(self.plant_state.t)
         for _ in range(READS_PER_TICK):
             sample = self.kref_sub.try_recv()
             if sample is None:
@@ -164,8 +174,18 @@ class LoopService(Commands):
         except P.ProtocolError as exc:
             self._reject("kref", exc.reason)
             return
-        self.kref.add(start, schedule)
+        try:
+            self.kref.add(start, schedule)
+        except TooManySchedules:
+            self._reject("kref", "too_many")
+            return
         self.accepted["kref"] += 1
+
+    def _offer_settings(self) -> None:
+        """Hand cmd/settings the store at its current version (before a sample states it)."""
+        if self.settings.version != self.kref.version:
+            self.settings.offer(Snapshot(self.kref.version, self.scenario.name, self.m,
+                                         self.scenario.mpc, self.kref.entries()))
 
     def _read_wrench(self, sample) -> None:
         try:
@@ -180,6 +200,7 @@ class LoopService(Commands):
         """The next state sample: this tick's fields (:func:`tick_fields`) and the loop's."""
         self.seq += 1
         core = self.core
+        self._offer_settings()
         source = fields.pop("gain_source", None)
         del fields["t"]
         return P.encode(
@@ -187,7 +208,7 @@ class LoopService(Commands):
             m=self.m, n=self.scenario.robot.n, Lambda=core.state.Lambda, H=core.modes.H,
             watchdog=getattr(self.strategy, "state", "n/a"), strategy=self.strategy_name,
             solve=solve, kref_count=self.kref.count, plant=self.plant_name,
-            fault=self.fault or "",
+            fault=self.fault or "", kref_version=self.kref.version,
             gain_source=SOURCES[source] if source is not None else "n/a", **fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
@@ -238,6 +259,8 @@ class LoopService(Commands):
             "accepted": dict(self.accepted + self.inbox.counts),
             "guard": self.core.guard.counters.as_dict(),
             "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
+            "kref_version": self.kref.version, "kref_ids": self.kref.ids(),
+            "settings_replies": self.settings.replies,
             **self.plant_status(),
         }
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,

@@ -1,7 +1,11 @@
 """``vicmpc-mpc``: the asynchronous MPC service.
 
-Subscribes to the latest state and to K_ref schedules, solves eq. 12–13 with
-:class:`vicmpc.common.mpc.MpcController` and publishes the whole plan on ``gains``.
+Subscribes to the latest state of the loop it serves, solves eq. 12–13 with
+:class:`vicmpc.common.mpc.MpcController` and publishes the whole plan on ``gains``. What it
+solves for — the MPC settings and the K_ref schedules — belongs to the loop: the MPC fetches
+them by query at start and whenever a state sample's ``kref_version`` differs from the one it
+holds (:mod:`.loop_link`), and skips a sample it cannot fetch them for (``stale_schedules``)
+rather than solve for another K_ref.
 
 - ``realtime`` clock: a solve starts as soon as a new state sample arrives and the previous
   solve is done (the subscriber wakes the optimiser; it never polls), on the newest sample;
@@ -25,68 +29,28 @@ import os
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import ProblemError, ScheduleError
+from vicmpc.common.loop_settings import LoopSettings
 from vicmpc.common.mpc import MpcController, build_problem
-from vicmpc.common.scenarios import SCENARIOS, make_scenario
-from vicmpc.common.schedules import TimedSchedule
-from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES
 
-from ..affinity import add_cpus_argument, apply_affinity
+from ..affinity import apply_affinity
 from ..loop.realtime import RingStats
 from ..transport import (
-    add_zenoh_arguments,
     command_arguments,
     open_session,
     publisher,
     reply,
     serve,
 )
-
-
-class HangGuard(threading.Thread):
-    """Ends the process when one solve runs longer than ``limit`` seconds."""
-
-    def __init__(self, limit: float):
-        super().__init__(daemon=True)
-        self.limit = limit
-        self.started_at: float | None = None
-
-    def run(self) -> None:
-        while True:
-            started = self.started_at
-            if started is not None and time.monotonic() - started > self.limit:
-                print(f"vicmpc-mpc: a solve ran longer than {self.limit} s; exiting so that "
-                      "the service is restarted", file=sys.stderr, flush=True)
-                os._exit(3)
-            time.sleep(0.05)
-
-
-class LoopSender:
-    """Which loop's ``state`` the MPC solves for: the sender the loop's newest ``status/loop``
-    sample names (the loop publishes one at start and every status period), or, before any,
-    the first sender of a ``state`` sample. A restarted loop (a new pid, so a new sender) is
-    followed once its first status arrives; a state sample from any other sender is rejected.
-
-    This keeps a stray second publisher from steering the MPC; it is not authentication (a
-    forger can name the loop's sender too): under ``--secure`` the access control lets only
-    the ``loop`` identity put ``state`` and ``status/loop``.
-    """
-
-    def __init__(self):
-        self.sender: str | None = None
-
-    def announce(self, sender: str) -> None:
-        self.sender = sender
-
-    def accept(self, sender: str) -> bool:
-        if self.sender is None:
-            self.sender = sender
-        return sender == self.sender
+from .arguments import parse_arguments
+from .hang_guard import HangGuard
+from .loop_link import LoopSender, SettingsLink
 
 
 class MpcService:
@@ -104,10 +68,10 @@ class MpcService:
         self._arrived = threading.Event()
         handler = ring(100_000) if args.clock == "sim" else self._on_state
         self.state_sub = session.declare_subscriber(P.key(self.robot, "state"), handler)
-        self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.loop_status_sub = session.declare_subscriber(P.key(self.robot, "status/loop"),
                                                           ring(4))
         self.loop_sender = LoopSender()
+        self.link = SettingsLink(session, self.robot, args.settings_timeout)
         self.reset_q = session.declare_queryable(P.key(self.robot, "cmd/reset"), ring(8))
         self.config_q = session.declare_queryable(P.key(self.robot, "cmd/config"), ring(8))
         self.token = session.liveliness().declare_token(P.key(self.robot, "alive/mpc"))
@@ -117,7 +81,13 @@ class MpcService:
         self.rejections: collections.Counter = collections.Counter()
         self.status_seq = 0
         self.affinity = "n/a"
-        self.reset(args.scenario)
+        self.controller: MpcController | None = None
+        self._problem_key: tuple | None = None
+        self.reset()
+        settings = self.link.fetch(None)  # at start; else at the first state sample
+        if settings is not None:
+            self.loop_sender.accept(settings.sender)
+            self._adopt(settings)
 
     def _on_state(self, sample) -> None:  # zenoh's thread: keep only the newest sample
         self._latest = sample
@@ -131,34 +101,50 @@ class MpcService:
         sample, self._latest = self._latest, None
         return sample
 
-    def reset(self, scenario: str) -> None:
-        base = make_scenario(scenario)
-        max_wall = self.args.max_wall or base.mpc.period
-        self.scenario = make_scenario(scenario, solver=self.args.solver, max_wall_s=max_wall)
-        self.controller = MpcController(self.scenario.mpc)
-        self.controller.build(self.scenario.task.m)  # compile before the first deadline
-        self.kref = TimedSchedule(self.scenario.schedule)
+    @property
+    def settings(self) -> LoopSettings | None:
+        """The loop's settings and schedules the MPC holds (None before the first answer)."""
+        return self.link.held
+
+    def reset(self) -> None:
+        """A cold start (cmd/reset): no warm start, guards and counters cleared."""
+        if self.settings is not None:
+            self.controller = self._controller(self.settings)
         self.state_guard = P.SequenceGuard()
-        self.kref_guard = P.SequenceGuard()
         self.seq = 0
         self.wall = RingStats(2048)
         self.counts: collections.Counter = collections.Counter()
         self.last_t0: float | None = None
         self.last_status = "none"
 
-    @property
-    def m(self) -> int:
-        return self.scenario.task.m
+    def _controller(self, settings: LoopSettings) -> MpcController:
+        """A controller for the loop's settings with this MPC's solver and deadline, built
+        (compiled before the first deadline)."""
+        mpc = replace(settings.mpc, solver=self.args.solver,
+                      max_wall_s=self.args.max_wall or settings.mpc.period)
+        controller = MpcController(mpc)
+        controller.build(settings.m)
+        return controller
 
-    def _read_kref(self) -> None:
-        while (sample := self.kref_sub.try_recv()) is not None:
-            try:
-                start, schedule = P.decode_kref(sample.payload.to_bytes(), self.m,
-                                                self.kref_guard)
-            except P.ProtocolError as exc:
-                self.rejections[f"kref:{exc.reason}"] += 1
-                continue
-            self.kref.add(start, schedule)
+    def _adopt(self, settings: LoopSettings) -> None:
+        """Solve for ``settings`` from now on; a new controller when the problem changed
+        beyond K_ref (another scenario), else the warm start carries on."""
+        if self.controller is None or self._problem_key != settings.problem_key():
+            self.controller = self._controller(settings)
+        self._problem_key = settings.problem_key()
+        self.counts["settings_fetched"] += 1
+
+    def _current(self, state: dict) -> bool:
+        """Whether the MPC holds the loop's schedules as of ``state`` (fetching them when
+        not); a sample it may not solve is counted as ``stale_schedules``."""
+        if self.link.current(state["sender"], state["kref_version"]):
+            return True
+        settings = self.link.fetch(state["sender"])
+        if settings is None:
+            self.counts["stale_schedules"] += 1
+            return False
+        self._adopt(settings)
+        return True
 
     def _read_loop_status(self) -> None:
         while (sample := self.loop_status_sub.try_recv()) is not None:
@@ -171,9 +157,11 @@ class MpcService:
                 self.loop_sender.announce(msg["sender"])
 
     def _decode_state(self, sample) -> dict | None:
+        """A valid state sample of the loop served (any m: the settings say which is the
+        loop's, and a loop reset to another scenario changes it), or None (counted)."""
         self._read_loop_status()
         try:
-            msg = P.decode("state", sample.payload.to_bytes(), {"m": self.m})
+            msg = P.decode("state", sample.payload.to_bytes())
             if not self.loop_sender.accept(msg["sender"]):
                 raise P.ProtocolError("sender", f"state from {msg['sender']!r}, not from the "
                                                 f"loop {self.loop_sender.sender!r}")
@@ -184,34 +172,33 @@ class MpcService:
             return None
 
     def solve(self, state: dict) -> None:
-        self._read_kref()
-        if state["kref_count"] > self.kref.count:  # the loop has a schedule we lack yet
-            deadline = time.monotonic() + 1.0
-            while state["kref_count"] > self.kref.count and time.monotonic() < deadline:
-                time.sleep(0.001)
-                self._read_kref()
+        """Solve eq. 12–13 for ``state`` and publish the plan, if the MPC holds the loop's
+        schedules as of it."""
+        if not self._current(state):
+            return
+        settings, controller = self.settings, self.controller
         try:
             problem = build_problem(
-                self.scenario.mpc, state["t"], state["x_err"], state["xd_err"],
-                state["Lambda"], state["F_ext_hat"], self.kref, state["H"],
+                controller.settings, state["t"], state["x_err"], state["xd_err"],
+                state["Lambda"], state["F_ext_hat"], settings.kref, state["H"],
             )
         except (ProblemError, ScheduleError) as exc:
             self.rejections[f"state:problem ({type(exc).__name__})"] += 1
             return
         self.guard.started_at = time.monotonic()
-        solution = self.controller.solve(problem)
+        solution = controller.solve(problem)
         self.guard.started_at = None
         self.wall.add(solution.wall_s)
         self.counts["solves"] += 1
         self.counts["found" if solution.found else "not_found"] += 1
-        if solution.wall_s > self.scenario.mpc.max_wall_s:
+        if solution.wall_s > controller.settings.max_wall_s:
             self.counts["late"] += 1
         self.last_status = solution.status
         self.last_t0 = state["t"]
         self.seq += 1
         self.gains_pub.put(P.encode(
             "gains", seq=self.seq, t=state["t"], sender=self.sender, t0=solution.t0,
-            dt=solution.dt, N=solution.N, m=self.m, v=solution.v, xi=solution.xi,
+            dt=solution.dt, N=solution.N, m=settings.m, v=solution.v, xi=solution.xi,
             found=solution.found, status=solution.status, solver=solution.solver,
             wall_s=solution.wall_s, iterations=solution.iterations,
             cost=solution.cost if np.isfinite(solution.cost) else -1.0,
@@ -224,15 +211,12 @@ class MpcService:
             if query is None:
                 continue
             try:
-                args = command_arguments(query)
+                command_arguments(query)  # the loop checks the scenario: the MPC follows it
                 if verb == "reset":
-                    scenario = args.get("scenario", self.scenario.name)
-                    if scenario not in SCENARIOS:
-                        raise ValueError(f"unknown scenario {scenario!r}")
-                    self.reset(scenario)
+                    self.reset()
                 answer = {"ok": True, "message": verb, "service": "mpc",
-                          "scenario": self.scenario.name, "solver": self.args.solver,
-                          "clock": self.args.clock}
+                          "scenario": self.settings.scenario if self.settings else None,
+                          "solver": self.args.solver, "clock": self.args.clock}
             except Exception as exc:
                 answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}",
                           "service": "mpc"}
@@ -240,17 +224,21 @@ class MpcService:
 
     def _publish_status(self) -> None:
         self.status_seq += 1
-        controller = self.controller
+        controller, settings = self.controller, self.settings
         data = {
-            "scenario": self.scenario.name, "solver": self.args.solver, "clock": self.args.clock,
-            "period": self.args.period, "affinity": self.affinity,
-            "max_wall_s": self.scenario.mpc.max_wall_s,
+            "scenario": settings.scenario if settings else None, "solver": self.args.solver,
+            "clock": self.args.clock, "period": self.args.period, "affinity": self.affinity,
+            "max_wall_s": controller.settings.max_wall_s if controller else None,
             "solve_ms": self.wall.summary(scale=1e3), "counts": dict(self.counts),
-            "consecutive_failures": controller.consecutive_failures,
-            "warm": controller.last_found is not None
-            and controller.consecutive_failures < self.scenario.mpc.cold_after_failures,
+            "consecutive_failures": controller.consecutive_failures if controller else 0,
+            "warm": controller is not None and controller.last_found is not None
+            and controller.consecutive_failures < controller.settings.cold_after_failures,
             "last_status": self.last_status, "last_t0": self.last_t0,
-            "rejections": dict(self.rejections),
+            "rejections": dict(self.rejections + self.link.rejections),
+            "loop": settings.sender if settings else None,
+            "kref_version": settings.version if settings else None,
+            "kref_ids": settings.kref.ids() if settings else [],
+            "settings_round_trip_ms": self.link.round_trip.summary(scale=1e3),
         }
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.last_t0 or 0.0,
                                      sender=self.sender, service="mpc", data=data))
@@ -265,7 +253,6 @@ class MpcService:
                 self._publish_status()
                 next_status = now + self.args.status_period
             self._commands()
-            self._read_kref()
             if self.args.clock == "sim":
                 self._serve_sim_request()
                 continue
@@ -296,33 +283,14 @@ class MpcService:
             self.solve(state)
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vicmpc-mpc", description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
-    p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
-    p.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
-    p.add_argument("--period", type=float, default=0.0,
-                   help="least seconds between solve starts (default 0: a solve starts as "
-                        "soon as a new state arrives and the previous solve is done)")
-    add_cpus_argument(p)
-    p.add_argument("--max-wall", type=float, default=None,
-                   help="per-solve deadline [s] (default: the scenario's MPC period, 80 ms; "
-                        "sim clock: 10 s)")
-    p.add_argument("--hang-limit", type=float, default=30.0,
-                   help="exit if one solve exceeds this many seconds")
-    p.add_argument("--status-period", type=float, default=0.5)
-    add_zenoh_arguments(p, identity="mpc")
-    return p
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    if args.clock == "sim" and args.max_wall is None:
-        args.max_wall = 10.0
+    args = parse_arguments(argv)
     session = open_session(args, listens_by_default=False)
     service = MpcService(args, session)
-    return serve(service, session, f"vicmpc-mpc: {service.scenario.name}, solver "
-                 f"{args.solver}, clock {args.clock}")
+    held = service.settings
+    loop = f"loop {held.sender} ({held.scenario})" if held else "waiting for the loop"
+    return serve(service, session, f"vicmpc-mpc: {loop}, solver {args.solver}, clock "
+                 f"{args.clock}")
 
 
 if __name__ == "__main__":

@@ -138,7 +138,7 @@ def _zenoh_flags(args) -> list[str]:
 
 def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
     py = sys.executable
-    common = ["--scenario", args.scenario, "--clock", args.clock, *_zenoh_flags(args)]
+    common = ["--clock", args.clock, *_zenoh_flags(args)]  # the MPC asks the loop the rest
     if args.cpus is not None:
         common += ["--cpus", args.cpus]
     loop_only = ["--friction", args.friction] if args.friction else []
@@ -147,8 +147,8 @@ def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
     if args.spin is not None:
         loop_only += ["--spin", str(args.spin)]
     return {
-        "loop": [py, "-m", "vicmpc.services.loop.main", *common, "--strategy", args.strategy,
-                 *loop_only, *_plant_flags(args)],
+        "loop": [py, "-m", "vicmpc.services.loop.main", "--scenario", args.scenario, *common,
+                 "--strategy", args.strategy, *loop_only, *_plant_flags(args)],
         "mpc": [py, "-m", "vicmpc.services.mpc.main", *common, "--solver", args.solver],
         "supervisor": [py, "-m", "vicmpc.services.supervisor.cli", "watch", *_zenoh_flags(args)],
     }

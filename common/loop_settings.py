@@ -1,0 +1,98 @@
+"""What the loop tells an MPC: the MPC settings and its K_ref schedules (``cmd/settings``).
+
+The loop runs the scenario and owns K_ref (:mod:`.kref`); an MPC builds eq. 12–13 from this
+reply alone — T, N, the period, w, η, ξ_ref, ε, the bounds, m and the schedules at the store's
+version — instead of building a scenario of its own. The reply is the ``settings`` message of
+:mod:`.protocol` (its header's ``sender`` is the loop's); :func:`settings_fields` writes it and
+:func:`read_settings` validates and reads it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from . import protocol as P
+from .errors import ProblemError, ScheduleError
+from .kref import Entry, TimedSchedule, wire_entries
+from .mpc import MpcSettings
+from .ocp import OcpBounds
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """A loop's answer, read.
+
+    Attributes:
+        sender: the loop that answered (the sender of its ``state`` samples).
+        version: of its schedule store (the ``kref_version`` of its state samples).
+        scenario: the scenario the loop runs.
+        m: task dimension.
+        mpc: the optimiser settings (``solver`` and ``max_wall_s`` are the MPC's own: the
+            defaults here).
+        kref: the loop's schedules, rebuilt.
+    """
+
+    sender: str
+    version: int
+    scenario: str
+    m: int
+    mpc: MpcSettings
+    kref: TimedSchedule
+
+    def problem_key(self) -> tuple:
+        """Equal for two replies exactly when the problems they give differ only in K_ref (a
+        solver built for one, and its warm start, serve the other)."""
+        s = self.mpc
+        return (self.m, s.N, s.T, s.period, tuple(np.ravel(s.w)), s.eta,
+                tuple(np.ravel(s.xi_ref)), tuple(np.ravel(s.eps)),
+                tuple(sorted(asdict(s.bounds).items())), s.cold_after_failures)
+
+
+def settings_fields(scenario: str, m: int, settings: MpcSettings, version: int,
+                    entries: tuple[Entry, ...]) -> dict[str, Any]:
+    """The fields of a ``settings`` reply (for :func:`vicmpc.common.protocol.encode`)."""
+    return {
+        "version": version, "scenario": scenario, "m": m, "N": settings.N, "T": settings.T,
+        "period": settings.period, "w": np.asarray(settings.w, dtype=float),
+        "eta": settings.eta, "xi_ref": np.broadcast_to(np.asarray(settings.xi_ref, float), (m,)),
+        "eps": np.asarray(settings.eps, dtype=float).reshape(2, m),
+        "bounds": asdict(settings.bounds), "cold_after_failures": settings.cold_after_failures,
+        "schedules": wire_entries(entries),
+    }
+
+
+def read_settings(payload: bytes) -> LoopSettings:
+    """A validated ``settings`` reply: the layout (:func:`~vicmpc.common.protocol.decode`),
+    positive T, period and η, the bounds, and every schedule (rebuilt, and checked as a
+    ``kref`` sample is).
+
+    Raises:
+        ProtocolError: the reasons of :func:`~vicmpc.common.protocol.decode`, ``settings``
+            (values an MPC cannot use) or ``schedule``.
+    """
+    msg = P.decode("settings", payload)
+    for name in ("T", "period", "eta"):
+        if not msg[name] > 0:
+            raise P.ProtocolError("settings", f"{name} must be > 0, got {msg[name]}")
+    bounds = msg["bounds"]
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+               for v in bounds.values()):
+        raise P.ProtocolError("settings", "bounds must map names to finite numbers")
+    try:
+        mpc = MpcSettings(T=msg["T"], N=msg["N"], period=msg["period"], w=msg["w"],
+                          eta=msg["eta"], xi_ref=msg["xi_ref"], eps=msg["eps"].ravel(),
+                          bounds=OcpBounds(**bounds),
+                          cold_after_failures=msg["cold_after_failures"])
+    except (ProblemError, TypeError) as exc:
+        raise P.ProtocolError("settings", f"bounds: {exc}") from None
+    try:
+        kref = TimedSchedule.from_wire(msg["schedules"], msg["m"], msg["version"])
+    except (ScheduleError, ValueError) as exc:
+        raise P.ProtocolError("schedule", str(exc)) from None
+    for _, _, schedule in kref.entries():
+        P.check_schedule(schedule)
+    return LoopSettings(sender=msg["sender"], version=msg["version"],
+                        scenario=msg["scenario"], m=msg["m"], mpc=mpc, kref=kref)
