@@ -167,8 +167,14 @@ class TimedSchedule:
         return wire_entries(self.entries())
 
     @classmethod
-    def from_wire(cls, items: Any, m: int, version: int) -> TimedSchedule:
+    def from_wire(cls, items: Any, m: int, version: int,
+                  known: dict[tuple[float, int], tuple[dict, Schedule]] | None = None
+                  ) -> TimedSchedule:
         """The store another process described with :meth:`to_wire`, at its ``version``.
+
+        ``known`` maps (start, id) to a wire form and the schedule built from it before: an
+        entry with the same start, id and wire form reuses that schedule (it is not built
+        again).
 
         Raises:
             ScheduleError: not a list of entries, a bad schedule, no initial entry (id 0 at
@@ -176,7 +182,7 @@ class TimedSchedule:
         """
         if not isinstance(items, list) or not items or len(items) > MAX_SCHEDULES + 1:
             raise ScheduleError(f"schedules: give 1 to {MAX_SCHEDULES + 1} entries")
-        entries = [_entry_from_wire(item, m, k) for k, item in enumerate(items)]
+        entries = [_entry_from_wire(item, m, k, known or {}) for k, item in enumerate(items)]
         ids = [e[1] for e in entries]
         initial = [e for e in entries if e[1] == 0]
         if len(set(ids)) != len(ids) or len(initial) != 1 or initial[0][0] != 0.0:
@@ -195,7 +201,8 @@ def wire_entries(entries: tuple[Entry, ...]) -> list[dict[str, Any]]:
             for start, ident, schedule in entries]
 
 
-def _entry_from_wire(item: Any, m: int, k: int) -> Entry:
+def _entry_from_wire(item: Any, m: int, k: int,
+                     known: dict[tuple[float, int], tuple[dict, Schedule]]) -> Entry:
     if not isinstance(item, dict) or set(item) != {"start", "id", "schedule"}:
         raise ScheduleError(f"schedules[{k}] must be a map of start, id and schedule")
     start, ident = item["start"], item["id"]
@@ -203,4 +210,7 @@ def _entry_from_wire(item: Any, m: int, k: int) -> Entry:
         raise ScheduleError(f"schedules[{k}].start must be a finite number of seconds")
     if isinstance(ident, bool) or not isinstance(ident, int) or ident < 0:
         raise ScheduleError(f"schedules[{k}].id must be an integer ≥ 0")
+    before = known.get((float(start), ident))
+    if before is not None and before[0] == item["schedule"] and dimension(before[1]) == m:
+        return float(start), ident, before[1]
     return float(start), ident, from_dict(item["schedule"], m=m)

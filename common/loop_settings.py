@@ -16,9 +16,10 @@ import numpy as np
 
 from . import protocol as P
 from .errors import ProblemError, ScheduleError
-from .kref import Entry, TimedSchedule, wire_entries
+from .kref import TimedSchedule
 from .mpc import MpcSettings
 from .ocp import OcpBounds
+from .schedules import Schedule
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,7 @@ class LoopSettings:
         mpc: the optimiser settings (``solver`` and ``max_wall_s`` are the MPC's own: the
             defaults here).
         kref: the loop's schedules, rebuilt.
+        wire: (start, id) → (wire form, schedule) of each entry, for the next reply to reuse.
     """
 
     sender: str
@@ -41,6 +43,7 @@ class LoopSettings:
     m: int
     mpc: MpcSettings
     kref: TimedSchedule
+    wire: dict[tuple[float, int], tuple[dict, Schedule]]
 
     def problem_key(self) -> tuple:
         """Equal for two replies exactly when the problems they give differ only in K_ref (a
@@ -52,22 +55,24 @@ class LoopSettings:
 
 
 def settings_fields(scenario: str, m: int, settings: MpcSettings, version: int,
-                    entries: tuple[Entry, ...]) -> dict[str, Any]:
-    """The fields of a ``settings`` reply (for :func:`vicmpc.common.protocol.encode`)."""
+                    schedules: list[dict[str, Any]]) -> dict[str, Any]:
+    """The fields of a ``settings`` reply (for :func:`vicmpc.common.protocol.encode`);
+    ``schedules`` is the store's wire form (:meth:`~vicmpc.common.kref.TimedSchedule.to_wire`).
+    """
     return {
         "version": version, "scenario": scenario, "m": m, "N": settings.N, "T": settings.T,
         "period": settings.period, "w": np.asarray(settings.w, dtype=float),
         "eta": settings.eta, "xi_ref": np.broadcast_to(np.asarray(settings.xi_ref, float), (m,)),
         "eps": np.asarray(settings.eps, dtype=float).reshape(2, m),
         "bounds": asdict(settings.bounds), "cold_after_failures": settings.cold_after_failures,
-        "schedules": wire_entries(entries),
+        "schedules": schedules,
     }
 
 
-def read_settings(payload: bytes) -> LoopSettings:
+def read_settings(payload: bytes, previous: LoopSettings | None = None) -> LoopSettings:
     """A validated ``settings`` reply: the layout (:func:`~vicmpc.common.protocol.decode`),
     positive T, period and η, the bounds, and every schedule (rebuilt, and checked as a
-    ``kref`` sample is).
+    ``kref`` sample is, unless ``previous`` holds it already: the same start, id and wire form).
 
     Raises:
         ProtocolError: the reasons of :func:`~vicmpc.common.protocol.decode`, ``settings``
@@ -88,11 +93,17 @@ def read_settings(payload: bytes) -> LoopSettings:
                           cold_after_failures=msg["cold_after_failures"])
     except (ProblemError, TypeError) as exc:
         raise P.ProtocolError("settings", f"bounds: {exc}") from None
+    known = previous.wire if previous is not None else {}
     try:
-        kref = TimedSchedule.from_wire(msg["schedules"], msg["m"], msg["version"])
+        kref = TimedSchedule.from_wire(msg["schedules"], msg["m"], msg["version"], known)
     except (ScheduleError, ValueError) as exc:
         raise P.ProtocolError("schedule", str(exc)) from None
+    held = {id(schedule) for _, schedule in known.values()}
     for _, _, schedule in kref.entries():
-        P.check_schedule(schedule)
+        if id(schedule) not in held:
+            P.check_schedule(schedule)
+    forms = {(float(item["start"]), item["id"]): item["schedule"] for item in msg["schedules"]}
+    wire = {(start, ident): (forms[start, ident], schedule)
+            for start, ident, schedule in kref.entries()}
     return LoopSettings(sender=msg["sender"], version=msg["version"],
-                        scenario=msg["scenario"], m=msg["m"], mpc=mpc, kref=kref)
+                        scenario=msg["scenario"], m=msg["m"], mpc=mpc, kref=kref, wire=wire)

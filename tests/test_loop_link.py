@@ -19,8 +19,8 @@ def loop_side(peer_sessions):
     loop, mpc = peer_sessions
     scenario = make_scenario("paper-fr3-contact")
     store = TimedSchedule(scenario.schedule)
-    server = SettingsServer("loop-1", lambda: 0.0)
-    server.offer(Snapshot(store.version, scenario.name, 6, scenario.mpc, store.entries()))
+    server = SettingsServer("loop-1")
+    server.offer(Snapshot(store.version, 0.0, scenario.name, 6, scenario.mpc, store.entries()))
     queryable = loop.declare_queryable(KEY, server)
     yield loop, mpc
     queryable.undeclare()

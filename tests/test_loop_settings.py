@@ -20,7 +20,7 @@ def _store(scenario):
 
 def _reply(scenario, store, sender="loop-7", **overrides) -> bytes:
     fields = settings_fields(scenario.name, scenario.task.m, scenario.mpc, store.version,
-                             store.entries())
+                             store.to_wire())
     fields.update(overrides)
     return P.encode("settings", seq=1, t=0.2, sender=sender, **fields)
 
@@ -53,6 +53,26 @@ def test_problem_key_tells_a_new_problem_from_a_new_k_ref():
     assert again.version != first.version and again.problem_key() == first.problem_key()
     other = read_settings(_reply(b, TimedSchedule(b.schedule)))
     assert other.problem_key() != first.problem_key()  # N = 26, not 30
+
+
+def test_a_reply_reuses_the_schedules_held_already_and_builds_only_new_ones():
+    scenario = make_scenario("paper-fr3-contact")
+    store = _store(scenario)
+    first = read_settings(_reply(scenario, store))
+    added = store.add(4.0, from_dict({"kind": "constant", "K": 650.0}, m=6))
+    second = read_settings(_reply(scenario, store), first)
+    old, new = dict(((s, i), k) for s, i, k in first.kref.entries()), second.kref.entries()
+    assert all(k is old[s, i] for s, i, k in new if i != added)  # the same objects
+    assert second.kref.at(5.0)[0, 0] == 650.0
+    # the same start and id with another content (a loop reset in between): built anew
+    store.reset(scenario.schedule)
+    store.add(0.3, from_dict({"kind": "constant", "K": 300.0}, m=6))
+    third = read_settings(_reply(scenario, store), second)
+    assert third.kref.at(1.0)[0, 0] == 300.0
+    bad = _reply(scenario, store, schedules=[
+        {"start": 0.0, "id": 0, "schedule": {"kind": "constant", "K": [-1.0] * 6}}])
+    with pytest.raises(P.ProtocolError, match="not positive definite"):
+        read_settings(bad, third)  # id 0 again, but not what was held: checked
 
 
 @pytest.mark.parametrize(("overrides", "reason"), [

@@ -18,32 +18,31 @@ def _ask(session: zenoh.Session) -> list[bytes]:
                                                           timeout=2.0) if r.ok is not None]
 
 
-def _snapshot(scenario, store: TimedSchedule) -> Snapshot:
-    return Snapshot(store.version, scenario.name, scenario.task.m, scenario.mpc,
+def _snapshot(scenario, store: TimedSchedule, t: float) -> Snapshot:
+    return Snapshot(store.version, t, scenario.name, scenario.task.m, scenario.mpc,
                     store.entries())
 
 
 def test_answers_the_snapshot_offered_last_and_nothing_before(peer_sessions):
     loop_side, mpc_side = peer_sessions
-    clock = {"t": 1.25}
-    server = SettingsServer("loop-42", lambda: clock["t"])
+    server = SettingsServer("loop-42")
     queryable = loop_side.declare_queryable(KEY, server)
     scenario = make_scenario("paper-fr3-contact")
     store = TimedSchedule(scenario.schedule)
     try:
         assert _ask(mpc_side) == [] and server.version is None
-        server.offer(_snapshot(scenario, store))
+        server.offer(_snapshot(scenario, store, 1.25))
         first = read_settings(_ask(mpc_side)[0])
         assert (first.sender, first.version, first.kref.ids()) == ("loop-42", 0, [0])
         ident = store.add(2.0, from_dict({"kind": "constant", "K": 700.0}, m=6))
-        assert _ask(mpc_side) and read_settings(_ask(mpc_side)[0]).version == 0  # not offered
-        server.offer(_snapshot(scenario, store))
-        clock["t"] = 2.5
+        assert read_settings(_ask(mpc_side)[0]).version == 0  # not offered yet
+        server.offer(_snapshot(scenario, store, 2.5))
         payload = _ask(mpc_side)[0]
         second = read_settings(payload)
         assert second.version == store.version and second.kref.ids() == [0, ident]
-        assert P.decode("settings", payload)["t"] == 2.5  # the loop's time at the reply
+        assert P.decode("settings", payload)["t"] == 2.5  # the loop's time at that version
         assert second.kref.at(3.0)[0, 0] == 700.0
+        assert _ask(mpc_side) == [payload]  # encoded once per version
         assert server.replies == 4
     finally:
         queryable.undeclare()

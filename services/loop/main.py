@@ -70,7 +70,7 @@ class LoopService(Commands):
         self.commands = {verb: session.declare_queryable(P.key(self.robot, f"cmd/{verb}"),
                                                          ring(8)) for verb in P.COMMANDS}
         self.kref: TimedSchedule | None = None  # the one owner of K_ref (set by reset)
-        self.settings = SettingsServer(self.sender, lambda: self.plant_state.t)
+        self.settings = SettingsServer(self.sender)
         self.settings_q = session.declare_queryable(P.key(self.robot, "cmd/settings"),
                                                     self.settings)
         self.token = session.liveliness().declare_token(P.key(self.robot, "alive/loop"))
@@ -184,8 +184,9 @@ class LoopService(Commands):
     def _offer_settings(self) -> None:
         """Hand cmd/settings the store at its current version (before a sample states it)."""
         if self.settings.version != self.kref.version:
-            self.settings.offer(Snapshot(self.kref.version, self.scenario.name, self.m,
-                                         self.scenario.mpc, self.kref.entries()))
+            self.settings.offer(Snapshot(self.kref.version, self.plant_state.t,
+                                         self.scenario.name, self.m, self.scenario.mpc,
+                                         self.kref.entries()))
 
     def _read_wrench(self, sample) -> None:
         try:

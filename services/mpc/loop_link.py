@@ -79,7 +79,7 @@ class SettingsLink:
                 self.rejections["settings:error_reply"] += 1
                 continue
             try:
-                settings = read_settings(reply.ok.payload.to_bytes())
+                settings = read_settings(reply.ok.payload.to_bytes(), self.held)
             except P.ProtocolError as exc:
                 self.rejections[f"settings:{exc.reason}"] += 1
                 continue
