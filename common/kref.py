@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ScheduleError
-from .schedules import Constant, Schedule, Sinusoid, dimension, evaluate, from_dict, to_dict
+from .schedules import Schedule, dimension, evaluate, evaluate_many, from_dict, to_dict
 
 #: Schedules besides the initial one a store holds at once (in force or waiting to start).
 MAX_SCHEDULES = 16
@@ -134,14 +134,7 @@ class TimedSchedule:
         times = np.asarray(times, dtype=float)
         out = np.empty((len(times), self.m, self.m))
         for lo, hi, start, schedule in self._spans(times):
-            span = times[lo:hi, None, None] - start
-            match schedule:
-                case Constant(K=K):
-                    out[lo:hi] = K
-                case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
-                    out[lo:hi] = o + a * np.sin(w * span + ph)
-                case _:
-                    out[lo:hi] = [evaluate(schedule, float(t)) for t in span[:, 0, 0]]
+            out[lo:hi] = evaluate_many(schedule, times[lo:hi] - start)
         return out
 
     def _spans(self, times: np.ndarray):

@@ -185,8 +185,15 @@ def evaluate(schedule: Schedule, t: float) -> np.ndarray:
 
 
 def evaluate_many(schedule: Schedule, times: np.ndarray) -> np.ndarray:
-    """K_ref at each of ``times``, shape (len(times), m, m)."""
-    return np.stack([evaluate(schedule, float(t)) for t in np.ravel(times)])
+    """K_ref at each of ``times``, shape (len(times), m, m): :func:`evaluate` at each, with a
+    constant or a sinusoid evaluated for all its instants at once."""
+    times = np.ravel(np.asarray(times, dtype=float))
+    match schedule:
+        case Constant(K=K):
+            return np.broadcast_to(K, (len(times), *K.shape)).copy()
+        case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
+            return o + a * np.sin(w * times[:, None, None] + ph)
+    return np.stack([evaluate(schedule, float(t)) for t in times])
 
 
 def to_dict(schedule: Schedule) -> dict[str, Any]:
@@ -275,6 +282,10 @@ def _check_times(schedule: Schedule, t_start: float, t_end: float,
     return np.unique(np.concatenate([grid, times]))
 
 
+#: Instants :func:`validate` checks at once (bounded memory on long spans).
+_CHUNK = 4096
+
+
 def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
              min_samples: int = 200) -> None:
     """Check K_ref(t) is finite, symmetric and positive definite on [t_start, t_end].
@@ -308,22 +319,32 @@ def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
                     f"{o[k, k]:g}, amplitude {a[k, k]:g}); K_ref must stay positive definite: "
                     "make |amplitude| smaller than the offset"
                 )
-    for t in _check_times(schedule, t_start, t_end, min_samples):
-        K = evaluate(schedule, float(t))
-        asym = np.abs(K - K.T)
-        scale = max(1.0, float(np.abs(K).max()))
-        if asym.max() > 1e-9 * scale:
-            i, j = np.unravel_index(int(np.argmax(asym)), K.shape)
-            raise ScheduleError(
-                f"{schedule.kind}: K_ref({t:g}) is not symmetric: entry ({i},{j}) = {K[i, j]:g} "
-                f"but ({j},{i}) = {K[j, i]:g}; give symmetric matrices"
-            )
-        eigvals, eigvecs = np.linalg.eigh(K)
-        if eigvals[0] <= 0:
-            k = int(np.argmax(np.abs(eigvecs[:, 0])))
-            raise ScheduleError(
-                f"{schedule.kind}: K_ref({t:g}) is not positive definite: smallest eigenvalue "
-                f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
-                "stiffness or reduce the off-diagonal coupling"
-            )
+    times = _check_times(schedule, t_start, t_end, min_samples)
+    for lo in range(0, len(times), _CHUNK):
+        _check_spd(schedule, times[lo:lo + _CHUNK])
 
+
+def _check_spd(schedule: Schedule, times: np.ndarray) -> None:
+    """Raise at the first of ``times`` where K_ref is not symmetric or not SPD."""
+    Ks = evaluate_many(schedule, times)
+    asym = np.abs(Ks - np.swapaxes(Ks, 1, 2))
+    scale = np.maximum(1.0, np.abs(Ks).max(axis=(1, 2)))
+    asymmetric = asym.max(axis=(1, 2)) > 1e-9 * scale
+    indefinite = np.linalg.eigvalsh(Ks)[:, 0] <= 0
+    bad = np.flatnonzero(asymmetric | indefinite)
+    if not bad.size:
+        return
+    first, K, t = int(bad[0]), Ks[bad[0]], float(times[bad[0]])
+    if asymmetric[first]:
+        i, j = np.unravel_index(int(np.argmax(asym[first])), K.shape)
+        raise ScheduleError(
+            f"{schedule.kind}: K_ref({t:g}) is not symmetric: entry ({i},{j}) = {K[i, j]:g} "
+            f"but ({j},{i}) = {K[j, i]:g}; give symmetric matrices"
+        )
+    eigvals, eigvecs = np.linalg.eigh(K)
+    k = int(np.argmax(np.abs(eigvecs[:, 0])))
+    raise ScheduleError(
+        f"{schedule.kind}: K_ref({t:g}) is not positive definite: smallest eigenvalue "
+        f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
+        "stiffness or reduce the off-diagonal coupling"
+    )
