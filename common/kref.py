@@ -96,6 +96,8 @@ class TimedSchedule:
         """Forget the schedules superseded at loop time t [s] (a later one started at or
         before t; the loop clock only advances until a reset); returns how many."""
         current = self._index(t)
+        if current == 0 or (current == 1 and self._entries[0][1] == 0):
+            return 0  # the usual case (the loop asks every few ticks): nothing superseded
         kept = [e for k, e in enumerate(self._entries) if k >= current or e[1] == 0]
         removed = len(self._entries) - len(kept)
         if removed:
