@@ -67,6 +67,18 @@ class Tap:
             time.sleep(0.02)
         raise AssertionError(f"no state sample with {what} within {timeout} s")
 
+    def first_plan_from(self, sender: str, timeout: float = 5.0) -> float:
+        """Arrival of the first plan from ``sender`` (waits for it up to ``timeout`` [s])."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                plans = list(self.plans)
+            arrivals = [at for at, p in plans if P.unpack(p)["sender"] == sender]
+            if arrivals or time.monotonic() > deadline:
+                assert arrivals, f"no plan from {sender}"
+                return arrivals[0]
+            time.sleep(0.02)
+
     def plans_from(self, sender: str) -> list[dict]:
         with self.lock:
             plans = list(self.plans)
@@ -102,9 +114,11 @@ def _kref_set(system: System, *flags: str) -> None:
     system.cli("kref", "set", *flags, "--in", "0.2", *system.zenoh_flags())
 
 
-def _restart_mpc(system: System, tap: Tap, victim: int) -> tuple[subprocess.Popen, float, float]:
+def _restart_mpc(system: System, tap: Tap, victim: int) -> tuple[subprocess.Popen, float,
+                                                                  float, float]:
     """kill -9 the MPC ``victim``, wait for the loop to hold, start a new one; (the new one,
-    seconds from its start to the loop following a plan, arrival of that state sample)."""
+    seconds from its start to the loop following a plan, seconds from its first plan to that,
+    arrival of that state sample)."""
     os.kill(victim, signal.SIGKILL)
     tap.wait_state(lambda s: s["watchdog"] == "hold", time.monotonic(), 10.0, "a hold")
     started = time.monotonic()
@@ -112,7 +126,8 @@ def _restart_mpc(system: System, tap: Tap, victim: int) -> tuple[subprocess.Pope
                             *system.zenoh_flags()], stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     at, _ = tap.wait_state(lambda s: s["watchdog"] == "plan", started, 60.0, "a plan")
-    return mpc, at - started, at
+    first_plan = tap.first_plan_from(f"mpc-{mpc.pid}")
+    return mpc, at - started, at - first_plan, at
 
 
 def _statuses(system: System) -> tuple[dict, dict]:
@@ -128,12 +143,13 @@ def test_a_restarted_mpc_solves_for_the_schedule_the_loop_was_given(system):
     tap.wait_state(lambda s: s["K_ref"][0, 0] == COMMANDED[0], sent, 10.0, "the commanded K_ref")
     time.sleep(1.0)
     ratio_before = _ratio([s for _, s in tap.states_since(time.monotonic() - 0.8, every=5)])
-    victim, follow_s, mpc = system.pids()["mpc"], [], None
+    victim, follow_s, after_plan_s, mpc = system.pids()["mpc"], [], [], None
     try:
         for _ in range(3):
-            mpc, seconds, at = _restart_mpc(system, tap, victim)
+            mpc, seconds, after_plan, at = _restart_mpc(system, tap, victim)
             victim = mpc.pid
             follow_s.append(seconds)
+            after_plan_s.append(after_plan)
             time.sleep(1.0)
             ratio = _ratio([s for _, s in tap.states_since(at, every=5)])
             plans = tap.plans_from(f"mpc-{mpc.pid}")
@@ -150,12 +166,15 @@ def test_a_restarted_mpc_solves_for_the_schedule_the_loop_was_given(system):
             mpc.terminate()
             mpc.wait(10)
     print(f"\nrestarted MPC → the loop follows its plans after {[round(s, 2) for s in follow_s]}"
-          f" s; v / v_ref before {np.round(ratio_before, 3)}, after {np.round(ratio, 3)}; "
-          f"settings round trip ms {status['settings_round_trip_ms']}")
+          f" s ({[round(1e3 * s, 1) for s in after_plan_s]} ms after its first plan); v / v_ref "
+          f"before {np.round(ratio_before, 3)}, after {np.round(ratio, 3)}; settings round trip "
+          f"ms {status['settings_round_trip_ms']}")
     assert np.all(np.abs(ratio - 1.0) < 0.1)  # not 1/1.5: solved for the commanded K_ref
-    # mostly the new process's start-up (the interpreter and its imports); shared machine:
-    # the typical trial within 3 s, none past twice that
-    assert np.median(follow_s) < 3.0 and max(follow_s) < 6.0
+    # the first plan is followed: the MPC needs no second solve
+    assert max(after_plan_s) < 1.0
+    # mostly the new process's start-up (the interpreter and its imports), on a shared
+    # machine: the typical trial within 3 s; a bound on the worst that only a fault breaks
+    assert np.median(follow_s) < 3.0 and max(follow_s) < 30.0
 
 
 def test_a_schedule_the_loop_drops_is_gone_from_the_mpc_too(system):

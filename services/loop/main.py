@@ -262,6 +262,7 @@ class LoopService(Commands):
             "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
             "kref_version": self.kref.version, "kref_ids": self.kref.ids(),
             "settings_replies": self.settings.replies,
+            "settings_replies_failed": self.settings.failed,
             **self.plant_status(),
         }
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,

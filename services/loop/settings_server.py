@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import zenoh
+
 from vicmpc.common import protocol as P
 from vicmpc.common.kref import Entry, wire_entries
 from vicmpc.common.loop_settings import settings_fields
@@ -48,6 +50,7 @@ class SettingsServer:
     def __init__(self, sender: str):
         self.sender = sender
         self.replies = 0  #: queries answered
+        self.failed = 0  #: replies zenoh refused (the query had ended)
         self._seq = 0
         self._snapshot: Snapshot | None = None
         self._payload: tuple[Snapshot, bytes] | None = None
@@ -72,7 +75,11 @@ class SettingsServer:
         if cached is None or cached[0] is not snapshot:
             cached = (snapshot, self._encode(snapshot))
             self._payload = cached
-        query.reply(query.key_expr, cached[1])
+        try:
+            query.reply(query.key_expr, cached[1])
+        except zenoh.ZError:  # the query ended (timed out, or its session closed)
+            self.failed += 1
+            return
         self.replies += 1
 
     def _encode(self, snapshot: Snapshot) -> bytes:

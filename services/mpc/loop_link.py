@@ -71,9 +71,13 @@ class SettingsLink:
         """Ask the loop; the first valid answer from ``sender`` (any loop when None), now held,
         or None when none came within the timeout (what was held stays held)."""
         started = time.perf_counter()
-        replies = self.session.get(self.key, payload=msgpack.packb({}), timeout=self.timeout,
-                                   target=zenoh.QueryTarget.ALL,
-                                   consolidation=zenoh.ConsolidationMode.NONE)
+        try:
+            replies = self.session.get(self.key, payload=msgpack.packb({}),
+                                       timeout=self.timeout, target=zenoh.QueryTarget.ALL,
+                                       consolidation=zenoh.ConsolidationMode.NONE)
+        except zenoh.ZError:  # e.g. the session is closing: no answer this time
+            self.rejections["settings:query_failed"] += 1
+            return None
         for reply in replies:
             if reply.ok is None:
                 self.rejections["settings:error_reply"] += 1
