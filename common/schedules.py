@@ -185,8 +185,15 @@ def evaluate(schedule: Schedule, t: float) -> np.ndarray:
 
 
 def evaluate_many(schedule: Schedule, times: np.ndarray) -> np.ndarray:
-    """K_ref at each of ``times``, shape (len(times), m, m)."""
-    return np.stack([evaluate(schedule, float(t)) for t in np.ravel(times)])
+    """K_ref at each of ``times``, shape (len(times), m, m): :func:`evaluate` at each, with a
+    constant or a sinusoid evaluated for all its instants at once."""
+    times = np.ravel(np.asarray(times, dtype=float))
+    match schedule:
+        case Constant(K=K):
+            return np.broadcast_to(K, (len(times), *K.shape)).copy()
+        case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
+            return o + a * np.sin(w * times[:, None, None] + ph)
+    return np.stack([evaluate(schedule, float(t)) for t in times])
 
 
 def to_dict(schedule: Schedule) -> dict[str, Any]:
@@ -275,6 +282,10 @@ def _check_times(schedule: Schedule, t_start: float, t_end: float,
     return np.unique(np.concatenate([grid, times]))
 
 
+#: Instants :func:`validate` checks at once (bounded memory on long spans).
+_CHUNK = 4096
+
+
 def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
              min_samples: int = 200) -> None:
     """Check K_ref(t) is finite, symmetric and positive definite on [t_start, t_end].
@@ -308,107 +319,32 @@ def validate(schedule: Schedule, t_start: float = 0.0, t_end: float = 0.0,
                     f"{o[k, k]:g}, amplitude {a[k, k]:g}); K_ref must stay positive definite: "
                     "make |amplitude| smaller than the offset"
                 )
-    for t in _check_times(schedule, t_start, t_end, min_samples):
-        K = evaluate(schedule, float(t))
-        asym = np.abs(K - K.T)
-        scale = max(1.0, float(np.abs(K).max()))
-        if asym.max() > 1e-9 * scale:
-            i, j = np.unravel_index(int(np.argmax(asym)), K.shape)
-            raise ScheduleError(
-                f"{schedule.kind}: K_ref({t:g}) is not symmetric: entry ({i},{j}) = {K[i, j]:g} "
-                f"but ({j},{i}) = {K[j, i]:g}; give symmetric matrices"
-            )
-        eigvals, eigvecs = np.linalg.eigh(K)
-        if eigvals[0] <= 0:
-            k = int(np.argmax(np.abs(eigvecs[:, 0])))
-            raise ScheduleError(
-                f"{schedule.kind}: K_ref({t:g}) is not positive definite: smallest eigenvalue "
-                f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
-                "stiffness or reduce the off-diagonal coupling"
-            )
+    times = _check_times(schedule, t_start, t_end, min_samples)
+    for lo in range(0, len(times), _CHUNK):
+        _check_spd(schedule, times[lo:lo + _CHUNK])
 
 
-class TimedSchedule:
-    """K_ref(t) on the loop clock from schedules that take over at their start times.
-
-    A schedule received with start time s gives K_ref(t) = evaluate(schedule, t − s) for
-    t ≥ s, until a later one starts. The initial schedule starts at 0.
-
-    Args:
-        initial: the schedule in force from t = 0 (id 0).
-    """
-
-    def __init__(self, initial: Schedule):
-        self._entries: list[tuple[float, int, Schedule]] = [(0.0, 0, initial)]
-        self.m = dimension(initial)
-        self.count = 0  #: schedules added so far
-
-    def add(self, start: float, schedule: Schedule) -> int:
-        """Let ``schedule`` take over at ``start`` [s] (loop clock); returns its id (1, 2, …)."""
-        if dimension(schedule) != self.m:
-            raise ScheduleError(
-                f"schedule is {dimension(schedule)}-dimensional, the task space is {self.m}"
-            )
-        self.count += 1
-        self._entries.append((float(start), self.count, schedule))
-        self._entries.sort(key=lambda e: (e[0], e[1]))
-        return self.count
-
-    def drop(self, ident: int) -> bool:
-        """Remove the schedule with id ``ident`` (never the initial one, id 0)."""
-        before = len(self._entries)
-        self._entries = [e for e in self._entries if e[1] != ident or e[1] == 0]
-        return len(self._entries) < before
-
-    def prune(self, t: float) -> None:
-        """Forget schedules superseded before t (keeps the list short)."""
-        while len(self._entries) > 1 and self._entries[1][0] <= t:
-            self._entries.pop(0)
-
-    def _entry(self, t: float) -> tuple[float, int, Schedule]:
-        chosen = self._entries[0]
-        for entry in self._entries[1:]:
-            if entry[0] <= t:
-                chosen = entry
-            else:
-                break
-        return chosen
-
-    def at(self, t: float) -> np.ndarray:
-        """K_ref(t) (m, m)."""
-        start, _, schedule = self._entry(t)
-        return evaluate(schedule, t - start)
-
-    def at_many(self, times: np.ndarray) -> np.ndarray:
-        """K_ref at each of ``times`` (increasing) (len(times), m, m): :meth:`at` for each,
-        with a sinusoid or a constant evaluated for all its instants at once."""
-        times = np.asarray(times, dtype=float)
-        out = np.empty((len(times), self.m, self.m))
-        for lo, hi, start, schedule in self._spans(times):
-            span = times[lo:hi, None, None] - start
-            match schedule:
-                case Constant(K=K):
-                    out[lo:hi] = K
-                case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
-                    out[lo:hi] = o + a * np.sin(w * span + ph)
-                case _:
-                    out[lo:hi] = [evaluate(schedule, float(t)) for t in span[:, 0, 0]]
-        return out
-
-    def _spans(self, times: np.ndarray):
-        """(first, end, start time, schedule) of the runs of ``times`` one entry governs."""
-        ids = [self._entry(float(t)) for t in (times[0], times[-1])]
-        if ids[0] is ids[1]:  # the usual case: one schedule over the whole horizon
-            yield 0, len(times), ids[0][0], ids[0][2]
-            return
-        entries = [self._entry(float(t)) for t in times]
-        lo = 0
-        for hi in range(1, len(times) + 1):
-            if hi == len(times) or entries[hi] is not entries[lo]:
-                yield lo, hi, entries[lo][0], entries[lo][2]
-                lo = hi
-
-    def id_at(self, t: float) -> int:
-        """id of the schedule in force at t (0 for the initial one)."""
-        return self._entry(t)[1]
-
+def _check_spd(schedule: Schedule, times: np.ndarray) -> None:
+    """Raise at the first of ``times`` where K_ref is not symmetric or not SPD."""
+    Ks = evaluate_many(schedule, times)
+    asym = np.abs(Ks - np.swapaxes(Ks, 1, 2))
+    scale = np.maximum(1.0, np.abs(Ks).max(axis=(1, 2)))
+    asymmetric = asym.max(axis=(1, 2)) > 1e-9 * scale
+    indefinite = np.linalg.eigvalsh(Ks)[:, 0] <= 0
+    bad = np.flatnonzero(asymmetric | indefinite)
+    if not bad.size:
+        return
+    first, K, t = int(bad[0]), Ks[bad[0]], float(times[bad[0]])
+    if asymmetric[first]:
+        i, j = np.unravel_index(int(np.argmax(asym[first])), K.shape)
+        raise ScheduleError(
+            f"{schedule.kind}: K_ref({t:g}) is not symmetric: entry ({i},{j}) = {K[i, j]:g} "
+            f"but ({j},{i}) = {K[j, i]:g}; give symmetric matrices"
+        )
+    eigvals, eigvecs = np.linalg.eigh(K)
+    k = int(np.argmax(np.abs(eigvecs[:, 0])))
+    raise ScheduleError(
+        f"{schedule.kind}: K_ref({t:g}) is not positive definite: smallest eigenvalue "
+        f"{eigvals[0]:g}, mostly along entry ({k},{k}) = {K[k, k]:g}; raise that "
+        "stiffness or reduce the off-diagonal coupling"
+    )
