@@ -57,6 +57,11 @@ class MpcSettings:
         }
 
 
+def horizon_times(settings: MpcSettings, t_j: float) -> np.ndarray:
+    """The instants t_j + iΔt, i = 0..N, of a horizon [s] (N+1,), Δt = T/N."""
+    return t_j + np.arange(settings.N + 1) * (settings.T / settings.N)
+
+
 def build_problem(
     settings: MpcSettings,
     t_j: float,
@@ -68,7 +73,7 @@ def build_problem(
     H0: np.ndarray | None = None,
 ) -> OcpProblem:
     """Eq. 12–13 sampled at t_j: z0 = [x̃; x̃̇], K_ref at t_j + iΔt for i = 0..N."""
-    times = t_j + np.arange(settings.N + 1) * (settings.T / settings.N)
+    times = horizon_times(settings, t_j)
     return OcpProblem(
         Lambda=Lambda,
         z0=np.concatenate([x_err, xd_err]),

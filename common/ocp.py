@@ -40,18 +40,36 @@ class OcpBounds:
         v_max_ratio: v_i ≤ v_max_ratio · v_ref,i (no unbounded stiffening).
         xi_min: lower bound on every damping ratio ξ.
         xi_max: upper bound on every damping ratio ξ.
+        v_max: an absolute cap on every v_i in [1/s²] (inf: none): the largest v the loop's
+            sampled modal oscillator holds with its margin (:func:`.safety.sampled_v_max`);
+            where v_max_ratio · v_ref,i exceeds it, v_i ≤ v_max (and the lower bound is
+            lowered to it where v_min_ratio · v_ref,i would exceed it too).
     """
 
     v_min_ratio: float = 0.01
     v_max_ratio: float = 100.0
     xi_min: float = 0.01
     xi_max: float = 3.0
+    v_max: float = np.inf
 
     def __post_init__(self):
         if not (0.0 < self.v_min_ratio < 1.0 < self.v_max_ratio):
             raise ProblemError("bounds need 0 < v_min_ratio < 1 < v_max_ratio")
         if not (0.0 <= self.xi_min < self.xi_max):
             raise ProblemError("bounds need 0 ≤ xi_min < xi_max")
+        if not self.v_max > 0.0:
+            raise ProblemError("bounds need v_max > 0 (or leave it out: no cap)")
+
+    def ratio_box(self, v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds of v_i / v_ref,i for reference eigenvalues ``v_ref`` (N, m): each (N, m),
+        exactly v_min_ratio and v_max_ratio wherever the cap v_max does not bind."""
+        upper = np.minimum(self.v_max_ratio, self.v_max / v_ref)
+        return np.minimum(self.v_min_ratio, upper), upper
+
+    def v_box(self, v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds v_lower,i ≤ v_i ≤ v_upper,i of eq. 12–13 for ``v_ref`` (N, m)."""
+        lower, upper = self.ratio_box(v_ref)
+        return lower * v_ref, upper * v_ref
 
 
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -183,6 +201,8 @@ class OcpProblem:
             },
             "t0": self.t0,
         }
+        if np.isfinite(self.bounds.v_max):  # JSON has no infinity: no cap is no key
+            out["bounds"]["v_max"] = self.bounds.v_max
         if self.H0 is not None:
             out["H0"] = self.H0.tolist()
         return out
@@ -273,25 +293,32 @@ class Horizon:
         return self.problem.dt
 
 
+def reference_modes(Lambda: np.ndarray, K_ref: np.ndarray,
+                    H0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 6 for Λ and each K_ref(t_j + iΔt) of a stack (N+1, m, m), slots continuing H0
+    (None: ordered by the task axes): H (N+1, m, m) and v_ref (N+1, m). The loop checks a
+    received plan against the bounds of these (:mod:`.safety`), as the optimiser solved it."""
+    modes = None if H0 is None else horizon_modes(Lambda, K_ref, H0)
+    return modes or ModeTracker(H0).update_many(Lambda, K_ref)
+
+
 def prepare(problem: OcpProblem) -> Horizon:
     """Double-diagonalise every step of the horizon with continuous slots (eq. 6)."""
-    modes = None if problem.H0 is None else horizon_modes(problem.Lambda, problem.K_ref,
-                                                           problem.H0)
-    H, v_ref = modes or ModeTracker(problem.H0).update_many(problem.Lambda, problem.K_ref)
+    H, v_ref = reference_modes(problem.Lambda, problem.K_ref, problem.H0)
     N, m = problem.N, problem.m
     # H_i⁻¹ F for every step in one batched LAPACK call (the same solves, one at a time)
     force = np.broadcast_to(np.asarray(problem.F_ext, dtype=float), (N, m))[..., None]
     modal_force = np.linalg.solve(H[:N], force)[..., 0]
     target = np.concatenate([np.linalg.solve(problem.K_ref[-1], problem.F_ext), np.zeros(m)])
-    b = problem.bounds
+    v_lower, v_upper = problem.bounds.v_box(v_ref[:-1])
     return Horizon(
         problem=problem,
         H=H,
         v_ref=v_ref[:-1],
         modal_force=modal_force,
         target=target,
-        v_lower=b.v_min_ratio * v_ref[:-1],
-        v_upper=b.v_max_ratio * v_ref[:-1],
+        v_lower=v_lower,
+        v_upper=v_upper,
     )
 
 

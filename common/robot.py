@@ -22,6 +22,9 @@ from .errors import ModelError
 #: FR3 torque-rate limit of libfranka (``include/franka/rate_limiting.h``) in [Nm/s].
 FR3_TORQUE_RATE_LIMIT = 1000.0
 
+#: FR3 joint velocity limits in [rad/s] (Franka's FCI table, docs/fr3-model.md).
+FR3_VELOCITY_LIMITS = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
+
 #: The usual FR3 home configuration in [rad].
 FR3_HOME = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
 
@@ -58,6 +61,9 @@ class RobotModel:
         tau_max: joint torque limits in [Nm] (from the motors' ``ctrlrange``; inf if unlimited).
         tau_rate_max: joint torque-rate limit in [Nm/s] (inf if none).
         dt: simulation step of the emulator in [s].
+        q_min, q_max: joint ranges in [rad] ([m] on a slide) (n,), from the joints' ``range``;
+            ±inf where a joint is unlimited.
+        qd_max: joint velocity limits in [rad/s] ([m/s] on a slide) (n,); inf where unknown.
     """
 
     name: str
@@ -68,6 +74,9 @@ class RobotModel:
     tau_max: np.ndarray
     tau_rate_max: float
     dt: float
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_max: np.ndarray
 
     @property
     def n(self) -> int:
@@ -100,7 +109,13 @@ def load_robot(name: str = "fr3") -> RobotModel:
             tau_max[dof] = float(np.max(np.abs(mj_model.actuator_ctrlrange[a])))
     if mj_model.nu != n:
         raise ModelError(f"{path}: needs one torque motor per joint ({mj_model.nu} for {n})")
+    q_min, q_max = np.full(n, -np.inf), np.full(n, np.inf)
+    for joint in range(mj_model.njnt):
+        if mj_model.jnt_limited[joint]:
+            dof = mj_model.jnt_dofadr[joint]
+            q_min[dof], q_max[dof] = mj_model.jnt_range[joint]
     model_name = path.stem
+    fr3 = model_name == "fr3"
     return RobotModel(
         name=model_name,
         path=path,
@@ -108,6 +123,9 @@ def load_robot(name: str = "fr3") -> RobotModel:
         pin_model=pin_model,
         ee_frame=pin_model.getFrameId(EE_SITE),
         tau_max=tau_max,
-        tau_rate_max=FR3_TORQUE_RATE_LIMIT if model_name == "fr3" else np.inf,
+        tau_rate_max=FR3_TORQUE_RATE_LIMIT if fr3 else np.inf,
         dt=float(mj_model.opt.timestep),
+        q_min=q_min,
+        q_max=q_max,
+        qd_max=FR3_VELOCITY_LIMITS.copy() if fr3 else np.full(n, np.inf),
     )

@@ -16,8 +16,10 @@ from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace, solve_ik
 from .errors import ScenarioError
 from .impedance import NullSpacePosture
 from .mpc import MpcSettings
+from .ocp import OcpBounds
 from .references import SinusoidalPose
 from .robot import FR3_HOME, RobotModel, load_robot
+from .safety import SafetySettings, sampled_v_max
 from .schedules import Schedule, Sinusoid, as_matrix
 from .strategies import DampingRule
 
@@ -58,6 +60,7 @@ class Scenario:
         pushes: external wrenches applied by the emulator.
         posture: null-space posture term (None when n = m).
         observer_gain: momentum-observer bandwidth in [1/s].
+        safety: the loop's own limits (:mod:`.safety`).
     """
 
     name: str
@@ -74,6 +77,7 @@ class Scenario:
     pushes: tuple[Push, ...] = field(default_factory=tuple)
     posture: NullSpacePosture | None = None
     observer_gain: float = 100.0
+    safety: SafetySettings = field(default_factory=SafetySettings)
 
     def wrench_at(self, t: float) -> np.ndarray:
         """Sum of the pushes active at t, [f; τ] world frame (6,)."""
@@ -87,8 +91,15 @@ class Scenario:
 SCENARIOS = ("paper-1dof", "paper-fr3", "paper-fr3-contact")
 
 
+def _bounds(robot: RobotModel, safety: SafetySettings) -> OcpBounds:
+    """The OCP's bounds with v capped where the loop's sampled oscillator keeps its margin."""
+    xi_max = OcpBounds().xi_max
+    return OcpBounds(v_max=sampled_v_max(robot.dt, xi_max, safety.stability_margin))
+
+
 def _paper_1dof() -> Scenario:
     robot = load_robot("mass1d")
+    safety = SafetySettings(flange_speed_max=np.inf)  # a point mass starting at 9 m/s
     xi_ref = 0.5 * 1.0 / np.sqrt(10.0 * 12.0)
     return Scenario(
         name="paper-1dof",
@@ -103,17 +114,19 @@ def _paper_1dof() -> Scenario:
         duration=60.0,
         mpc=MpcSettings(
             T=10.0, N=100, period=0.05, w=np.array([1.0]), eta=20.0,
-            xi_ref=np.array([xi_ref]), eps=1e-3 * np.ones(2),
+            xi_ref=np.array([xi_ref]), eps=1e-3 * np.ones(2), bounds=_bounds(robot, safety),
         ),
         naive_damping=DampingRule(matrix=np.array([[1.0]])),
         friction=False,
+        safety=safety,
     )
 
 
-def _fr3_settings(N: int) -> MpcSettings:
+def _fr3_settings(robot: RobotModel, N: int) -> MpcSettings:
     return MpcSettings(
         T=1.0, N=N, period=0.08, w=np.array([0.01, 0.1, 0.1, 1.0, 1.0, 1.0]), eta=1400.0,
         xi_ref=np.full(6, np.sqrt(2.0) / 2.0), eps=1e-3 * np.ones(12),
+        bounds=_bounds(robot, SafetySettings()),
     )
 
 
@@ -141,7 +154,7 @@ def _paper_fr3() -> Scenario:
             phase=np.zeros((6, 6)),
         ),
         duration=30.0,
-        mpc=_fr3_settings(26),
+        mpc=_fr3_settings(robot, 26),
         naive_damping=DampingRule(matrix=np.eye(6)),
         friction=False,
         posture=NullSpacePosture(q_nominal=q0),
@@ -152,7 +165,7 @@ def _paper_fr3_contact() -> Scenario:
     robot = load_robot("fr3")
     dynamics = TaskDynamics(robot)
     p_home, R_home = dynamics.pose(FR3_HOME)
-    settings = _fr3_settings(30)
+    settings = _fr3_settings(robot, 30)
     pushes = (
         Push(1.0, 9.0, np.array([15.0, 0, 0, 0, 0, 0])),
         Push(19.0, 9.0, np.array([0, -15.0, 0, 0, 0, 0])),

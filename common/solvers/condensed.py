@@ -43,6 +43,7 @@ def scaled_plan(horizon: Horizon) -> ScaledPlan:
     """The scaled form of a prepared problem's cost and bounds."""
     p, m, N = horizon.problem, horizon.m, horizon.N
     b = p.bounds
+    v_lower, v_upper = b.ratio_box(horizon.v_ref)
 
     def per_step(v_part, xi_part):
         out = np.empty((N, 2 * m))
@@ -52,8 +53,8 @@ def scaled_plan(horizon: Horizon) -> ScaledPlan:
 
     return ScaledPlan(
         scale=per_step(horizon.v_ref, 1.0),
-        lower=per_step(b.v_min_ratio, b.xi_min),
-        upper=per_step(b.v_max_ratio, b.xi_max),
+        lower=per_step(v_lower, b.xi_min),
+        upper=per_step(v_upper, b.xi_max),
         weight=per_step(p.w**2 * horizon.v_ref**2, p.eta),
         centre=per_step(1.0, p.xi_ref),
     )

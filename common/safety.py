@@ -1,0 +1,331 @@
+"""The loop's last line, as pure code: what a plan, the gains and a tick may be, and the stop.
+
+Each check is a counted rejection or a latched stop, never a silent clip:
+
+- **Plans** (:class:`PlanLimits`, when a plan arrives): it must be one the optimiser could
+  have returned for the settings the loop runs — N steps of Δt = T/N, every ξ within
+  [ξ_min, ξ_max], every v within the OCP's own box (:meth:`.ocp.OcpBounds.v_box`) of the
+  v_ref,i the optimiser bounded, and every element stable, with a margin, when sampled at the
+  loop's rate (:func:`sampled_cap`).
+- **Gains** (:class:`GainLimits`, at the first tick each plan element applies): K_d and D_d
+  under absolute bounds per task axis (:class:`SafetySettings`).
+- **Reflexes** (:class:`Reflexes`, every tick): joint positions inside the model's ranges
+  less a margin, joint velocities under a fraction of the robot's limits, the flange's speed;
+  with a torque that is non-finite k ticks in a row and any error inside a tick they latch a
+  :class:`SafetyStop`, whose torque is :func:`stop_torque` (gravity and damping only).
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .ocp import OcpBounds
+from .protocol import ProtocolError
+
+if TYPE_CHECKING:
+    from .dynamics import TaskSpace
+    from .scenarios import Scenario
+
+#: What latched a safety stop, as the trace's ``safety`` column indexes it (0: none).
+REFLEXES = ("", "joint_position", "joint_velocity", "flange_speed", "non_finite_torque",
+            "error")
+#: Relative slack of the v box and absolute slack of the ξ box a received plan is allowed
+#: (a solver's own tolerance), and the relative slack of its Δt.
+V_SLACK, XI_SLACK, DT_SLACK = 1e-6, 1e-6, 1e-9
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """The loop's own limits, inside the robot's (:mod:`.robot`).
+
+    Attributes:
+        position_margin: distance kept from each end of a joint's range [rad] ([m] on a slide).
+        velocity_fraction: the share of the robot's joint velocity limits a joint may reach.
+        flange_speed_max: the flange's largest speed along the task's translation axes [m/s].
+        non_finite_ticks: ticks in a row with a non-finite torque that latch a stop.
+        stop_damping: α of the stop law τ = g − α M q̇ [1/s] (:func:`stop_torque`).
+        k_max_translation: stiffness bound of a translation axis [N/m].
+        k_max_rotation: stiffness bound of an orientation axis [Nm/rad].
+        d_max_translation: damping bound of a translation axis [N s/m].
+        d_max_rotation: damping bound of an orientation axis [Nm s/rad].
+        stability_margin: the sampled modal oscillator keeps its roots' real parts at or above
+            −(1 − margin) (:func:`sampled_cap`); 0 < margin < 1.
+    """
+
+    position_margin: float = 0.1
+    velocity_fraction: float = 0.9
+    flange_speed_max: float = 1.5
+    non_finite_ticks: int = 3
+    stop_damping: float = 20.0
+    k_max_translation: float = 5000.0
+    k_max_rotation: float = 500.0
+    d_max_translation: float = 1500.0
+    d_max_rotation: float = 50.0
+    stability_margin: float = 0.1
+
+
+# -- the sampled modal oscillator -----------------------------------------------------------
+def sampled_cap(xi, h: float, margin: float):
+    """The largest v [1/s²] whose modal oscillator, sampled every h [s], keeps its margin.
+
+    In modal coordinates η = Hᵀx̃ (Λ = H Hᵀ, K_d = H diag(v) Hᵀ, D_d = 2 H diag(ξ ⊙ √v) Hᵀ,
+    eq. 8–9) the closed loop of eq. 4 is, per slot (μ and F_ext left out),
+
+        η̈ + 2ξω η̇ + ω² η = 0,    ω = √v [rad/s].
+
+    The loop computes the torque from (η_k, η̇_k) and holds it for one period h; the emulator
+    integrates semi-implicitly (MuJoCo's ``implicitfast`` takes the command as a constant):
+
+        η̇_{k+1} = η̇_k + h (−ω² η_k − 2ξω η̇_k),    η_{k+1} = η_k + h η̇_{k+1},
+
+    so z_{k+1} = A z_k, A = [[1 − y², h (1 − 2ξy)], [−y²/h, 1 − 2ξy]] with y = ωh, and
+
+        p(λ) = det(λI − A) = λ² − (2 − y² − 2ξy) λ + (1 − 2ξy).
+
+    p(1) = y² > 0 and det A = 1 − 2ξy < 1: sampling destabilises only through −1, by a real
+    root (the period-2 "flip", heavy damping) or a pair turning towards ±π (light damping).
+    The margin keeps every root's real part at or above −r, r = 1 − margin:
+
+        p(−r) ≥ 0:     r y² + 2ξ (1 + r) y ≤ (1 + r)²   ⟺  y ≤ (1 + r) / (ξ + √(ξ² + r))
+        Re λ ≥ −r:     y² + 2ξ y ≤ 2 (1 + r)            ⟺  y ≤ 2 (1 + r) / (ξ + √(ξ² + 2(1 + r)))
+
+    and v ≤ (min of the two / h)². With r = 1 these are the stability boundary
+    y² + 4ξy < 4. Both fall as ξ rises, so the cap for every ξ ≤ ξ_max is the one at ξ_max
+    (:func:`sampled_v_max`). The margin is not asked of the roots near +1: as y → 0 they
+    are the continuous oscillator's own slow decay, which no sampling rate changes.
+
+    Args:
+        xi: damping ratios ξ ≥ 0 (any shape).
+        h: the loop's period [s].
+        margin: 0 < margin < 1.
+    """
+    r = 1.0 - margin
+    xi = np.asarray(xi, dtype=float)
+    flip = (1.0 + r) / (xi + np.sqrt(xi * xi + r))
+    pair = 2.0 * (1.0 + r) / (xi + np.sqrt(xi * xi + 2.0 * (1.0 + r)))
+    return (np.minimum(flip, pair) / h) ** 2
+
+
+def sampled_v_max(h: float, xi_max: float, margin: float) -> float:
+    """The cap on v [1/s²] that holds for every ξ ≤ ξ_max (:func:`sampled_cap` at ξ_max)."""
+    return float(sampled_cap(xi_max, h, margin))
+
+
+def spectral_radius(v: float, xi: float, h: float) -> float:
+    """The spectral radius of the sampled modal oscillator A of :func:`sampled_cap`."""
+    y2, d = v * h * h, 2.0 * xi * np.sqrt(v) * h
+    A = np.array([[1.0 - y2, h * (1.0 - d)], [-y2 / h, 1.0 - d]])
+    return float(np.abs(np.linalg.eigvals(A)).max())
+
+
+# -- plans ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlanLimits:
+    """What a received plan must be for the loop's settings.
+
+    Attributes:
+        N: the horizon's steps.
+        dt: its step Δt = T/N [s].
+        bounds: the optimiser's bounds (:class:`.ocp.OcpBounds`).
+        loop_dt: the loop's period h [s].
+        margin: the sampled oscillator's margin (:func:`sampled_cap`).
+    """
+
+    N: int
+    dt: float
+    bounds: OcpBounds
+    loop_dt: float
+    margin: float
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> PlanLimits:
+        mpc = scenario.mpc
+        return cls(N=mpc.N, dt=mpc.T / mpc.N, bounds=mpc.bounds, loop_dt=scenario.robot.dt,
+                   margin=scenario.safety.stability_margin)
+
+    def check_plan(self, N: int, dt: float, v: np.ndarray, xi: np.ndarray) -> None:
+        """Raise unless a plan (v, ξ each (N, m), step ``dt`` [s]) has this horizon, ξ in its
+        box and every element stable at the loop's rate.
+
+        Raises:
+            ProtocolError: ``horizon``, ``dt``, ``xi_bounds`` or ``unstable``.
+        """
+        if N != self.N:
+            raise ProtocolError("horizon", f"N = {N}, the loop's horizon has {self.N} steps")
+        if not abs(dt - self.dt) <= DT_SLACK * self.dt:
+            raise ProtocolError("dt", f"Δt = {dt} s, the loop's is T/N = {self.dt} s")
+        b = self.bounds
+        if not ((xi >= b.xi_min - XI_SLACK) & (xi <= b.xi_max + XI_SLACK)).all():
+            raise ProtocolError("xi_bounds", f"ξ outside [{b.xi_min}, {b.xi_max}]: "
+                                             f"{xi.min()} … {xi.max()}")
+        cap = sampled_cap(xi, self.loop_dt, self.margin)
+        if not (v <= cap * (1.0 + V_SLACK)).all():
+            worst = np.unravel_index(np.argmax(v / cap), v.shape)
+            raise ProtocolError("unstable", f"v = {v[worst]:.4g} 1/s² at step {worst[0]}, "
+                                            f"slot {worst[1]}: over {cap[worst]:.4g}, the "
+                                            f"loop's sampled stability cap at ξ = "
+                                            f"{xi[worst]:.3g}")
+
+    def check_box(self, v: np.ndarray, v_ref: np.ndarray) -> None:
+        """Raise unless every v (N, m) is in the OCP's box of ``v_ref`` (N, m): the reference
+        eigenvalues v_ref,i the optimiser bounded (:func:`.ocp.reference_modes` of Λ(t_j) and
+        K_ref(t_j + iΔt), i = 0..N−1).
+
+        Raises:
+            ProtocolError: ``v_bounds``.
+        """
+        lower, upper = self.bounds.v_box(v_ref)
+        if not ((v >= lower * (1.0 - V_SLACK)) & (v <= upper * (1.0 + V_SLACK))).all():
+            worst = np.unravel_index(np.argmax(np.maximum(v / upper, lower / v)), v.shape)
+            raise ProtocolError("v_bounds", f"v = {v[worst]:.4g} 1/s² at step {worst[0]}, "
+                                            f"slot {worst[1]}: outside [{lower[worst]:.4g}, "
+                                            f"{upper[worst]:.4g}]")
+
+
+# -- gains ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GainLimits:
+    """K_d ≼ diag(K_max) and D_d ≼ diag(D_max), K_max and D_max per task axis.
+
+    Checked without an eigen-decomposition: with S = diag(K_max)^(−1/2), λ_max(S K_d S) is at
+    most the largest row sum of |S K_d S| (Gershgorin), so that sum ≤ 1 suffices (and is
+    exact for a diagonal K_d); likewise for D_d. K_d ≽ 0 and D_d ≽ 0 hold by construction
+    (v > 0 and ξ ≥ ξ_min ≥ 0, checked with the plan).
+
+    Attributes:
+        k_scale: 1/√K_max per task axis (m,) [√(m/N), √(rad/Nm)].
+        d_scale: 1/√D_max per task axis (m,).
+    """
+
+    k_scale: np.ndarray
+    d_scale: np.ndarray
+
+    @classmethod
+    def for_task(cls, task: TaskSpace, settings: SafetySettings) -> GainLimits:
+        rotations = 3 if task.orientation else 0
+        translations = len(task.translation_axes)
+        K = np.array([settings.k_max_translation] * translations +
+                     [settings.k_max_rotation] * rotations)
+        D = np.array([settings.d_max_translation] * translations +
+                     [settings.d_max_rotation] * rotations)
+        return cls(k_scale=1.0 / np.sqrt(K), d_scale=1.0 / np.sqrt(D))
+
+    @staticmethod
+    def _load(A: np.ndarray, scale: np.ndarray) -> float:
+        """The largest row sum of |S A S|, S = diag(scale)."""
+        return float(((np.abs(A) @ scale) * scale).max())
+
+    def exceeded(self, K: np.ndarray, D: np.ndarray) -> str:
+        """``"k_max"`` or ``"d_max"`` where a bound is not shown to hold, else ``""``."""
+        if not self._load(K, self.k_scale) <= 1.0:
+            return "k_max"
+        if not self._load(D, self.d_scale) <= 1.0:
+            return "d_max"
+        return ""
+
+
+# -- reflexes and the stop ------------------------------------------------------------------
+@dataclass(frozen=True)
+class Reflexes:
+    """The per-tick limits on the measured state.
+
+    Attributes:
+        q_low, q_high: joint positions allowed (n,) [rad] ([m] on a slide).
+        qd_max: joint speeds allowed (n,) [rad/s] ([m/s] on a slide).
+        speed_max: the flange's speed allowed along the task's translation axes [m/s].
+        rows: the task Jacobian's translation rows (the first ``rows`` of J).
+    """
+
+    q_low: np.ndarray
+    q_high: np.ndarray
+    qd_max: np.ndarray
+    speed_max: float
+    rows: int
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> Reflexes:
+        robot, s = scenario.robot, scenario.safety
+        return cls(q_low=robot.q_min + s.position_margin, q_high=robot.q_max - s.position_margin,
+                   qd_max=s.velocity_fraction * robot.qd_max, speed_max=s.flange_speed_max,
+                   rows=len(scenario.task.translation_axes))
+
+    def check(self, q: np.ndarray, qd: np.ndarray, J: np.ndarray) -> tuple[str, str]:
+        """(kind, detail) of the first limit the state (q [rad], q̇ [rad/s], task Jacobian J)
+        is past, or ("", "")."""
+        if (q < self.q_low).any() or (q > self.q_high).any():
+            j = int(np.argmax(np.maximum(self.q_low - q, q - self.q_high)))
+            return "joint_position", (f"joint {j + 1} at {q[j]:.4f} rad, allowed "
+                                      f"[{self.q_low[j]:.4f}, {self.q_high[j]:.4f}]")
+        if (np.abs(qd) > self.qd_max).any():
+            j = int(np.argmax(np.abs(qd) / self.qd_max))
+            return "joint_velocity", (f"joint {j + 1} at {qd[j]:.3f} rad/s, allowed "
+                                      f"{self.qd_max[j]:.3f}")
+        velocity = J[:self.rows] @ qd
+        speed2 = velocity @ velocity
+        if speed2 > self.speed_max * self.speed_max:
+            return "flange_speed", (f"{np.sqrt(speed2):.3f} m/s, allowed "
+                                    f"{self.speed_max:.3f}")
+        return "", ""
+
+
+def stop_torque(gravity: np.ndarray, M: np.ndarray, qd: np.ndarray, rate: float) -> np.ndarray:
+    """The safety stop's command τ = g(q) − α M(q) q̇ [Nm] (n,): gravity and joint-space
+    damping D_j = α M(q), no stiffness.
+
+    With it M q̈ + C q̇ = −α M q̇, and as Ṁ − 2C is skew-symmetric the kinetic energy
+    ½ q̇ᵀ M q̇ falls as e^(−2αt): every joint's speed decays at the one rate α [1/s] whatever
+    its inertia (sampled: q̇_{k+1} ≈ (1 − αh) q̇_k, stable for αh < 2).
+    """
+    return gravity - rate * (M @ qd)
+
+
+class SafetyStop:
+    """The latch: the first reason to stop is kept until :meth:`clear` (``vicmpc recover``).
+
+    Attributes:
+        reason: ``"<kind>: <detail>"`` while latched, else ``""`` (kind in :data:`REFLEXES`).
+        kind: the reason's index in :data:`REFLEXES` (0: not latched).
+        t: the loop time it latched at [s], or None.
+        counts: stops latched so far, by kind.
+        errors: errors inside stopped periods, by type (such a period sends nothing).
+    """
+
+    def __init__(self, non_finite_ticks: int):
+        self.non_finite_ticks = non_finite_ticks
+        self.reason, self.kind, self.t = "", 0, None
+        self.counts: collections.Counter = collections.Counter()
+        self.errors: collections.Counter = collections.Counter()
+        self._run = 0
+
+    def latch(self, kind: str, detail: str, t: float) -> bool:
+        """Latch a stop of ``kind`` at loop time t [s]; False if one is latched already."""
+        if self.kind:
+            return False
+        self.reason, self.kind, self.t = f"{kind}: {detail}"[:256], REFLEXES.index(kind), t
+        self.counts[kind] += 1
+        return True
+
+    def torque(self, finite: bool) -> int:
+        """Note whether this tick's computed torque was finite; returns the ticks in a row it
+        was not once they reach ``non_finite_ticks`` (a stop to latch), else 0."""
+        self._run = 0 if finite else self._run + 1
+        return self._run if self._run >= self.non_finite_ticks else 0
+
+    def clear(self) -> str:
+        """Unlatch; returns the reason that was latched ("" if none)."""
+        was = self.reason
+        self.reason, self.kind, self.t, self._run = "", 0, None, 0
+        return was
+
+
+def reflex_index(reason: str) -> int:
+    """The :data:`REFLEXES` index of a ``state`` sample's ``safety`` text (0 for none, that of
+    ``error`` for a kind this build does not know)."""
+    if not reason:
+        return 0
+    kind = reason.split(":", 1)[0]
+    return REFLEXES.index(kind if kind in REFLEXES else "error")
