@@ -14,14 +14,18 @@ protocol.
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from .diagonalisation import Modes, damping, double_diagonalise, stiffness
 from .ocp import Solution
+
+if TYPE_CHECKING:
+    from .safety import GainLimits
 
 
 @dataclass(frozen=True)
@@ -141,27 +145,37 @@ class MpcStrategy:
 
     At time t in the plan's span [t_j, t_j + NΔt) the gains are the element of the current
     interval, i = ⌊(t − t_j)/Δt⌋ (``hold_first=True``: the paper's v*_0, ξ*_0 until the next
-    plan). When there is no plan, the plan has run out, or it is older than ``max_age`` the
-    watchdog holds the last applied K_d and D_d constant (a constant impedance is passive; the
-    stiffness is never raised without the optimiser). Before the first plan it holds K_ref
-    with the reference damping ratios.
+    plan), for as long as the plan is at most ``max_age`` old. When there is no plan, the plan
+    has run out or is too old, the watchdog holds the last applied K_d and D_d constant (a
+    constant impedance is passive; the stiffness is never raised without the optimiser).
+    Before the first plan it holds K_ref with the reference damping ratios.
+
+    With ``limits``, the gains of each plan element are checked at the first tick it applies
+    (:class:`.safety.GainLimits`); an element past them drops the plan, counted in
+    :attr:`rejections`, and the watchdog holds.
 
     Args:
         xi_ref: damping ratios used before the first plan (m,).
         hold_first: apply only the plan's first element (the paper's behaviour).
         max_age: a plan older than this in [s] (since its t_j) is not followed.
+        limits: absolute bounds on K_d and D_d, or None for none.
     """
 
     name = "mpc"
 
-    def __init__(self, xi_ref: np.ndarray, hold_first: bool = False, max_age: float = np.inf):
+    def __init__(self, xi_ref: np.ndarray, hold_first: bool = False, max_age: float = np.inf,
+                 limits: GainLimits | None = None):
         self.xi_ref = np.asarray(xi_ref, dtype=float)
         self.hold_first = hold_first
         self.max_age = float(max_age)
+        self.limits = limits
         self.plan: Plan | Solution | None = None
         self.state = "initial"  #: watchdog state: initial | plan | hold
         self.transitions: list[tuple[float, str]] = []
+        self.rejections: collections.Counter = collections.Counter()  #: ``gains:<reason>``
         self._held: Gains | None = None
+        self._accepted = False  # whether any plan was taken
+        self._checked: tuple[object, int] = (None, -1)  # the plan (by identity) and element
 
     def accept(self, plan: Plan | Solution) -> bool:
         """Take a newly solved plan; only a found plan newer than the current is taken."""
@@ -169,7 +183,7 @@ class MpcStrategy:
             return False
         if self.plan is not None and plan.t0 <= self.plan.t0:
             return False
-        self.plan = plan
+        self.plan, self._accepted = plan, True
         return True
 
     def _set_state(self, t: float, state: str) -> None:
@@ -177,15 +191,31 @@ class MpcStrategy:
             self.state = state
             self.transitions.append((t, state))
 
-    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+    def _element(self, t: float, modes: Modes) -> Gains | None:
+        """The gains of the plan's current element, or None where it is not to be applied."""
         plan = self.plan
-        if plan is not None:
-            age = t - plan.t0
-            index = 0 if self.hold_first else int(np.floor(age / plan.dt + 1e-9))
-            if 0.0 <= age <= self.max_age and index < plan.N:
-                v, xi = plan.v[max(index, 0)], plan.xi[max(index, 0)]
+        age = t - plan.t0
+        index = 0 if self.hold_first else int(np.floor(age / plan.dt + 1e-9))
+        if not (0.0 <= age <= self.max_age and index < plan.N):
+            return None
+        index = max(index, 0)
+        v, xi = plan.v[index], plan.xi[index]
+        g = Gains(stiffness(modes.H, v), damping(modes.H, v, xi), v, xi, "plan")
+        if self.limits is not None and (self._checked[0] is not plan
+                                        or self._checked[1] != index):
+            reason = self.limits.exceeded(g.K, g.D)
+            if reason:
+                self.rejections[f"gains:{reason}"] += 1
+                self.plan = None
+                return None
+            self._checked = (plan, index)
+        return g
+
+    def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
+        if self.plan is not None:
+            g = self._element(t, modes)
+            if g is not None:
                 self._set_state(t, "plan")
-                g = Gains(stiffness(modes.H, v), damping(modes.H, v, xi), v, xi, "plan")
                 self._held = g
                 return g
         if self._held is None:
@@ -193,7 +223,7 @@ class MpcStrategy:
             self._held = Gains(
                 stiffness(modes.H, modes.v), damping(modes.H, modes.v, xi), modes.v, xi, "hold"
             )
-        if plan is not None:
+        if self._accepted:
             self._set_state(t, "hold")
         h = self._held
-        return Gains(h.K, h.D, h.v, h.xi, "hold" if plan is not None else "initial")
+        return Gains(h.K, h.D, h.v, h.xi, "hold" if self._accepted else "initial")

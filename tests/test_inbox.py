@@ -3,8 +3,22 @@
 import numpy as np
 
 from vicmpc.common import protocol as P
+from vicmpc.common.diagonalisation import ModeTracker
+from vicmpc.common.mpc import MpcSettings, build_problem
+from vicmpc.common.ocp import OcpBounds, prepare
+from vicmpc.common.safety import PlanLimits, sampled_v_max
+from vicmpc.common.schedules import Sinusoid, TimedSchedule, as_matrix
 from vicmpc.services.loop.inbox import PlanInbox
 from vicmpc.services.loop.realtime import RingStats
+
+LAMBDA = np.diag([3.0, 2.0])
+BOUNDS = OcpBounds(v_max=sampled_v_max(1e-3, 3.0, 0.1))
+SETTINGS = MpcSettings(T=0.12, N=3, period=0.04, w=np.ones(2), eta=1.0,
+                       xi_ref=np.full(2, 0.7), eps=np.full(4, 1e-3), bounds=BOUNDS)
+#: K_ref(t) = diag(300 + 200 sin 2t, 100): the horizon's v_ref changes from step to step
+KREF = TimedSchedule(Sinusoid(offset=as_matrix([300.0, 100.0], 2),
+                              amplitude=as_matrix([200.0, 0.0], 2),
+                              omega=np.full((2, 2), 2.0), phase=np.zeros((2, 2))))
 
 
 class _Sample:
@@ -18,51 +32,67 @@ class _Sample:
         return self._bytes
 
 
-def _sample(payload: bytes) -> _Sample:
-    return _Sample(payload)
-
-
 def _inbox(latency=None, now=10.0):
-    inbox = PlanInbox(2, latency if latency is not None else RingStats())
+    inbox = PlanInbox(latency if latency is not None else RingStats())
+    limits = PlanLimits(N=3, dt=0.04, bounds=BOUNDS, loop_dt=1e-3, margin=0.1)
+    inbox.configure(2, SETTINGS, limits, KREF.at_many)
     inbox.now = now  # the loop's time: the plans below are from its past
     return inbox
 
 
-def _gains(seq, t0=1.0, found=True, xi=0.7, state_seq=3, m=2, N=3, sender="mpc-1"):
-    return _sample(P.encode(
-        "gains", seq=seq, t=t0, sender=sender, t0=t0, dt=0.04, N=N, m=m,
-        v=np.ones((N, m)), xi=np.full((N, m), xi), found=found, status="ok", solver="fast",
-        wall_s=0.001, iterations=4, cost=0.1, state_seq=state_seq))
+def _H(t0):
+    return ModeTracker().update(LAMBDA, KREF.at(t0)).H
+
+
+def _send(inbox, seq, t0):
+    """The loop sent state sample ``seq`` at t0 (the plans below are solved for it)."""
+    inbox.sent(seq, t0, LAMBDA, _H(t0))
+
+
+def _v_ref(t0):
+    return prepare(build_problem(SETTINGS, t0, np.zeros(2), np.zeros(2), LAMBDA, np.zeros(2),
+                                 KREF, _H(t0)))
+
+
+def _gains(seq, t0=1.0, found=True, xi=0.7, state_seq=3, m=2, N=3, sender="mpc-1", v=None,
+           dt=0.04):
+    v = _v_ref(t0).v_ref if v is None else v
+    return _Sample(P.encode(
+        "gains", seq=seq, t=t0, sender=sender, t0=t0, dt=dt, N=N, m=m,
+        v=np.broadcast_to(v, (N, m)).copy(), xi=np.full((N, m), xi), found=found,
+        status="ok", solver="fast", wall_s=0.001, iterations=4, cost=0.1, state_seq=state_seq))
 
 
 def test_keeps_the_newest_valid_plan_and_counts_the_superseded_one():
     inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    _send(inbox, 4, 1.1)
     inbox(_gains(1, t0=1.0))
-    inbox(_gains(2, t0=1.1))
+    inbox(_gains(2, t0=1.1, state_seq=4))
     plan = inbox.take()
     assert plan.t0 == 1.1 and plan.v.shape == (3, 2)
     assert inbox.take() is None
-    assert inbox.counts["gains_superseded"] == 1
+    assert inbox.counts["gains_superseded"] == 1 and not inbox.rejections
 
 
-def test_refuses_replays_bad_ratios_other_dimensions_and_not_found_plans():
+def test_refuses_replays_other_dimensions_and_not_found_plans():
     inbox = _inbox()
+    _send(inbox, 3, 1.0)
     inbox(_gains(5))
     inbox.take()
     inbox(_gains(5))  # replayed
-    inbox(_gains(6, xi=11.0))  # ξ beyond 10
-    inbox(_gains(7, m=3))  # another task dimension
+    inbox(_gains(7, m=3, v=np.ones(3)))  # another task dimension
     inbox(_gains(8, found=False))
-    inbox(_sample(b"\x93\x01\x02"))  # not a map
+    inbox(_Sample(b"\x93\x01\x02"))  # not a map
     assert inbox.take() is None
-    assert inbox.rejections == {"gains:replay": 1, "gains:invalid": 1, "gains:shape": 1,
-                                "gains:malformed": 1}
+    assert inbox.rejections == {"gains:replay": 1, "gains:shape": 1, "gains:malformed": 1}
     assert inbox.counts["gains_not_found"] == 1
 
 
 def test_refuses_plans_from_the_future_or_older_than_the_plan_age():
     inbox = _inbox(now=2.0)
     inbox.max_age = 1.0
+    _send(inbox, 3, 1.5)
     inbox(_gains(1, t0=2.5))
     inbox(_gains(2, t0=0.5))
     inbox(_gains(3, t0=1.5))
@@ -70,19 +100,61 @@ def test_refuses_plans_from_the_future_or_older_than_the_plan_age():
     assert inbox.take().t0 == 1.5
 
 
-def test_latency_of_a_plan_from_a_state_sample_the_loop_sent():
+def test_a_plan_must_be_solved_for_a_state_sample_this_loop_sent():
     latency = RingStats()
     inbox = _inbox(latency)
-    inbox.sent(41)
-    inbox(_gains(1, state_seq=41))
-    inbox(_gains(2, state_seq=40))  # a sample it did not note: no latency
+    _send(inbox, 41, 1.0)
+    inbox(_gains(1, state_seq=40))  # a sample it did not send
+    inbox(_gains(2, state_seq=41, t0=0.9))  # the sample's seq, another time
+    assert inbox.rejections == {"gains:unknown_state": 2} and latency.count == 0
+    inbox(_gains(3, state_seq=41))
+    assert inbox.take() is not None
     assert latency.count == 1 and 0.0 <= latency.values[0] < 1.0
 
 
-def test_reset_forgets_the_plan_and_the_senders():
+def test_each_bound_of_the_settings_is_a_reason_of_its_own():
     inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    v_ref = _v_ref(1.0).v_ref
+    inbox(_gains(1, N=4, v=v_ref[0]))  # another horizon
+    inbox(_gains(2, dt=1e6))  # not T/N
+    inbox(_gains(3, xi=10.0))  # over ξ_max = 3
+    inbox(_gains(4, xi=0.0))  # under ξ_min = 0.01
+    inbox(_gains(5, v=1e9))  # unstable at 1 kHz
+    inbox(_gains(6, v=v_ref * 101.0))  # stable, over v_max_ratio
+    inbox(_gains(7, v=v_ref * 0.009))  # under v_min_ratio
+    inbox(_gains(8, v=1e9, xi=10.0, dt=1e6))  # everything at once: the first reason
+    assert inbox.take() is None
+    assert inbox.rejections == {"gains:horizon": 1, "gains:dt": 2, "gains:xi_bounds": 2,
+                                "gains:unstable": 1, "gains:v_bounds": 2}
+
+
+def test_the_box_is_the_optimisers_own_along_the_horizon():
+    """v_ref changes from step to step (K_ref(t) does): the loop bounds each element as the
+    optimiser did, from the sample's Λ, H and its own K_ref(t_j + iΔt)."""
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    horizon = _v_ref(1.0)
+    assert np.ptp(horizon.v_ref[:, 0]) > 1.0  # the steps differ
+    inbox(_gains(1, v=horizon.v_upper))
+    inbox(_gains(2, v=horizon.v_lower))
+    assert not inbox.rejections
+    inbox(_gains(3, v=horizon.v_upper * (1 + 1e-4)))
+    assert horizon.v_upper[0, 0] > horizon.v_upper[-1, 0]  # K_ref falls over this horizon
+    inbox(_gains(4, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))  # the first step's bound
+    assert inbox.rejections == {"gains:v_bounds": 2}
+    plan = inbox.take()
+    assert np.array_equal(plan.v, horizon.v_lower)
+
+
+def test_reset_forgets_the_plan_the_samples_and_the_senders():
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
     inbox(_gains(9))
     inbox.reset()
     assert inbox.take() is None
-    inbox(_gains(1))  # seq 1 again is fine from a fresh start
+    inbox(_gains(1))  # seq 1 again is fine from a fresh start, the sample is forgotten
+    assert inbox.rejections == {"gains:unknown_state": 1}
+    _send(inbox, 3, 1.0)
+    inbox(_gains(2))
     assert inbox.take() is not None and inbox.wait(0.0) is False

@@ -1,12 +1,19 @@
-"""Plans received by the loop, decoded on zenoh's thread rather than in a tick.
+"""Plans received by the loop, decoded and checked on zenoh's thread rather than in a tick.
 
 The optimiser may publish a plan every millisecond; decoding and validating one costs tens of
-microseconds. :class:`PlanInbox` is the ``gains`` subscriber's callback: it runs on zenoh's
-thread, which holds the interpreter while the loop sleeps towards its next deadline, checks
-everything that does not depend on the loop's clock (layout, shapes, finiteness, sender
-sequence, ``found``, and the age against the loop's last time) and keeps the newest valid
-plan. A tick only takes it (one reference) and checks its age again. Rejections are counted
-by reason here; the loop merges them into its own.
+microseconds, checking it against the loop's settings a few hundred. :class:`PlanInbox` is
+the ``gains`` subscriber's callback: it runs on zenoh's thread, which holds the interpreter
+while the loop sleeps towards its next deadline, checks everything that does not depend on
+the loop's clock and keeps the newest valid plan. A tick only takes it (one reference) and
+checks its age again. Rejections are counted by reason here; the loop merges them into its
+own.
+
+What a plan must be (:class:`vicmpc.common.safety.PlanLimits`): the layout, shapes and
+finiteness of the protocol, a strictly increasing sequence per sender, an age within the plan
+age, solved for a state sample this loop sent (``state_seq`` and t_j as sent, else
+``unknown_state``), and one the optimiser could have returned for the loop's settings — its
+bounds recomputed here as the optimiser computes them, from the Λ and H of that sample and
+the loop's K_ref schedule over the plan's horizon.
 """
 
 from __future__ import annotations
@@ -14,46 +21,60 @@ from __future__ import annotations
 import collections
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from vicmpc.common import protocol as P
+from vicmpc.common.errors import VicmpcError
+from vicmpc.common.mpc import MpcSettings, horizon_times
+from vicmpc.common.ocp import reference_modes
+from vicmpc.common.safety import PlanLimits
 from vicmpc.common.strategies import Plan
 
-#: State samples remembered for the state→gains latency.
+#: State samples remembered for the state→gains latency and the plan checks.
 SENT_SLOTS = 4096
 
 
 class PlanInbox:
-    """The newest valid plan for task dimension ``m``, and what was refused on the way.
+    """The newest valid plan, and what was refused on the way (:meth:`configure` first).
 
     Args:
-        m: task dimension the plans must have.
         latency: where the state→gains latency [s] of each valid plan is added (``add``).
     """
 
-    def __init__(self, m: int, latency):
-        self.m = m
+    def __init__(self, latency):
         self.latency = latency
         self.rejections: collections.Counter = collections.Counter()
         self.counts: collections.Counter = collections.Counter()
-        self.sent_seq = np.full(SENT_SLOTS, -1, dtype=np.int64)
-        self.sent_at = np.zeros(SENT_SLOTS)
+        self.m = 0
+        self.settings: MpcSettings | None = None
+        self.limits: PlanLimits | None = None
+        self.reference: Callable[[np.ndarray], np.ndarray] | None = None
+        # per slot: (seq, t [s], perf_counter when sent [s], Λ, H) of a state sample sent
+        self._sent: list[tuple | None] = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._plan: Plan | None = None
         self._arrived = threading.Event()
         self.now = 0.0  #: the loop's time [s], written by the loop every tick
         self.max_age = float("inf")  #: a plan older than this [s] since its t_j is stale
 
-    def sent(self, seq: int) -> None:
-        """Note that state sample ``seq`` left now (for the latency of its plan)."""
-        slot = seq % SENT_SLOTS
-        self.sent_seq[slot] = seq
-        self.sent_at[slot] = time.perf_counter()
+    def configure(self, m: int, settings: MpcSettings, limits: PlanLimits,
+                  reference: Callable[[np.ndarray], np.ndarray]) -> None:
+        """What plans are checked against: task dimension ``m``, the optimiser's settings
+        and the loop's limits, and ``reference(times)``: the loop's K_ref at ``times`` [s]
+        (len(times), m, m), safe to call from zenoh's thread."""
+        self.m, self.settings, self.limits, self.reference = m, settings, limits, reference
+
+    def sent(self, seq: int, t: float, Lambda: np.ndarray, H: np.ndarray) -> None:
+        """Note that state sample ``seq`` at loop time ``t`` [s] with Λ and H left now (the
+        arrays are kept, not copied: the loop makes new ones every tick)."""
+        self._sent[seq % SENT_SLOTS] = (seq, t, time.perf_counter(), Lambda, H)
 
     def reset(self) -> None:
-        """Forget the held plan and the senders' sequences (after a loop reset)."""
+        """Forget the held plan, the samples sent and the senders' sequences."""
         self._plan = None
+        self._sent = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._arrived.clear()
 
@@ -62,22 +83,38 @@ class PlanInbox:
         try:
             msg = P.decode("gains", sample.payload.to_bytes(), {"m": self.m})
             self._guard.check(msg)
-            if not (msg["dt"] > 0 and ((msg["xi"] >= 0) & (msg["xi"] <= 10)).all()):
-                raise P.ProtocolError("invalid", "dt must be > 0 and ξ within [0, 10]")
             self.check_age(msg["t0"], self.now)
+            if not msg["found"]:
+                self.counts["gains_not_found"] += 1
+                return
+            sent = self._check(msg)
         except P.ProtocolError as exc:
             self.rejections[f"gains:{exc.reason}"] += 1
             return
-        if not msg["found"]:
-            self.counts["gains_not_found"] += 1
-            return
-        slot = msg["state_seq"] % SENT_SLOTS
-        if self.sent_seq[slot] == msg["state_seq"]:
-            self.latency.add(time.perf_counter() - self.sent_at[slot])
+        self.latency.add(time.perf_counter() - sent[2])
         if self._plan is not None:
             self.counts["gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"])
         self._arrived.set()
+
+    def _check(self, msg: dict) -> tuple:
+        """The sent sample a found plan was solved for, once the plan is one the optimiser
+        could have returned for it (raises ProtocolError otherwise)."""
+        sent = self._sent[msg["state_seq"] % SENT_SLOTS]
+        if sent is None or sent[0] != msg["state_seq"] or sent[1] != msg["t0"]:
+            raise P.ProtocolError("unknown_state", f"plan for state {msg['state_seq']} at "
+                                                   f"t0 = {msg['t0']}: not a sample this loop "
+                                                   "sent")
+        limits = self.limits
+        limits.check_plan(msg["N"], msg["dt"], msg["v"], msg["xi"])
+        try:
+            K_ref = self.reference(horizon_times(self.settings, msg["t0"]))
+            _, v_ref = reference_modes(sent[3], K_ref, sent[4])
+        except (VicmpcError, ValueError, np.linalg.LinAlgError) as exc:
+            raise P.ProtocolError("reference", f"the loop's K_ref over the plan's horizon: "
+                                               f"{exc}") from None
+        limits.check_box(msg["v"], v_ref[:-1])
+        return sent
 
     def check_age(self, t0: float, now: float) -> None:
         """Raise unless a plan solved for t0 may be followed at loop time ``now``."""
