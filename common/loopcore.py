@@ -22,7 +22,7 @@ from .tick import CONSTANTS as TICK
 from .tick import SINGULAR_INERTIA, tick_kernel
 
 STRATEGIES = ("constant", "naive", "mpc")
-SOURCES = ("initial", "constant", "reference", "plan", "hold")
+SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety")
 
 _SINGULAR = "the arm reached a singular configuration (Λ diverges)"
 
@@ -231,4 +231,5 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
         "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
         "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
         "gain_source": SOURCES.index(tick.gains.source),
+        "safety": 0,  # no safety stop (the loop service's own ticks say otherwise)
     }

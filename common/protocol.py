@@ -105,6 +105,7 @@ MESSAGES: dict[str, dict[str, Field]] = {
         "F_ext": Field("array", ("m",), optional=True),
         "wrench": Field("array", (6,), optional=True),
         "plant": Field("str"), "fault": Field("str"),
+        "safety": Field("str", optional=True),
     },
     "gains": {
         "t0": Field("float"), "dt": Field("float"), "N": Field("int"), "m": Field("int"),

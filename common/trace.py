@@ -17,7 +17,9 @@ v, xi              (T, m)       applied transformed eigenvalues / damping ratios
                                 (NaN where the strategy does not use them)
 v_ref              (T, m)       reference transformed eigenvalues per slot
 ee_position        (T, 3)       end-effector position, world frame [m]
-gain_source        (T,)         index into SOURCES: initial, constant, reference, plan, hold
+gain_source        (T,)         index into SOURCES: initial, constant, reference, plan, hold,
+                                safety
+safety             (T,)         index into safety.REFLEXES of a latched safety stop (0: none)
 solve_t            (S,)         sample time t_j of each MPC solve [s]
 solve_wall_s       (S,)         its wall time [s]
 solve_found        (S,)         whether it was found (converged and terminal box met)
@@ -54,8 +56,10 @@ def check_trace(trace: dict[str, np.ndarray]) -> None:
 #: Per-tick arrays of a trace, in the order the loop produces them.
 TICK_FIELDS = (
     "t", "x_err", "xd_err", "K_d", "D_d", "K_ref", "tau", "q", "qd", "F_ext", "F_ext_hat",
-    "wrench", "v", "xi", "v_ref", "ee_position", "gain_source",
+    "wrench", "v", "xi", "v_ref", "ee_position", "gain_source", "safety",
 )
+#: Per-tick arrays of small integer codes (the rest are float).
+_CODES = ("gain_source", "safety")
 #: Per-solve arrays of a trace.
 SOLVE_FIELDS = (
     "solve_t", "solve_wall_s", "solve_found", "solve_cost", "solve_iterations", "solve_status",
@@ -87,7 +91,7 @@ class TraceBuilder:
         """The trace as arrays (see the module docstring)."""
         out = {}
         for name, values in self.ticks.items():
-            out[name] = np.asarray(values, dtype=np.int8 if name == "gain_source" else float)
+            out[name] = np.asarray(values, dtype=np.int8 if name in _CODES else float)
         for name, values in self.solves.items():
             out[name] = np.asarray(values, dtype=str if name == "solve_status" else None)
         if not self.solves["solve_t"]:

@@ -58,7 +58,7 @@ def _values(decoded, fields):
 def test_every_quantity_is_a_channel_with_one_message_per_tick_at_its_loop_time(contact):
     trace, (channels, messages, _), _ = contact
     ticks = len(trace["t"])
-    expected = {f"/{k}" for k in QUANTITIES} | {"/tf", "/gain_source"}
+    expected = {f"/{k}" for k in QUANTITIES} | {"/tf", "/gain_source", "/safety"}
     assert expected <= set(messages)
     assert "/solve" in channels and "/solve" not in messages  # naive: no solves
     loop_ns = np.round(trace["t"] * 1e9).astype(np.int64)
@@ -78,6 +78,7 @@ def test_decoded_values_equal_the_trace(contact):
         assert np.array_equal(decoded, expected, equal_nan=True), key
     sources = [d.name for _, d in messages["/gain_source"]]
     assert sources[0] == "reference"  # naive applies K_ref from the first tick
+    assert {(d.index, d.name) for _, d in messages["/safety"]} == {(0, "")}  # never stopped
 
 
 def test_flange_transform_is_the_pose_of_q(contact):
@@ -120,7 +121,7 @@ def test_solves_are_logged_at_their_sample_times(slide):
 
 
 def test_every_tick_field_has_units():
-    assert set(TICK_FIELDS) - {"t", "gain_source"} <= set(QUANTITIES)
+    assert set(TICK_FIELDS) - {"t", "gain_source", "safety"} <= set(QUANTITIES)
 
 
 def test_missing_extra_is_a_clear_error(contact, monkeypatch, capsys):

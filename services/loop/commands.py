@@ -6,7 +6,7 @@ ticks, and every reply carries the loop's configuration (:meth:`Commands._config
 
 from __future__ import annotations
 
-from vicmpc.common.loopcore import STRATEGIES, make_strategy
+from vicmpc.common.loopcore import STRATEGIES
 from vicmpc.common.scenarios import SCENARIOS
 
 from ..transport import command_arguments, reply
@@ -48,19 +48,25 @@ class Commands:
             if name not in STRATEGIES:
                 return {"ok": False, "message": f"strategy must be one of {STRATEGIES}"}
             self.strategy_name = name
-            self.strategy = make_strategy(name, self.scenario)
+            self.strategy = self._make_strategy(name)
             self.core.strategy = self.strategy
-        elif verb == "recover":  # a latched fault cleared: run again from here
-            if self.fault is None:
+        elif verb == "recover":  # a latched safety stop or fault cleared: run again from here
+            cleared = self.clear_safety()
+            if self.fault is None and not cleared:
                 return {"ok": True, "message": "no fault to recover from", **self._config()}
-            self.fault = None
+            recovered, self.fault = self.fault or cleared, None
             self.running = True
+            return {"ok": True, "message": verb, "recovered": recovered, **self._config()}
         elif verb == "config":
             for name, value in dict(args.get("set", {})).items():
                 if name == "decimation":
                     self.decimation = max(1, int(value))
                 elif name == "plan_max_age":
+                    if not (isinstance(value, int | float) and 0 < value < float("inf")):
+                        return {"ok": False, "message": "plan_max_age is a time > 0 in seconds"}
                     self.max_age = float(value)
+                    if hasattr(self.strategy, "max_age"):  # followed plans age out too
+                        self.strategy.max_age = self.max_age
                 else:
                     return {"ok": False, "message": f"cannot set {name!r}"}
         return {"ok": True, "message": verb, **self._config()}
@@ -72,4 +78,5 @@ class Commands:
             "t": self.plant_state.t, "decimation": self.decimation, "plan_max_age": self.max_age,
             "mpc_period": self.scenario.mpc.period, "T": self.scenario.mpc.T,
             "N": self.scenario.mpc.N, "robot": self.robot, "plant": self.plant_name,
+            "safety": self.safety.reason,
         }

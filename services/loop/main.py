@@ -7,7 +7,9 @@ request and waits, bounded, for the plan solved for that instant; ``robot``, wit
 ``--plant franka``: the robot's state packets pace it, see :mod:`.robot`), reads plans,
 schedules and wrenches from zenoh without ever blocking, validates every sample (rejections
 are counted by key and reason, never applied), and publishes state, status and a liveliness
-token.
+token. Every tick watches the reflexes of :mod:`vicmpc.common.safety`; a reflex, or any
+error inside a tick, latches the safety stop (:mod:`.ticks`): the process never dies of a
+tick.
 """
 
 from __future__ import annotations
@@ -16,18 +18,20 @@ import argparse
 import collections
 import os
 import sys
+import threading
 import time
 
 import numpy as np
 import zenoh
 
 from vicmpc.common import protocol as P
-from vicmpc.common.errors import GainError, VicmpcError
-from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy, tick_fields
+from vicmpc.common.errors import VicmpcError
+from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy
 from vicmpc.common.plant import MujocoPlant
+from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySettings, SafetyStop
 from vicmpc.common.scenarios import Scenario, make_scenario
 from vicmpc.common.schedules import TimedSchedule
-from vicmpc.common.strategies import MpcStrategy, Plan
+from vicmpc.common.strategies import MpcStrategy, Plan, Strategy
 
 from ..affinity import apply_affinity
 from ..plant_flags import choose_clock
@@ -40,6 +44,7 @@ from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
 from .realtime import RingStats, SlackCollector, lock_memory, realtime_priority
+from .ticks import Ticks
 from .wrenches import WrenchBoard
 
 #: Samples read per channel per tick (bounded work).
@@ -48,7 +53,7 @@ READS_PER_TICK = 4
 INPUT_EVERY = 10
 
 
-class LoopService(Commands):
+class LoopService(Commands, Ticks):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
@@ -63,7 +68,9 @@ class LoopService(Commands):
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
         self.latency = RingStats()
-        self.inbox = PlanInbox(0, self.latency)  # m is set by reset()
+        self.inbox = PlanInbox(self.latency)  # configured by reset()
+        self.kref_lock = threading.Lock()  # K_ref is read by the inbox on zenoh's thread
+        self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
         self.commands = {verb: session.declare_queryable(P.key(self.robot, f"cmd/{verb}"),
@@ -92,18 +99,23 @@ class LoopService(Commands):
         self.strategy_name = strategy
         self.friction = self.scenario.friction
         self.kref = TimedSchedule(self.scenario.schedule)
-        self.strategy = make_strategy(strategy, self.scenario)
+        self.max_age = (self.plan_max_age if self.plan_max_age is not None
+                        else self.scenario.mpc.T)
+        self.reflexes = Reflexes.for_scenario(self.scenario)
+        self.gain_limits = GainLimits.for_task(self.scenario.task, self.scenario.safety)
+        self.safety.non_finite_ticks = self.scenario.safety.non_finite_ticks
+        self.strategy = self._make_strategy(strategy)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
+        self._non_finite_seen = 0  # the guard's non-finite count at the last tick
         self.plant_state = self.plant.state()
         self.k = 0
         self.wrench_board = WrenchBoard()
-        self.inbox.m = self.scenario.task.m
+        self.inbox.configure(self.m, self.scenario.mpc, PlanLimits.for_scenario(self.scenario),
+                             self._kref_at_many)
         self.inbox.reset()
         self.kref_guard = P.SequenceGuard()
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
-        self.max_age = (self.plan_max_age if self.plan_max_age is not None
-                        else self.scenario.mpc.T)
         self.tick_times, self.periods = RingStats(), RingStats()
         self.misses = self.overruns = self.sim_timeouts = 0
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
@@ -121,6 +133,20 @@ class LoopService(Commands):
     @property
     def m(self) -> int:
         return self.scenario.task.m
+
+    def _make_strategy(self, name: str) -> Strategy:
+        """A strategy for the scenario; an MPC one follows plans at most the plan age old,
+        checks their gains against the absolute bounds and counts what it refuses here."""
+        strategy = make_strategy(name, self.scenario)
+        if isinstance(strategy, MpcStrategy):
+            strategy.max_age, strategy.limits = self.max_age, self.gain_limits
+            strategy.rejections = self.rejections
+        return strategy
+
+    def _kref_at_many(self, times: np.ndarray) -> np.ndarray:
+        """K_ref at ``times`` [s] (len(times), m, m), from any thread."""
+        with self.kref_lock:
+            return self.kref.at_many(times)
 
     # -- inputs ---------------------------------------------------------------------------
     def _reject(self, name: str, reason: str) -> None:
@@ -142,9 +168,12 @@ class LoopService(Commands):
             if self.strategy.accept(plan):
                 self.accepted["gains"] += 1
 
-    def _read_inputs(self) -> None:
+    def _read_inputs(self, plans: bool = True) -> None:
+        """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks
+        schedules and wrenches."""
         self.inbox.now, self.inbox.max_age = self.plant_state.t, self.max_age
-        self._apply_plan(self._timely(self.inbox.take()))
+        if plans:
+            self._apply_plan(self._timely(self.inbox.take()))
         if self.k % INPUT_EVERY:
             return
         for _ in range(READS_PER_TICK):
@@ -164,7 +193,8 @@ class LoopService(Commands):
         except P.ProtocolError as exc:
             self._reject("kref", exc.reason)
             return
-        self.kref.add(start, schedule)
+        with self.kref_lock:
+            self.kref.add(start, schedule)
         self.accepted["kref"] += 1
 
     def _read_wrench(self, sample) -> None:
@@ -181,18 +211,19 @@ class LoopService(Commands):
         self.seq += 1
         core = self.core
         source = fields.pop("gain_source", None)
+        fields.pop("safety", None)  # the stop's reason goes instead
         del fields["t"]
         return P.encode(
             "state", seq=self.seq, t=self.plant_state.t, sender=self.sender,
             m=self.m, n=self.scenario.robot.n, Lambda=core.state.Lambda, H=core.modes.H,
             watchdog=getattr(self.strategy, "state", "n/a"), strategy=self.strategy_name,
             solve=solve, kref_count=self.kref.count, plant=self.plant_name,
-            fault=self.fault or "",
+            fault=self.fault or "", safety=self.safety.reason,
             gain_source=SOURCES[source] if source is not None else "n/a", **fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         payload = self.encode_state(fields, solve)
-        self.inbox.sent(self.seq)
+        self.inbox.sent(self.seq, self.plant_state.t, self.core.state.Lambda, self.core.modes.H)
         self.state_pub.put(payload)
 
     def _solve_request(self) -> None:
@@ -234,6 +265,7 @@ class LoopService(Commands):
             "state_to_gains_ms": self.latency.summary(scale=1e3),
             "watchdog": getattr(strategy, "state", "n/a"),
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
+            **self._safety_status(),
             "rejections": dict(self.rejections + self.inbox.rejections),
             "accepted": dict(self.accepted + self.inbox.counts),
             "guard": self.core.guard.counters.as_dict(),
@@ -243,30 +275,7 @@ class LoopService(Commands):
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,
                                      sender=self.sender, service="loop", data=data))
 
-    # -- the tick -------------------------------------------------------------------------
-    def tick(self) -> None:
-        self._read_inputs()
-        plant_state = self.plant_state
-        try:
-            self.core.prepare(plant_state)
-        except GainError as exc:
-            ident = self.kref.id_at(plant_state.t)
-            if ident != 0 and self.kref.drop(ident):  # a schedule that is not SPD here: drop it
-                self._reject("kref", "not_spd_at_runtime")
-                self.core.prepare(plant_state)
-            else:
-                self.fault = str(exc)
-                self.running = False
-                return
-        if (self.clock == "sim" and isinstance(self.strategy, MpcStrategy)
-                and self.k % self.period_ticks == 0):
-            self._solve_request()
-        tick = self.core.act(plant_state)
-        wrench = self.wrench_board.at(plant_state.t)
-        if self.k % self.decimation == 0:
-            self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
-        self.step_plant(tick.tau, wrench)
-
+    # -- the tick (:mod:`.ticks`) ------------------------------------------------------------
     def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
         """The tick's last step: the wrench (set only when it changes), one plant period."""
         if (wrench != self.plant.applied_wrench).any():

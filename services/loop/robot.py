@@ -292,10 +292,9 @@ class FrankaLoopService(LoopService):
             self._publish_status()
 
     def _command(self, verb: str, args: dict) -> dict:
-        if verb != "recover":
-            return super()._command(verb, args)
-        if self.fault is None and self.plant_state.fault is None:
-            return {"ok": True, "message": "no fault to recover from", **self._config()}
+        if verb != "recover" or (self.fault is None and self.plant_state.fault is None):
+            return super()._command(verb, args)  # a safety stop alone: the loop's to clear
+        self.clear_safety()  # a libfranka fault after (or with) a safety stop clears both
         was, started = self.fault, time.monotonic()
         state = self.franka.recover()  # libfranka's automatic error recovery, control again
         if state.fault is not None:

@@ -4,10 +4,10 @@
 protobuf with its schema in the file (a ``FileDescriptorSet``), which both viewers decode:
 ``/tf`` is a ``foxglove.FrameTransform`` world → flange computed from q by the model; every
 per-tick quantity is a channel ``/<name>`` of message ``vicmpc.<name>`` with one field per
-component (``x … rz``, ``j1 … jn``, ``<row>_<column>``, ``slot_x …``); ``/gain_source`` and
-``/solve`` (at each t_j) follow. Log time = loop time [ns]; the channel metadata holds the
-``units`` (JSON, field → unit) and a ``description``; the file's metadata record ``vicmpc``
-the run's settings. The channel table is in docs/recordings.md.
+component (``x … rz``, ``j1 … jn``, ``<row>_<column>``, ``slot_x …``); ``/gain_source``,
+``/safety`` and ``/solve`` (at each t_j) follow. Log time = loop time [ns]; the channel
+metadata holds the ``units`` (JSON, field → unit) and a ``description``; the file's metadata
+record ``vicmpc`` the run's settings. The channel table is in docs/recordings.md.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from vicmpc.common.dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.robot import load_robot
+from vicmpc.common.safety import REFLEXES
 
 #: what ``pip install`` needs for MCAP output
 EXTRA = "vicmpc[mcap]"
@@ -166,14 +167,21 @@ def _unknown_stream(key: str, array: np.ndarray, times: np.ndarray) -> _Stream:
                    times, _row_dicts(names, flat))
 
 
-def _gain_source_stream(sources: np.ndarray, times: np.ndarray) -> _Stream:
-    def rows() -> Iterator[dict]:
-        for index in sources.tolist():
-            yield {"index": index, "name": SOURCES[index]}
+#: The per-tick code arrays: their names, and what the stream's description says.
+_CODES = {"gain_source": (SOURCES, "where the gains came from: "),
+          "safety": (REFLEXES, "the latched safety stop (none when empty): ")}
 
-    return _Stream("gain_source", [("index", "int32"), ("name", "string")],
+
+def _code_stream(key: str, codes: np.ndarray, times: np.ndarray) -> _Stream:
+    names, what = _CODES[key]
+
+    def rows() -> Iterator[dict]:
+        for index in codes.tolist():
+            yield {"index": index, "name": names[index]}
+
+    return _Stream(key, [("index", "int32"), ("name", "string")],
                    {"units": json.dumps({"index": "1", "name": ""}),
-                    "description": "where the gains came from: " + ", ".join(SOURCES)},
+                    "description": what + ", ".join(names)},
                    times, rows)
 
 
@@ -210,10 +218,9 @@ def streams(trace: dict, info: dict) -> list[_Stream]:
     joints = Components([f"j{k + 1}" for k in range(n)], [_joint_kind(n)] * n)
     out = [_quantity_stream(k, trace[k], times, task, joints) for k in QUANTITIES if k in trace]
     out += [_unknown_stream(k, trace[k], times) for k in sorted(trace)
-            if k not in QUANTITIES and k not in ("t", "gain_source") and not k.startswith("solve")
+            if k not in QUANTITIES and k != "t" and k not in _CODES and not k.startswith("solve")
             and trace[k].dtype.kind == "f" and len(trace[k]) == len(times)]
-    if "gain_source" in trace:
-        out.append(_gain_source_stream(trace["gain_source"].astype(int), times))
+    out += [_code_stream(k, trace[k].astype(int), times) for k in _CODES if k in trace]
     out.append(_solve_stream(trace))
     return out
 

@@ -85,7 +85,8 @@ def summaries(status: dict[str, dict]) -> dict[str, str]:
                  f"tick p50/p99={_p(tick, 'p50')}/{_p(tick, 'p99')}µs "
                  f"state→gains p50={_p(loop.get('state_to_gains_ms'), 'p50')}ms "
                  f"rejections={loop.get('rejections')} plant={loop.get('plant')} "
-                 f"fault={loop.get('fault')}") if loop else "no status",
+                 f"fault={loop.get('fault')} safety={loop.get('safety') or None}")
+        if loop else "no status",
         "mpc": (f"solves={mpc.get('counts', {}).get('solves', 0)} "
                 f"found={mpc.get('counts', {}).get('found', 0)} "
                 f"late={mpc.get('counts', {}).get('late', 0)} "

@@ -33,6 +33,7 @@ from vicmpc.common.errors import VicmpcError
 from vicmpc.common.inputs import output_dir, parse_json, read_json
 from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.metrics import summarise
+from vicmpc.common.safety import reflex_index
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import from_dict, to_dict, validate
 from vicmpc.common.trace import TraceBuilder, check_trace
@@ -234,7 +235,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     finally:
         link.close()
     print(json.dumps({k: answer.get(k) for k in ("message", "recovered", "recovery_s",
-                                                  "running", "t", "plant")}))
+                                                  "running", "t", "plant", "safety")}))
     return 0
 
 
@@ -407,6 +408,7 @@ class Recorder:
                 msg["wrench"] = np.zeros(6)
             msg["gain_source"] = SOURCES.index(msg["gain_source"]) \
                 if msg["gain_source"] in SOURCES else 0
+            msg["safety"] = reflex_index(msg["safety"] or "")
             self.trace.add_tick(msg)
             self.t = msg["t"]
         for msg in self._drain(self.gains, "gains"):
