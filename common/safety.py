@@ -44,6 +44,8 @@ class SafetySettings:
 
     Attributes:
         position_margin: distance kept from each end of a joint's range [rad] ([m] on a slide).
+        creep_speed: a joint past its margin trips when it moves further out faster than this
+            [rad/s] (slower is the joint settling on its end stop).
         velocity_fraction: the share of the robot's joint velocity limits a joint may reach.
         flange_speed_max: the flange's largest speed along the task's translation axes [m/s].
         non_finite_ticks: ticks in a row with a non-finite torque that latch a stop.
@@ -57,6 +59,7 @@ class SafetySettings:
     """
 
     position_margin: float = 0.1
+    creep_speed: float = 0.05
     velocity_fraction: float = 0.9
     flange_speed_max: float = 1.5
     non_finite_ticks: int = 3
@@ -236,6 +239,7 @@ class Reflexes:
     Attributes:
         q_low, q_high: joint positions allowed (n,) [rad] ([m] on a slide).
         qd_max: joint speeds allowed (n,) [rad/s] ([m/s] on a slide).
+        creep: outward speed allowed past the margin [rad/s].
         speed_max: the flange's speed allowed along the task's translation axes [m/s].
         rows: the task Jacobian's translation rows (the first ``rows`` of J).
     """
@@ -243,6 +247,7 @@ class Reflexes:
     q_low: np.ndarray
     q_high: np.ndarray
     qd_max: np.ndarray
+    creep: float
     speed_max: float
     rows: int
 
@@ -250,16 +255,21 @@ class Reflexes:
     def for_scenario(cls, scenario: Scenario) -> Reflexes:
         robot, s = scenario.robot, scenario.safety
         return cls(q_low=robot.q_min + s.position_margin, q_high=robot.q_max - s.position_margin,
-                   qd_max=s.velocity_fraction * robot.qd_max, speed_max=s.flange_speed_max,
+                   qd_max=s.velocity_fraction * robot.qd_max, creep=s.creep_speed,
+                   speed_max=s.flange_speed_max,
                    rows=len(scenario.task.translation_axes))
 
     def check(self, q: np.ndarray, qd: np.ndarray, J: np.ndarray) -> tuple[str, str]:
         """(kind, detail) of the first limit the state (q [rad], q̇ [rad/s], task Jacobian J)
-        is past, or ("", "")."""
+        is past, or ("", ""). A joint past its margin trips only while it moves further out
+        (faster than ``creep``): after ``vicmpc recover`` the controller may bring it back."""
         if (q < self.q_low).any() or (q > self.q_high).any():
-            j = int(np.argmax(np.maximum(self.q_low - q, q - self.q_high)))
-            return "joint_position", (f"joint {j + 1} at {q[j]:.4f} rad, allowed "
-                                      f"[{self.q_low[j]:.4f}, {self.q_high[j]:.4f}]")
+            outward = (((q < self.q_low) & (qd < -self.creep))
+                       | ((q > self.q_high) & (qd > self.creep)))
+            if outward.any():
+                j = int(np.argmax(outward))
+                return "joint_position", (f"joint {j + 1} at {q[j]:.4f} rad moving out, allowed "
+                                          f"[{self.q_low[j]:.4f}, {self.q_high[j]:.4f}]")
         if (np.abs(qd) > self.qd_max).any():
             j = int(np.argmax(np.abs(qd) / self.qd_max))
             return "joint_velocity", (f"joint {j + 1} at {qd[j]:.3f} rad/s, allowed "

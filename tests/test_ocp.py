@@ -7,7 +7,8 @@ import pytest
 from scipy.linalg import expm
 
 from vicmpc.common.errors import ProblemError
-from vicmpc.common.ocp import OcpProblem, initial_guess, predict, prepare
+from vicmpc.common.ocp import OcpBounds, OcpProblem, initial_guess, predict, prepare
+from vicmpc.common.solvers import make_solver
 
 
 def fr3_like_problem(rng, N=26, F=None):
@@ -134,3 +135,29 @@ def test_the_first_bad_reference_step_is_named_with_its_fault(rng):
     base["Lambda"][2][3] += 1e-3  # Λ alone: named without an index
     with pytest.raises(ProblemError, match=r"^Lambda is not symmetric$"):
         OcpProblem.from_dict(base)
+
+
+def test_v_max_caps_the_box_where_it_binds_and_nowhere_else(rng):
+    base = fr3_like_problem(rng)
+    free = prepare(base)
+    cap = float(np.median(free.v_upper))  # binds on some slots only
+    capped = prepare(OcpProblem(**{**base.__dict__, "bounds": OcpBounds(v_max=cap)}))
+    np.testing.assert_allclose(capped.v_upper, np.minimum(free.v_upper, cap), rtol=1e-12)
+    assert np.all(capped.v_lower <= capped.v_upper)
+    loose = free.v_upper < cap
+    assert loose.any() and not loose.all()
+    assert np.array_equal(capped.v_upper[loose], free.v_upper[loose])  # bitwise unchanged
+    assert np.array_equal(capped.v_lower[loose], free.v_lower[loose])
+    again = OcpProblem.from_dict(json.loads(json.dumps(
+        OcpProblem(**{**base.__dict__, "bounds": OcpBounds(v_max=cap)}).to_dict())))
+    assert again.bounds.v_max == cap and "v_max" not in base.to_dict()["bounds"]
+
+
+@pytest.mark.parametrize("solver", ["fast", "reference"])
+def test_solvers_keep_v_under_the_cap(rng, solver):
+    base = fr3_like_problem(rng, F=np.array([4.0, 0, 0, 0, 0, 0.05]))
+    cap = 0.8 * float(prepare(base).v_ref[:, -1].min())  # under the reference itself
+    problem = OcpProblem(**{**base.__dict__, "bounds": OcpBounds(v_max=cap)})
+    solution = make_solver(solver, max_wall_s=30.0).solve(prepare(problem))
+    assert solution.v.max() <= cap * (1 + 1e-9)
+    assert solution.v[:, -1].max() >= 0.99 * cap  # the cap binds: the cost pulls to v_ref

@@ -83,6 +83,18 @@ def test_fr3_limits_and_passive_parameters(fr3):
     assert total_mass == pytest.approx(15.4948, abs=1e-3)
 
 
+def test_fr3_joint_ranges_and_velocity_limits_are_franka_s(fr3):
+    assert fr3.q_min.tolist() == [-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159]
+    assert fr3.q_max.tolist() == [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159]
+    assert fr3.qd_max.tolist() == [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26]
+    assert np.array_equal(fr3.mj_model.jnt_range[:, 0], fr3.q_min)  # what MuJoCo enforces
+
+
+def test_mass1d_slide_is_unlimited(mass1d):
+    assert np.isinf(mass1d.q_min).all() and np.isinf(mass1d.q_max).all()
+    assert np.isinf(mass1d.qd_max).all()
+
+
 def test_mass1d_is_a_10kg_slide(mass1d):
     M, _, g, J, _, _ = _pinocchio_terms(mass1d, np.array([0.3]), np.array([0.0]))
     assert M[0, 0] == pytest.approx(10.0)

@@ -3,7 +3,9 @@
 import numpy as np
 
 from vicmpc.common.diagonalisation import ModeTracker, stiffness
+from vicmpc.common.dynamics import TaskSpace
 from vicmpc.common.ocp import Solution
+from vicmpc.common.safety import GainLimits, SafetySettings
 from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy
 
 LAMBDA = np.diag([3.0, 2.0])
@@ -72,3 +74,33 @@ def test_initial_gains_before_any_plan_are_the_reference():
 def test_naive_applies_k_ref_with_the_scenario_damping():
     g = NaiveStrategy(DampingRule(matrix=np.eye(2))).gains(0.0, _modes(), K_REF)
     assert np.array_equal(g.K, K_REF) and np.array_equal(g.D, np.eye(2))
+
+
+def test_hold_first_ages_out_too():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), hold_first=True, max_age=0.2)
+    s.accept(_plan())
+    assert s.gains(0.19, _modes(), K_REF).source == "plan"
+    assert s.gains(0.21, _modes(), K_REF).source == "hold" and s.state == "hold"
+
+
+def test_a_plan_with_a_huge_step_is_followed_only_for_the_plan_age():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), max_age=1.0)
+    s.accept(_plan(dt=1e6))
+    assert s.gains(0.99, _modes(), K_REF).source == "plan"
+    assert s.gains(5.0, _modes(), K_REF).source == "hold"
+
+
+def test_an_element_past_the_gain_bounds_drops_the_plan_and_is_counted():
+    limits = GainLimits.for_task(TaskSpace(translation_axes=(0, 1), orientation=False),
+                                 SafetySettings(k_max_translation=400.0))
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), limits=limits)
+    plan = _plan()  # K_d grows with the element: 100 + 10 i along the first slot's mode
+    s.accept(plan)
+    modes = _modes()
+    applied = [s.gains(0.1 * i + 0.01, modes, K_REF) for i in range(5)]
+    sources = [g.source for g in applied]
+    assert "plan" in sources and sources[-1] == "hold"
+    first_held = sources.index("hold")
+    assert limits.exceeded(stiffness(modes.H, plan.v[first_held]), np.zeros((2, 2))) == "k_max"
+    assert all(limits.exceeded(g.K, g.D) == "" for g in applied)  # nothing past was applied
+    assert s.rejections == {"gains:k_max": 1} and s.plan is None

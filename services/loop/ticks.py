@@ -14,7 +14,9 @@ both.
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -97,24 +99,26 @@ class Ticks:
     def _stop_tick(self) -> None:
         """One period stopped: the stop law's torque, guarded, and a state sample."""
         self._read_inputs(plans=False)
-        plant_state = self.plant_state
+        plant_state, core = self.plant_state, self.core
         try:  # the task state for the sample, and M and g for the stop law
-            state = self.core.prepare(plant_state)
+            state = core.task_dynamics(plant_state)
             gravity, M = state.gravity, state.M
         except Exception:  # noqa: BLE001 — stopped already: M and g straight from the model
             state = None
-            terms = self.core.dynamics.terms(plant_state.q, plant_state.qd)
+            terms = core.dynamics.terms(plant_state.q, plant_state.qd)
             gravity, M = terms.gravity, terms.M
         target = stop_torque(gravity, M, plant_state.qd, self.scenario.safety.stop_damping)
         tau = self._guarded(target)
+        if state is not None:
+            with contextlib.suppress(Exception):  # a K_ref not SPD now: the last modes stand in
+                core.reference_modes(plant_state.t)
         wrench = self.wrench_board.at(plant_state.t)
-        if state is not None and self.k % self.decimation == 0:
+        if state is not None and core.modes is not None and self.k % self.decimation == 0:
             m = self.m
             gains = Gains(np.zeros((m, m)), np.zeros((m, m)), np.full(m, np.nan),
                           np.full(m, np.nan), "safety")
-            tick = TickResult(tau, gains, self.core.K_ref, self.core.modes.v,
-                              self.core.F_ext_hat)
-            self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
+            tick = TickResult(tau, gains, core.K_ref, core.modes.v, core.F_ext_hat)
+            self._publish_state(tick_fields(core, plant_state, tick, wrench), solve=False)
         self.step_plant(tau, wrench)
 
     def _guarded(self, target: np.ndarray) -> np.ndarray:
@@ -127,18 +131,27 @@ class Ticks:
         return tau
 
     def clear_safety(self) -> str:
-        """Unlatch the stop (``cmd/recover``); returns the reason it had ("" if none). The
-        torque guard continues from the stop's last command, the observer starts again and
-        the strategy starts afresh (an MPC strategy holds K_ref until its next plan)."""
-        was = self.safety.clear()
-        if was:
-            from .robot import restart_core  # the robot's restart (robot.py imports main.py)
+        """Unlatch the stop (``cmd/recover``); returns the reason it had ("" if none).
 
-            restart_core(self.core, self.core.guard.last)
-            self.strategy = self._make_strategy(self.strategy_name)
-            self.core.strategy = self.strategy
-            self._non_finite_seen = self.core.guard.counters.non_finite
-        return was
+        The reference starts again at the measured pose and blends into the scenario's
+        (the robot's start, :class:`~.robot.Approach`): after a stop the arm is off its
+        reference, and full stiffness towards it at once would snap it back. The torque guard
+        continues from the stop's last command, the observer starts again and the strategy
+        starts afresh (an MPC strategy holds K_ref until its next plan).
+        """
+        if not self.safety.kind:
+            return ""
+        from .robot import Approach, restart_core  # robot.py imports main.py, main.py this
+
+        plant_state, core = self.plant_state, self.core
+        approach = Approach(self.scenario.reference)
+        approach.anchor(plant_state.t, *core.dynamics.pose(plant_state.q))
+        core.scenario = replace(core.scenario, reference=approach)
+        restart_core(core, core.guard.last)
+        self.strategy = self._make_strategy(self.strategy_name)
+        core.strategy = self.strategy
+        self._non_finite_seen = core.guard.counters.non_finite
+        return self.safety.clear()
 
     def _safety_status(self) -> dict:
         """What the stop adds to status/loop."""
