@@ -241,7 +241,7 @@ class Reflexes:
         qd_max: joint speeds allowed (n,) [rad/s] ([m/s] on a slide).
         creep: outward speed allowed past the margin [rad/s].
         speed_max: the flange's speed allowed along the task's translation axes [m/s].
-        rows: the task Jacobian's translation rows (the first ``rows`` of J).
+        axes: the task's translation axes (0 = x, 1 = y, 2 = z), the first rows of x̃.
     """
 
     q_low: np.ndarray
@@ -249,36 +249,50 @@ class Reflexes:
     qd_max: np.ndarray
     creep: float
     speed_max: float
-    rows: int
+    axes: tuple[int, ...]
+
+    def __post_init__(self):
+        # the tick compares a few numbers: Python floats cost less than numpy calls on them
+        limits = tuple(zip(self.q_low.tolist(), self.q_high.tolist(), self.qd_max.tolist(),
+                           strict=True))
+        object.__setattr__(self, "_limits", limits)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario) -> Reflexes:
         robot, s = scenario.robot, scenario.safety
         return cls(q_low=robot.q_min + s.position_margin, q_high=robot.q_max - s.position_margin,
                    qd_max=s.velocity_fraction * robot.qd_max, creep=s.creep_speed,
-                   speed_max=s.flange_speed_max,
-                   rows=len(scenario.task.translation_axes))
+                   speed_max=s.flange_speed_max, axes=tuple(scenario.task.translation_axes))
 
-    def check(self, q: np.ndarray, qd: np.ndarray, J: np.ndarray) -> tuple[str, str]:
-        """(kind, detail) of the first limit the state (q [rad], q̇ [rad/s], task Jacobian J)
-        is past, or ("", ""). A joint past its margin trips only while it moves further out
-        (faster than ``creep``): after ``vicmpc recover`` the controller may bring it back."""
-        if (q < self.q_low).any() or (q > self.q_high).any():
-            outward = (((q < self.q_low) & (qd < -self.creep))
-                       | ((q > self.q_high) & (qd > self.creep)))
-            if outward.any():
-                j = int(np.argmax(outward))
-                return "joint_position", (f"joint {j + 1} at {q[j]:.4f} rad moving out, allowed "
-                                          f"[{self.q_low[j]:.4f}, {self.q_high[j]:.4f}]")
-        if (np.abs(qd) > self.qd_max).any():
-            j = int(np.argmax(np.abs(qd) / self.qd_max))
-            return "joint_velocity", (f"joint {j + 1} at {qd[j]:.3f} rad/s, allowed "
-                                      f"{self.qd_max[j]:.3f}")
-        velocity = J[:self.rows] @ qd
-        speed2 = velocity @ velocity
+    def check(self, q: np.ndarray, qd: np.ndarray, xd_err: np.ndarray,
+              ref_velocity: np.ndarray) -> tuple[str, str]:
+        """(kind, detail) of the first limit the state is past, or ("", "").
+
+        A joint past its margin trips only while it moves further out (faster than
+        ``creep``): after ``vicmpc recover`` the controller may bring it back. The flange's
+        velocity along the task's translation axes is x̃̇ + ẋ_ref there.
+
+        Args:
+            q: joint positions [rad] (n,).
+            qd: joint velocities [rad/s] (n,).
+            xd_err: the task error's rate x̃̇ (m,), translations first [m/s].
+            ref_velocity: the reference's velocity ẋ_ref, world frame (3,) [m/s].
+        """
+        creep = self.creep
+        for j, (x, xd, (low, high, fastest)) in enumerate(zip(q.tolist(), qd.tolist(),
+                                                                self._limits, strict=True)):
+            if (x < low and xd < -creep) or (x > high and xd > creep):
+                return "joint_position", (f"joint {j + 1} at {x:.4f} rad moving out, allowed "
+                                          f"[{low:.4f}, {high:.4f}]")
+            if not -fastest <= xd <= fastest:
+                return "joint_velocity", (f"joint {j + 1} at {xd:.3f} rad/s, allowed "
+                                          f"{fastest:.3f}")
+        rate, reference = xd_err.tolist(), ref_velocity.tolist()
+        speed2 = 0.0
+        for row, axis in enumerate(self.axes):
+            speed2 += (rate[row] + reference[axis]) ** 2
         if speed2 > self.speed_max * self.speed_max:
-            return "flange_speed", (f"{np.sqrt(speed2):.3f} m/s, allowed "
-                                    f"{self.speed_max:.3f}")
+            return "flange_speed", (f"{speed2 ** 0.5:.3f} m/s, allowed {self.speed_max:.3f}")
         return "", ""
 
 

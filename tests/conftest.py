@@ -107,6 +107,18 @@ def _first_line(process: subprocess.Popen, timeout: float) -> str:
     return process.stdout.readline().strip() if ready else ""
 
 
+class NonFiniteStrategy:
+    """A strategy gone wrong: NaN gains, so a non-finite torque (for the guards' tests)."""
+
+    name = "broken"
+
+    def gains(self, t, modes, K_ref):
+        from vicmpc.common.strategies import Gains
+
+        nan = np.full_like(K_ref, np.nan)
+        return Gains(nan, nan, modes.v, modes.v, "reference")
+
+
 def free_port() -> int:
     """A free TCP port on loopback (for a system of its own per test)."""
     with socket.socket() as s:

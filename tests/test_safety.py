@@ -156,32 +156,41 @@ def test_each_reflex_trips_on_its_own_limit():
     robot, s = scenario.robot, scenario.safety
     J = TaskDynamics(robot, scenario.task).evaluate(
         FR3_HOME, np.zeros(7), scenario.reference.at(0.0)).J
+    still = np.zeros(3)
+
+    def check(q, qd, reflexes=reflexes, ref_velocity=still):
+        return reflexes.check(q, qd, J @ qd - np.r_[ref_velocity, np.zeros(3)], ref_velocity)
+
     q, qd = FR3_HOME.copy(), np.zeros(7)
-    assert reflexes.check(q, qd, J) == ("", "")
+    assert check(q, qd) == ("", "")
     fast = qd.copy()
     fast[6] = -1.01 * s.velocity_fraction * robot.qd_max[6]
-    assert reflexes.check(q, fast, J)[0] == "joint_velocity"
+    assert check(q, fast)[0] == "joint_velocity"
+    assert check(q, np.full(7, np.nan))[0] == "joint_velocity"  # a state gone non-finite
     out = q.copy()
     out[3] = robot.q_max[3] - 0.5 * s.position_margin
-    assert reflexes.check(out, qd, J)[0] == ""  # past the margin, at rest: may come back
+    assert check(out, qd)[0] == ""  # past the margin, at rest: may come back
     towards = qd.copy()
     towards[3] = -0.1
-    assert reflexes.check(out, towards, J)[0] == ""  # and moving back in
+    assert check(out, towards)[0] == ""  # and moving back in
     towards[3] = 0.5 * s.creep_speed
-    assert reflexes.check(out, towards, J)[0] == ""  # settling on its end stop
+    assert check(out, towards)[0] == ""  # settling on its end stop
     towards[3] = 2.0 * s.creep_speed
-    kind, detail = reflexes.check(out, towards, J)
+    kind, detail = check(out, towards)
     assert kind == "joint_position" and "joint 4" in detail
     slow = replace(reflexes, speed_max=0.5)  # at home 1.5 m/s needs joints past their limits
     speed = np.linalg.lstsq(J[:3], [0.5 * 1.05, 0, 0], rcond=None)[0]
     assert np.abs(speed).max() < s.velocity_fraction * robot.qd_max.min()
-    assert slow.check(q, speed, J)[0] == "flange_speed"
-    assert slow.check(q, speed * 0.9, J)[0] == ""
+    assert check(q, speed, slow)[0] == "flange_speed"
+    assert check(q, speed * 0.9, slow)[0] == ""
+    # the flange's speed is x̃̇ + ẋ_ref: a reference moving with the flange does not hide it
+    assert check(q, speed, slow, ref_velocity=np.array([0.4, 0, 0]))[0] == "flange_speed"
 
 
 def test_the_1dof_scenario_has_no_flange_speed_limit():
     reflexes = Reflexes.for_scenario(make_scenario("paper-1dof"))
-    assert reflexes.check(np.array([4.0]), np.array([9.0]), np.eye(1)) == ("", "")
+    assert reflexes.check(np.array([4.0]), np.array([9.0]), np.array([9.0]),
+                          np.zeros(3)) == ("", "")
 
 
 def test_the_stop_law_damps_every_joint_at_one_rate_without_gravity_sag(fr3):

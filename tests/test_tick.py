@@ -14,6 +14,8 @@ from vicmpc.common.plant import PlantState
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
+from .conftest import NonFiniteStrategy
+
 pytestmark = pytest.mark.skipif(not tick.available(), reason="no C compiler for the tick kernel")
 
 RECORDED = Path(__file__).parent / "data" / "tick_traces.npz"
@@ -83,19 +85,10 @@ def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
     state = next(_random_states(scenario, 1, seed=1))
     core.prepare(state)
     before = core.guard.last.copy()
-    core.strategy = _BrokenStrategy()
+    core.strategy = NonFiniteStrategy()
     result = core.act(state)
     np.testing.assert_array_equal(result.tau, before)
     assert core.guard.counters.non_finite == 1
-
-
-class _BrokenStrategy:
-    name = "broken"
-
-    def gains(self, t, modes, K_ref):
-        from vicmpc.common.strategies import Gains
-        nan = np.full_like(K_ref, np.nan)
-        return Gains(nan, nan, modes.v, modes.v, "reference")
 
 
 def test_compiled_tick_raises_gain_error_for_a_non_spd_reference():

@@ -19,14 +19,13 @@ from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.safety import REFLEXES
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import Constant
-from vicmpc.common.strategies import Gains
 from vicmpc.services.loop.arguments import parser as loop_parser
 from vicmpc.services.loop.main import LoopService
 from vicmpc.services.supervisor.cli import parser as cli_parser
 from vicmpc.services.supervisor.live import Link, Recorder
 from vicmpc.services.transport import open_session
 
-from .conftest import System
+from .conftest import NonFiniteStrategy, System
 
 RATE_STEP = 1.0  # the FR3's torque-rate limit × the period [Nm]
 
@@ -87,23 +86,13 @@ def test_an_error_inside_the_tick_latches_the_stop_and_the_loop_runs_on():
         assert loop._command("recover", {})["message"] == "no fault to recover from"
 
 
-class _NonFinite:
-    """A strategy gone wrong: NaN gains (what the guard must not hold forever)."""
-
-    name = "naive"
-
-    def gains(self, t, modes, K_ref):
-        nan = np.full_like(K_ref, np.nan)
-        return Gains(nan, nan, modes.v, modes.v, "reference")
-
-
 def test_a_non_finite_torque_for_k_ticks_latches_and_is_not_held_forever():
     with service() as loop:
         _run(loop, 30)
         loop.plant.data.qvel[0] = 1.0  # moving: the stop's damping differs from what is held
         loop.plant_state = loop.plant.state()
         k = loop.scenario.safety.non_finite_ticks
-        loop.core.strategy = _NonFinite()
+        loop.core.strategy = NonFiniteStrategy()  # what the guard must not hold forever
         held = _run(loop, k)
         assert np.all(held == held[0])  # the guard held the last finite command...
         assert loop.safety.reason == f"non_finite_torque: {k} ticks in a row"

@@ -62,7 +62,8 @@ class Commands:
                 if name == "decimation":
                     self.decimation = max(1, int(value))
                 elif name == "plan_max_age":
-                    if not (isinstance(value, int | float) and 0 < value < float("inf")):
+                    if isinstance(value, bool) or not (isinstance(value, int | float)
+                                                       and 0 < value < float("inf")):
                         return {"ok": False, "message": "plan_max_age is a time > 0 in seconds"}
                     self.max_age = float(value)
                     if hasattr(self.strategy, "max_age"):  # followed plans age out too
