@@ -143,6 +143,7 @@ def test_the_box_is_the_optimisers_own_along_the_horizon():
     assert horizon.v_upper[0, 0] > horizon.v_upper[-1, 0]  # K_ref falls over this horizon
     inbox(_gains(4, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))  # the first step's bound
     assert inbox.rejections == {"gains:v_bounds": 2}
+    assert inbox.check_cost()["count"] == 4 and inbox.check_cost()["max"] > 0.0
     plan = inbox.take()
     assert np.array_equal(plan.v, horizon.v_lower)
 

@@ -56,6 +56,8 @@ class PlanInbox:
         self._guard = P.SequenceGuard()
         self._plan: Plan | None = None
         self._arrived = threading.Event()
+        # plans whose v box was recomputed: how many, their total and longest time [s]
+        self._checks, self._check_total, self._check_max = 0, 0.0, 0.0
         self.now = 0.0  #: the loop's time [s], written by the loop every tick
         self.max_age = float("inf")  #: a plan older than this [s] since its t_j is stale
 
@@ -107,14 +109,26 @@ class PlanInbox:
                                                    "sent")
         limits = self.limits
         limits.check_plan(msg["N"], msg["dt"], msg["v"], msg["xi"])
+        start = time.perf_counter()
         try:
             K_ref = self.reference(horizon_times(self.settings, msg["t0"]))
             _, v_ref = reference_modes(sent[3], K_ref, sent[4])
         except (VicmpcError, ValueError, np.linalg.LinAlgError) as exc:
             raise P.ProtocolError("reference", f"the loop's K_ref over the plan's horizon: "
                                                f"{exc}") from None
+        finally:
+            seconds = time.perf_counter() - start
+            self._checks += 1
+            self._check_total += seconds
+            self._check_max = max(self._check_max, seconds)
         limits.check_box(msg["v"], v_ref[:-1])
         return sent
+
+    def check_cost(self) -> dict:
+        """The plans' v boxes recomputed so far: count, mean and max time [µs] (status/loop)."""
+        count = self._checks
+        return {"count": count, "mean": 1e6 * self._check_total / count if count else None,
+                "max": 1e6 * self._check_max}
 
     def check_age(self, t0: float, now: float) -> None:
         """Raise unless a plan solved for t0 may be followed at loop time ``now``."""

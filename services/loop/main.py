@@ -263,6 +263,7 @@ class LoopService(Commands, Ticks):
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
             "state_to_gains_ms": self.latency.summary(scale=1e3),
+            "plan_check_us": self.inbox.check_cost(),
             "watchdog": getattr(strategy, "state", "n/a"),
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
             **self._safety_status(),
