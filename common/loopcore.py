@@ -24,7 +24,7 @@ from .tick import CONSTANTS as TICK
 from .tick import SINGULAR_INERTIA, tick_kernel
 
 STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
-SOURCES = ("initial", "constant", "reference", "plan", "hold", *BASELINES)
+SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety", *BASELINES)
 
 _SINGULAR = "the arm reached a singular configuration (Λ diverges)"
 
@@ -251,4 +251,5 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
         "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
         "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
         "gain_source": SOURCES.index(tick.gains.source), **core.monitor.fields(),
+        "safety": 0,  # no safety stop (the loop service's own ticks say otherwise)
     }

@@ -132,6 +132,7 @@ MESSAGES: dict[str, dict[str, Field]] = {
         "stiffness_energy_injected": Field("float", optional=True),
         "switch_energy": Field("float", optional=True),
         "kref_version": Field("int"),
+        "safety": Field("str", optional=True),
     },
     "gains": {
         "t0": Field("float"), "dt": Field("float"), "N": Field("int"), "m": Field("int"),
