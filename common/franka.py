@@ -30,6 +30,12 @@ automatic error recovery and starts torque control again at the current pose.
 
 Pauses. Between motions the robot holds itself (its internal controller): :meth:`pause` ends
 the motion, :meth:`resume` starts torque control again, the guard seeded as at connection.
+
+One period in two halves. The robot waits for our answer to its state, nothing else:
+:meth:`FrankaPlant.send` writes the command (the answer), :meth:`FrankaPlant.receive` blocks
+until the next state. A controller that computes its command, sends it, and only then does
+its bookkeeping (publishing, statistics) before receiving keeps that bookkeeping out of the
+robot's 1 ms; :meth:`FrankaPlant.step` is the two in a row.
 """
 
 from __future__ import annotations
@@ -103,7 +109,10 @@ class FrankaPlant:
         self.first_command: np.ndarray | None = None  # the first command sent after it [Nm]
         self.peak_rate = 0.0  # largest |Δ command| / dt sent, any joint [Nm/s]
         self.read_wait = 0.0  # the last step's wait for the robot's next state [s]
+        self.received_at = 0.0  # time.perf_counter() when the last state arrived [s]
         self._control = None
+        self._answered = False  # a command was sent for the last state received
+        self._g = np.zeros(7)  # our g(q) at the last state's q [Nm]
         self._robot = self._connect(ip, realtime)
         c = collision or CollisionThresholds()
         try:
@@ -133,12 +142,14 @@ class FrankaPlant:
         self._control = None  # libfranka allows one control at a time: release the old one
         self._control = self._robot.start_torque_control()
         rs, _ = self._control.readOnce()
+        self.received_at = time.perf_counter()
         self.start_tau_J_d = np.array(rs.tau_J_d)
         self.guard = TorqueGuard(self.tau_max, FRANKA_TORQUE_RATE, self.dt,
                                  last=self.start_tau_J_d.copy())
         self.first_command = None
         self.fault = None
         self.count.restart()
+        self._answered = False
         self._state = self._convert(rs)
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
@@ -166,20 +177,41 @@ class FrankaPlant:
 
         After a fault nothing is sent: the call reads the robot's next state instead.
         """
-        if self._control is None:
-            return self._read_idle()
+        self.send(tau)
+        return self.receive()
+
+    def send(self, tau: np.ndarray) -> None:
+        """Answer the last state: τ_c − g(q) in [Nm] (7,), guarded (nothing after a fault, or
+        when this state was answered already)."""
+        if self._control is None or self._answered:
+            return
         previous = self.guard.last
-        command = self.guard(np.asarray(tau, dtype=float) - self.gravity(self._state.q))
+        command = self.guard(np.asarray(tau, dtype=float) - self._g)
         self.peak_rate = max(self.peak_rate, float(np.abs(command - previous).max()) / self.dt)
         if self.first_command is None:
             self.first_command = command
         try:
             self._control.writeOnce(self._pf.Torques(command.tolist()))
+        except self._ending as exc:
+            self._on_fault(exc)
+            return
+        self._answered = True
+
+    def receive(self) -> FrankaState:
+        """The robot's next state once the last one is answered (blocks in ``readOnce``; the
+        last state itself while it is not). Without torque control: the robot's next state."""
+        if self._control is None:
+            return self._read_idle()
+        if not self._answered:
+            return self._state
+        try:
             waiting = time.perf_counter()
             rs, _ = self._control.readOnce()
-            self.read_wait = time.perf_counter() - waiting
+            self.received_at = time.perf_counter()
+            self.read_wait = self.received_at - waiting
         except self._ending as exc:
             return self._on_fault(exc)
+        self._answered = False
         self._state = self._convert(rs)
         return self._state
 
@@ -204,6 +236,8 @@ class FrankaPlant:
     def pause(self) -> None:
         """End the motion (its last command held one more period); the robot holds itself."""
         if self._control is not None:
+            self.receive()  # the motion's last command answers a state of its own
+        if self._control is not None:
             last = self._pf.Torques(self.guard.last.tolist())
             last.motion_finished = True
             try:
@@ -227,6 +261,16 @@ class FrankaPlant:
             except self._refused as exc:
                 raise FrankaError(f"the robot refused torque control: {exc}") from exc
         return self._state
+
+    def rehearse(self) -> None:
+        """A period's own code once, nothing sent (its first-call costs out of the robot's
+        1 ms): the last state's conversion, our g(q), a guard, a command. Only while torque
+        control is not running."""
+        if self._control is not None:
+            return
+        state = self._convert(self._last_raw)
+        guard = TorqueGuard(self.tau_max, FRANKA_TORQUE_RATE, self.dt, last=state.tau_J_d.copy())
+        self._pf.Torques(guard(state.tau - self._g).tolist())
 
     def restart_clock(self) -> FrankaState:
         """Plant time 0 from the last state on (a reset); the robot's own clock runs on."""
@@ -259,10 +303,11 @@ class FrankaPlant:
         self._last_raw = rs
         robot_time = rs.time.to_sec()
         if self._control is not None:
-            self.count.add(robot_time)
+            self.count.add(robot_time, rs.control_command_success_rate)
         q, tau_J_d, wrench = np.array(rs.q), np.array(rs.tau_J_d), np.array(rs.O_F_ext_hat_K)
+        self._g = self.gravity(q)
         return FrankaState(
-            t=robot_time - self._t0, q=q, qd=np.array(rs.dq), tau=tau_J_d + self.gravity(q),
+            t=robot_time - self._t0, q=q, qd=np.array(rs.dq), tau=tau_J_d + self._g,
             tau_J_d=tau_J_d, tau_J=np.array(rs.tau_J), tau_ext=np.array(rs.tau_ext_hat_filtered),
             F_ext_robot=-wrench if wrench.any() else None, robot_time=robot_time,
             success_rate=rs.control_command_success_rate, fault=self.fault,

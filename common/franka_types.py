@@ -125,11 +125,17 @@ class CycleCount:
     cycles: int = 0  #: states received under torque control
     late: int = 0  #: robot periods that passed without a command of ours
     longest_gap: float = 0.0  #: longest robot time between two states in [s]
+    #: the robot's lowest success rate over a full window of 100 commands (1.0 before one)
+    lowest_rate: float = 1.0
     _last: float | None = None
+    _in_motion: int = 0
 
-    def add(self, robot_time: float) -> None:
-        """Count the state stamped ``robot_time`` [s]."""
+    def add(self, robot_time: float, success_rate: float = 1.0) -> None:
+        """Count the state stamped ``robot_time`` [s], with the robot's success rate."""
         self.cycles += 1
+        self._in_motion += 1
+        if self._in_motion > 100:  # the robot's window holds this motion's commands only
+            self.lowest_rate = min(self.lowest_rate, success_rate)
         if self._last is not None:
             gap = robot_time - self._last
             self.late += max(0, round(gap / FRANKA_DT) - 1)
@@ -139,3 +145,4 @@ class CycleCount:
     def restart(self) -> None:
         """A new motion: the next state starts a new run of cycles."""
         self._last = None
+        self._in_motion = 0

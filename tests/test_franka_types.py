@@ -18,6 +18,17 @@ def test_cycle_count_on_the_robot_clock():
     assert (count.cycles, count.late) == (6, 2)
 
 
+def test_the_lowest_success_rate_counts_full_windows_of_one_motion():
+    count = CycleCount()
+    rates = [1.0] * 50 + [0.5] + [1.0] * 49 + [0.97] + [0.99] * 10  # a ramp-up, then a window
+    for k, rate in enumerate(rates):
+        count.add(k * 1e-3, rate)
+    assert count.lowest_rate == 0.97
+    count.restart()
+    count.add(9.0, 0.0)  # a new motion's first states: the robot's window is filling again
+    assert count.lowest_rate == 0.97
+
+
 def test_error_names_from_a_reflex_message():
     message = ('libfranka: Move command aborted: motion aborted by reflex! '
                '["communication_constraints_violation", "controller_torque_discontinuity"]')
