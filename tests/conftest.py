@@ -93,6 +93,26 @@ def franka_sim(tmp_path_factory):
             server.wait()
 
 
+def realtime_neighbours() -> list[str]:
+    """Other users' realtime processes on this machine (SCHED_FIFO or SCHED_RR, not kernel
+    threads, not started from this repository): on a shared machine they take the CPU time
+    a robot's loop needs, and a failure message should say so."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if os.sched_getscheduler(int(entry.name)) not in (os.SCHED_FIFO, os.SCHED_RR):
+                continue
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            cwd = os.readlink(entry / "cwd")
+        except OSError:  # ended meanwhile, or not ours to look at
+            continue
+        if command and not cwd.startswith(str(REPO)):
+            found.append(f"{entry.name} ({cwd}): {command[:100]}")
+    return found
+
+
 def _off_the_loops_cpu() -> None:
     """Keep the simulator (SCHED_FIFO, about half a CPU) off the last CPU, where the loop
     pins itself (``--cpus auto``): it would otherwise preempt the loop inside its 1 ms."""

@@ -22,53 +22,17 @@ import numpy as np
 import pytest
 
 from vicmpc.common import protocol as P
-from vicmpc.common.dynamics import PoseReference
 from vicmpc.common.franka_types import FRANKA_TORQUE_RATE
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.plant import PlantState
 from vicmpc.common.scenarios import make_scenario
-from vicmpc.services.loop.robot import APPROACH_SPEED, Approach, restart_core
+from vicmpc.services.loop.robot import restart_core
 from vicmpc.services.plant_flags import choose_clock
 
-from .conftest import System
+from .conftest import System, realtime_neighbours
 
 #: The most one command may differ from the robot's last at libfranka's rate target [Nm].
 STEP_MAX = FRANKA_TORQUE_RATE * 1e-3
-
-
-class Still:
-    """A reference that stays at one pose."""
-
-    def __init__(self, position, rotation):
-        self.pose = PoseReference(position=np.asarray(position, float), rotation=rotation)
-
-    def at(self, t):
-        return self.pose
-
-
-def _rotation_z(angle):
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def test_the_approach_starts_at_rest_at_the_measured_pose_and_ends_on_the_reference():
-    approach = Approach(Still([0.5, 0.1, 0.4], np.eye(3)))
-    start, turned = np.array([0.4, 0.0, 0.5]), _rotation_z(0.3)
-    approach.anchor(2.0, start, turned)
-    first = approach.at(2.0)
-    assert np.allclose(first.position, start) and np.allclose(first.rotation, turned)
-    assert np.allclose(first.velocity, 0.0) and np.allclose(first.acceleration, 0.0)
-    times = np.arange(2.0, 2.0 + approach.duration + 0.5, 1e-3)
-    refs = [approach.at(t) for t in times]
-    positions = np.array([r.position for r in refs])
-    speeds = np.linalg.norm([r.velocity for r in refs], axis=1)
-    fd = np.gradient(positions, times, axis=0)
-    assert np.abs(fd - [r.velocity for r in refs])[5:-5].max() < 1e-3  # exact derivative
-    assert speeds.max() <= APPROACH_SPEED * 1.001
-    assert np.allclose(refs[-1].position, [0.5, 0.1, 0.4])
-    assert np.allclose(refs[-1].rotation, np.eye(3))
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
-    assert steps.max() < APPROACH_SPEED * 1e-3 * 1.01  # no step anywhere
 
 
 def test_restarting_the_core_continues_from_the_held_torque(fr3):
@@ -111,7 +75,12 @@ def test_up_without_the_robots_address_says_what_to_add(tmp_path):
 
 # -- against the simulator ------------------------------------------------------------------
 class FrankaSystem(System):
-    """``vicmpc up --plant franka`` on the simulator at ``host``."""
+    """``vicmpc up --plant franka`` on the simulator at ``host``.
+
+    The loop runs at SCHED_FIFO 85 (where permitted): a robot's loop is its host's most
+    urgent task, above the emulator loops' 80 that other suites run on a shared machine, below
+    the simulator's 90 (it stands in for the robot's own controller).
+    """
 
     def __init__(self, tmp_path, host):
         super().__init__(tmp_path, "realtime")
@@ -120,8 +89,8 @@ class FrankaSystem(System):
     def up(self):
         try:
             self.cli("up", "--plant", "franka", "--robot-ip", self.host, "--realtime-config",
-                     "ignore", "--run-dir", str(self.run_dir), "--listen", self.endpoint,
-                     *self.zenoh_flags())
+                     "ignore", "--rt-priority", "85", "--run-dir", str(self.run_dir),
+                     "--listen", self.endpoint, *self.zenoh_flags())
         except BaseException:
             self.down()
             raise
@@ -166,19 +135,31 @@ class States:
 
 @pytest.fixture(scope="module")
 def franka_up(franka_sim, tmp_path_factory):
+    """The system up and running on the simulator; this process (and the CLI it runs) kept
+    off the loop's CPU from then on.
+
+    A reflex before the loop's first command cannot be the loop's doing (nothing was sent):
+    that one is recovered, once, and reported. Any reflex after a command fails the test.
+    """
     system = FrankaSystem(tmp_path_factory.mktemp("franka-up"), franka_sim.host)
     system.up()
+    cpus = os.sched_getaffinity(0)
+    if len(cpus) > 1:
+        os.sched_setaffinity(0, cpus - {max(cpus)})  # --cpus auto: the loop's is the last
     try:
-        status = system.wait_for(lambda s: s["status"].get("loop", {}).get("running")
-                                 or s["status"].get("loop", {}).get("fault"), 60,
-                                 "the loop running on the simulator (or faulted)")
-        if status["status"]["loop"]["fault"]:  # one retry, reported: a start-up transient on
-            print(f"\nstart-up fault, recovered once: {status['status']['loop']['fault']}")
-            system.recover()  # a loaded machine (the first ticks are the slowest)
-            system.wait_for(lambda s: s["status"].get("loop", {}).get("running"), 30,
-                            "the loop running after one recovery")
+        loop = system.wait_for(lambda s: s["status"].get("loop", {}).get("running")
+                               or s["status"].get("loop", {}).get("fault"), 60,
+                               "the loop running on the simulator (or faulted)")["status"]["loop"]
+        if loop["fault"] and loop["plant_guard"]["ticks"] == 0:
+            print(f"\nreflex before the first command, recovered once: {loop['fault']}")
+            system.recover()
+            loop = system.wait_for(lambda s: s["status"].get("loop", {}).get("running"), 30,
+                                   "the loop running after one recovery")["status"]["loop"]
+        assert loop["fault"] is None, (f"a reflex at start-up: {loop}\nother realtime "
+                                       f"processes: {realtime_neighbours()}\n{system.logs()}")
         yield system
     finally:
+        os.sched_setaffinity(0, cpus)
         system.down()
 
 
@@ -211,7 +192,8 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
     finally:
         stop.set()
         pusher.join()
-    assert run.returncode == 0, f"{stderr}\n{franka_up.logs()}"
+    assert run.returncode == 0, (f"{stderr}\nother realtime processes: "
+                                 f"{realtime_neighbours()}\n{franka_up.logs()}")
     result = json.loads(stdout)
     loop = franka_up.loop()
     with np.load(out / "trace.npz") as data:
@@ -232,7 +214,8 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
           f"{loop['start_step']:.3f} Nm; tick without the wait {loop['compute_us']} µs; "
           f"solves {franka_up.status()['status']['mpc']['counts']}; rejections "
           f"{loop['rejections']}")
-    assert result["t_end"] >= 30.0 - 1e-6 and loop["fault"] is None
+    assert loop["fault"] is None, f"other realtime processes: {realtime_neighbours()}"
+    assert result["t_end"] >= 30.0 - 1e-6
     assert trace["t"][-1] - trace["t"][0] >= 29.0
     assert loop["robot_late"] < 0.05 * loop["robot_cycles"] and late_in_trace < 0.05 * len(gaps)
     assert loop["plant_peak_rate"] <= FRANKA_TORQUE_RATE + 1e-6

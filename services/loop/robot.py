@@ -2,16 +2,24 @@
 
 The tick is :class:`~.main.LoopService`'s; what changes with a robot:
 
-- **The robot is the clock** (``robot``): :meth:`FrankaPlant.step` writes the command and
-  blocks in ``readOnce`` until the robot's next state packet, so the loop neither sleeps nor
-  spins. Between motions (stopped, before ``cmd/start``, after a fault) the robot holds
-  itself: the plant's motion is paused, and nothing is sent.
+- **The robot is the clock** (``robot``): a tick starts when the robot's state arrives
+  (:meth:`FrankaPlant.receive` blocks in ``readOnce``), so the loop neither sleeps nor spins.
+  The command is sent as soon as it is computed; the tick's state sample, the status
+  percentiles and the loop's between-tick work (status, garbage collection, commands) follow
+  it, in the time the robot does not wait for. Between motions (stopped, before
+  ``cmd/start``, after a fault) the robot holds itself: the plant's motion is paused, and
+  nothing is sent.
+- **Warm before the robot waits.** Before torque control first starts, every code path of a
+  tick runs against the measured state, nothing sent (:func:`rehearse`): the interpreter's
+  first calls (a first ``np.percentile`` alone takes about 10 ms) would otherwise fall in the
+  robot's first cycles, and 20 late answers in a row are a reflex.
 - **Start without a jump.** Whenever torque control starts (connection, ``cmd/start``,
   ``cmd/recover``) the reference starts at the measured flange pose and blends into the
-  scenario's reference (:class:`Approach`); at a reset the null-space posture becomes the
-  measured q and the plant's time restarts at 0 (the scenario's schedules run from there);
-  the loop's torque guard is seeded with the torque the robot holds (``tau_J_d`` + g(q)) and
-  the observer restarts, so the first command continues the robot's last one.
+  scenario's reference (:class:`~.approach.Approach`); at a reset the null-space posture
+  becomes the measured q and the plant's time restarts at 0 (the scenario's schedules run
+  from there); the loop's torque guard is seeded with the torque the robot holds
+  (``tau_J_d`` + g(q)) and the observer restarts, so the first command continues the robot's
+  last one.
 - **Reflexes are faults.** A libfranka ``ControlException`` or ``NetworkException`` ends the
   motion: ``fault`` names it in ``state`` (one last sample) and ``status/loop``, nothing more
   is commanded, and ``cmd/recover`` runs libfranka's automatic error recovery and starts again
@@ -23,86 +31,34 @@ The tick is :class:`~.main.LoopService`'s; what changes with a robot:
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import threading
 import time
 from dataclasses import replace
 
 import numpy as np
-import pinocchio as pin
 import zenoh
 
-from vicmpc.common.dynamics import PoseReference, TaskDynamics
+from vicmpc.common import protocol as P
+from vicmpc.common.dynamics import TaskDynamics
 from vicmpc.common.franka import FrankaPlant
-from vicmpc.common.franka_types import FrankaError, FrankaState
+from vicmpc.common.franka_types import FrankaError, FrankaFault, FrankaState
 from vicmpc.common.impedance import NullSpacePosture
-from vicmpc.common.loopcore import LoopCore, tick_fields
+from vicmpc.common.loopcore import LoopCore, make_strategy, tick_fields
 from vicmpc.common.scenarios import Scenario, make_scenario
+from vicmpc.common.schedules import TimedSchedule
+from vicmpc.common.strategies import MpcStrategy, Plan
 
+from ..affinity import chosen_cpus
+from .approach import Approach
 from .main import LoopService
 from .realtime import RingStats
 
-#: Peak speeds of the approach to a scenario's reference: [m/s], [rad/s].
-APPROACH_SPEED, APPROACH_TURN = 0.1, 0.5
-#: The shortest approach in [s].
-APPROACH_MIN = 1.0
-#: Peak speed of the minimum-jerk blend over its mean speed.
-_MIN_JERK_PEAK = 1.875
 #: Ticks between two refreshes of status/loop's percentiles (one ring at a time).
 REFRESH_EVERY = 50
-
-
-def min_jerk(u: float) -> tuple[float, float, float]:
-    """s, ds/du, d²s/du² of the minimum-jerk blend 10u³ − 15u⁴ + 6u⁵, u clipped to [0, 1]."""
-    if u >= 1.0:
-        return 1.0, 0.0, 0.0
-    u = max(u, 0.0)
-    return (u**3 * (10 - 15 * u + 6 * u**2), 30 * u**2 * (1 - u) ** 2,
-            60 * u * (1 - u) * (1 - 2 * u))
-
-
-class Approach:
-    """x_ref(t): from a measured pose at rest into a scenario's reference, minimum jerk.
-
-    p(t) = (1 − s) p_a + s p_tgt(t) and R(t) = exp(s log(R_tgt R_aᵀ)) R_a with
-    s = s((t − t_a) / T); the velocity and acceleration are the blend's exact derivatives
-    (zero at t_a), the orientation's velocity is not fed forward (the task's reference
-    orientation is taken as constant, a slow turn only lags). T grows with the distance so
-    that the blend's own peak speeds stay under :data:`APPROACH_SPEED` and
-    :data:`APPROACH_TURN`.
-
-    Args:
-        target: the scenario's reference (anything with ``at(t) -> PoseReference``).
-    """
-
-    def __init__(self, target):
-        self.target = target
-        self.t_a, self.duration = 0.0, APPROACH_MIN
-        self.position, self.rotation = np.zeros(3), np.eye(3)
-
-    def anchor(self, t: float, position: np.ndarray, rotation: np.ndarray) -> None:
-        """Start the approach at time ``t`` [s] from the pose (position [m] (3,), rotation)."""
-        self.t_a, self.position, self.rotation = float(t), position.copy(), rotation.copy()
-        goal = self.target.at(t)
-        distance = np.linalg.norm(goal.position - position)
-        angle = np.linalg.norm(pin.log3(goal.rotation @ rotation.T))
-        self.duration = max(APPROACH_MIN, _MIN_JERK_PEAK * distance / APPROACH_SPEED,
-                            _MIN_JERK_PEAK * angle / APPROACH_TURN)
-
-    def at(self, t: float) -> PoseReference:
-        """The reference pose, velocity and acceleration at time ``t`` in [s]."""
-        goal = self.target.at(t)
-        T = self.duration
-        s, ds, dds = min_jerk((t - self.t_a) / T)
-        if s == 1.0:
-            return goal
-        gap = goal.position - self.position
-        return PoseReference(
-            position=self.position + s * gap,
-            velocity=s * goal.velocity + ds / T * gap,
-            acceleration=s * goal.acceleration + 2 * ds / T * goal.velocity + dds / T**2 * gap,
-            rotation=pin.exp3(s * pin.log3(goal.rotation @ self.rotation.T)) @ self.rotation,
-        )
+#: Ticks run against the measured state before torque control first starts.
+REHEARSAL_TICKS = 200
 
 
 class CachedStats(RingStats):
@@ -141,9 +97,11 @@ def restart_core(core: LoopCore, tau: np.ndarray) -> None:
         k.F_ext_hat[:] = 0.0
 
 
-def _helpers_realtime(priority: int) -> str:
-    """The process's other threads (zenoh's) at SCHED_FIFO ``priority``: one holding the GIL
-    can then not be preempted by ordinary processes while the loop waits for it."""
+def _helpers_realtime(priority: int, cpus: set[int] | None) -> str:
+    """The process's other threads (zenoh's) at SCHED_FIFO ``priority`` on the loop's CPUs
+    (``cpus``, None: anywhere). One holding the GIL can then be preempted neither by ordinary
+    processes nor by a realtime process on another CPU (the simulator) while the loop waits
+    for it; on the loop's own CPU it runs whenever the loop waits."""
     if priority <= 0:
         return "normal scheduler"
     me, count = threading.get_native_id(), 0
@@ -153,12 +111,15 @@ def _helpers_realtime(priority: int) -> str:
                 continue
             try:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                if cpus is not None:
+                    os.sched_setaffinity(tid, cpus)
             except ProcessLookupError:  # a thread that has ended since
                 continue
             count += 1
     except (PermissionError, OSError) as exc:
         return f"normal scheduler ({exc})"
-    return f"{count} at SCHED_FIFO {priority}"
+    where = f" on CPUs {sorted(cpus)}" if cpus is not None else ""
+    return f"{count} at SCHED_FIFO {priority}{where}"
 
 
 def connect_franka(args: argparse.Namespace) -> FrankaPlant:
@@ -176,6 +137,43 @@ def connect_franka(args: argparse.Namespace) -> FrankaPlant:
     return plant
 
 
+def rehearse(service: FrankaLoopService, ticks: int = REHEARSAL_TICKS) -> None:
+    """Every code path of a tick, ``ticks`` times against the measured state, nothing sent.
+
+    A core and strategy of their own (the service's counters and observer stay untouched)
+    follow a plan decoded as the loop decodes the optimiser's; the state samples are encoded
+    but not published; a ring's percentiles, the plant's conversion and guard run once.
+    """
+    state, scenario = service.plant_state, service.scenario
+    core = LoopCore(scenario, make_strategy(service.strategy_name, scenario),
+                    TimedSchedule(scenario.schedule))
+    restart_core(core, state.tau)
+    core.prepare(state)
+    seq, m, N = service.seq, scenario.task.m, scenario.mpc.N
+    payload = P.encode("gains", seq=1, t=state.t, sender="rehearsal", t0=state.t,
+                       dt=scenario.mpc.T / N, N=N, m=m, v=np.tile(core.modes.v, (N, 1)),
+                       xi=np.full((N, m), 0.7), found=True, status="rehearsal",
+                       solver="rehearsal", wall_s=0.0, iterations=0, cost=0.0, state_seq=0)
+    plan = P.decode("gains", payload, {"m": m})
+    if isinstance(core.strategy, MpcStrategy):
+        core.strategy.accept(Plan(t0=plan["t0"], dt=plan["dt"], v=plan["v"], xi=plan["xi"]))
+    real, service.core = service.core, core  # the samples describe the rehearsal's core
+    try:
+        for k in range(ticks):
+            at = replace(state, t=state.t + k * scenario.robot.dt)
+            core.prepare(at)
+            tick = core.act(at)
+            service.encode_state(tick_fields(core, at, tick, np.zeros(6)), False)
+    finally:
+        service.core, service.seq = real, seq  # encoded, never sent
+    ring = CachedStats()
+    for k in range(ticks):
+        ring.add(k * 1e-6)
+    ring.refresh()
+    service.franka.rehearse()
+    gc.collect()
+
+
 class FrankaLoopService(LoopService):
     """:class:`LoopService` on a :class:`FrankaPlant`, clocked by the robot."""
 
@@ -185,11 +183,12 @@ class FrankaLoopService(LoopService):
         self.franka = plant
         self._running = False
         self.approach: Approach | None = None
-        self._last_fields: dict | None = None
+        self._last_fields: dict | None = None  # the last state sample's (a fault repeats it)
+        self._held: tuple[dict, bool] | None = None  # this tick's sample, sent after the command
         self._start_pending = False  # a start asked for before the loop runs
-        self._warm = False
+        self._rehearsed: tuple[str, str] | None = None  # (scenario, strategy) rehearsed
         self.recoveries: list[dict] = []
-        self.compute = CachedStats()  # a tick's own time, the wait for the robot excluded [s]
+        self.compute = CachedStats()  # from the robot's state to our command [s]
         self.threads = "n/a"
         super().__init__(args, session)
         self.latency = self.inbox.latency = CachedStats()
@@ -218,12 +217,9 @@ class FrankaLoopService(LoopService):
 
     def _begin(self) -> None:
         """Torque control from the current pose (raises FrankaError after a fault)."""
-        if not self._warm:  # a tick's one-off first costs, before the robot's 1 ms counts
-            self.core.prepare(self.plant_state)
-            tick = self.core.act(self.plant_state)
-            seq = self.seq
-            self.encode_state(tick_fields(self.core, self.plant_state, tick, np.zeros(6)), False)
-            self.seq, self._warm = seq, True  # encoded, never sent
+        if self._rehearsed != (self.scenario.name, self.strategy_name):
+            rehearse(self)  # first-call costs before the robot's 1 ms counts
+            self._rehearsed = (self.scenario.name, self.strategy_name)
         state = self.franka.resume()
         self._from_here(state)
 
@@ -260,6 +256,7 @@ class FrankaLoopService(LoopService):
             "robot_cycles": count.cycles, "robot_late": count.late,
             "robot_longest_gap_ms": count.longest_gap * 1e3,
             "robot_success_rate": float(self.plant_state.success_rate),
+            "robot_lowest_success_rate": count.lowest_rate,
             "plant_guard": f.guard.counters.as_dict(), "plant_peak_rate": f.peak_rate,
             "start_step": (float(np.abs(first - f.start_tau_J_d).max())
                            if first is not None else None),
@@ -271,25 +268,44 @@ class FrankaLoopService(LoopService):
     def _read_wrench(self, sample) -> None:
         self._reject("wrench", "not_emulated")
 
-    # -- faults -----------------------------------------------------------------------------
-    def _publish_state(self, fields: dict, solve: bool) -> None:
-        self._last_fields = dict(fields)  # the fault's state sample repeats the last one
-        super()._publish_state(fields, solve)
-
+    # -- the tick on the robot's clock -------------------------------------------------------
     def tick(self) -> None:
-        start = time.perf_counter()
-        super().tick()
-        self.compute.add(time.perf_counter() - start - self.franka.read_wait)
+        """Wait for the robot's state, then :meth:`LoopService.tick` on it (a fault instead
+        stops the loop)."""
+        state = self.franka.receive()
+        self.plant_state = state
+        if state.fault is None:
+            super().tick()
+        elif self._running:
+            self._stop_at_fault(state.fault)
+
+    def _publish_state(self, fields: dict, solve: bool) -> None:
+        self._held = (fields, solve)  # sent by step_plant once the robot has its command
+
+    def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
+        """Send the command at once, then what the robot does not wait for: this tick's
+        state sample and one ring's percentiles now and then (a robot applies no wrench)."""
+        self.franka.send(tau)
+        self.compute.add(time.perf_counter() - self.franka.received_at)
+        np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
+        self.k += 1
+        if self._held is not None:
+            fields, solve = self._held
+            self._held, self._last_fields = None, dict(fields)
+            super()._publish_state(fields, solve)
         if self.k % REFRESH_EVERY == 0:
             rings = (self.tick_times, self.periods, self.latency, self.compute)
             rings[self.k // REFRESH_EVERY % len(rings)].refresh()
-        fault = self.plant_state.fault
-        if fault is not None and self._running:
-            self.fault = fault.describe()
-            self.running = False  # already not commanding: the plant stopped at the fault
-            if self._last_fields is not None:
-                super()._publish_state(dict(self._last_fields), solve=False)
-            self._publish_status()
+
+    # -- faults -----------------------------------------------------------------------------
+    def _stop_at_fault(self, fault: FrankaFault) -> None:
+        """The robot stopped the motion: name it, stop (nothing more is sent), and publish
+        one last state sample (the last one's, with the fault) and the status."""
+        self.fault = fault.describe()
+        self.running = False
+        if self._last_fields is not None:
+            super()._publish_state(dict(self._last_fields), solve=False)
+        self._publish_status()
 
     def _command(self, verb: str, args: dict) -> dict:
         if verb != "recover":
@@ -310,7 +326,8 @@ class FrankaLoopService(LoopService):
                 **self._config()}
 
     def run(self) -> None:
-        self.threads = _helpers_realtime(self.args.rt_priority - 1)
+        cpus = chosen_cpus(self.args.cpus, "loop", os.sched_getaffinity(0))
+        self.threads = _helpers_realtime(self.args.rt_priority - 1, cpus)
         try:
             super().run()
         finally:
