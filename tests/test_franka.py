@@ -124,20 +124,30 @@ def drive(plant, law: CartesianHold, seconds: float, extra=None) -> Run:
 
 @pytest.fixture
 def plant(franka_sim, fr3):
-    """A plant on the simulator, driven from this thread at SCHED_FIFO where permitted (what
-    libfranka's 'enforce' asks of a real controller; the machines are shared) and without
-    the garbage collector's pauses (after the rest of the suite this process's heap is large):
-    20 answers in a row later than the robot's next packet are a reflex."""
-    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    """A plant on the simulator, driven from this thread as the loop drives it: on the CPU the
+    simulator keeps off (``--cpus auto``'s for the loop), at SCHED_FIFO 85 where permitted
+    (see ``FrankaSystem`` in test_franka_loop.py), and without the garbage collector's pauses
+    (after the rest of the suite this process's heap is large): 20 answers in a row later
+    than the robot's next packet are a reflex."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
+    if len(before[2]) > 1:
+        os.sched_setaffinity(0, {max(before[2])})
     with contextlib.suppress(PermissionError, OSError):
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(85))
     gc.collect()
     gc.disable()
     p = FrankaPlant(fr3, franka_sim.host, realtime="ignore")
+    p.pause()  # the robot holds itself while the law makes its first calls, then control again
+    s = p.state()
+    law = CartesianHold(fr3, s.q, s.t)
+    for _ in range(50):
+        law.torque(s)
+    p.resume()
     yield p
     p.close()
     gc.enable()
-    os.sched_setscheduler(0, *before)
+    os.sched_setscheduler(0, *before[:2])
+    os.sched_setaffinity(0, before[2])
 
 
 def test_no_robot_at_the_address_is_a_clear_error(fr3):
