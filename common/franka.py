@@ -273,7 +273,16 @@ class FrankaPlant:
         self._pf.Torques(guard(state.tau - self._g).tolist())
 
     def restart_clock(self) -> FrankaState:
-        """Plant time 0 from the last state on (a reset); the robot's own clock runs on."""
+        """Plant time 0 from the robot's current state on (a reset; a paused plant reads a
+        fresh one, the last may be long past); the robot's own clock runs on.
+
+        While nobody reads, the states pile up until the socket's buffer is full and the
+        newer ones are dropped: the first read returns the newest kept (up to a few hundred ms
+        old) and empties the buffer, the second waits for the robot's next state.
+        """
+        if self._control is None:
+            self._read_idle()
+            self._read_idle()
         self._t0 = self._state.robot_time
         self._state = replace(self._state, t=0.0)
         return self._state

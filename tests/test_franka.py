@@ -218,6 +218,16 @@ def test_follows_a_smooth_reference(plant, fr3):
 
 @pytest.mark.integration
 @pytest.mark.robot_timing
+def test_a_restarted_clock_starts_at_the_robots_time_after_a_pause(plant):
+    plant.pause()
+    time.sleep(0.3)  # the robot holds itself, its clock runs on
+    assert plant.restart_clock().t == 0.0
+    s = plant.resume()
+    assert s.fault is None and 0.0 <= s.t < 0.05  # from the reset on, not from the pause
+
+
+@pytest.mark.integration
+@pytest.mark.robot_timing
 def test_a_stall_is_a_reflex_fault_and_recovery_runs_again(plant, fr3):
     s0 = plant.state()
     law = CartesianHold(fr3, s0.q, s0.t)
