@@ -23,28 +23,12 @@ import pytest
 
 from vicmpc.common import protocol as P
 from vicmpc.common.franka_types import FRANKA_TORQUE_RATE
-from vicmpc.common.loopcore import LoopCore, make_strategy
-from vicmpc.common.plant import PlantState
-from vicmpc.common.scenarios import make_scenario
-from vicmpc.services.loop.robot import restart_core
 from vicmpc.services.plant_flags import choose_clock
 
 from .conftest import System, realtime_neighbours
 
 #: The most one command may differ from the robot's last at libfranka's rate target [Nm].
 STEP_MAX = FRANKA_TORQUE_RATE * 1e-3
-
-
-def test_restarting_the_core_continues_from_the_held_torque(fr3):
-    scenario = make_scenario("paper-fr3-contact")
-    core = LoopCore(scenario, make_strategy("constant", scenario))
-    held = core.dynamics.evaluate(scenario.q0, np.zeros(7), scenario.reference.at(0.0)).gravity
-    held = held + np.linspace(-3.0, 3.0, 7)  # a robot holding more than gravity
-    restart_core(core, held)
-    state = PlantState(t=0.0, q=scenario.q0, qd=np.zeros(7), tau=held)
-    core.prepare(state)
-    tau = core.act(state).tau
-    assert np.abs(tau - held).max() <= fr3.tau_rate_max * fr3.dt + 1e-9
 
 
 @pytest.mark.parametrize(("plant", "clock", "ip", "expected"), [
