@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vicmpc.common import protocol as P
+from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.loopcore import LoopCore, make_strategy, tick_fields
-from vicmpc.common.schedules import TimedSchedule
 from vicmpc.common.strategies import MpcStrategy, Plan
 
 from .realtime import RingStats

@@ -25,6 +25,9 @@ from vicmpc.common.loopcore import TickResult, tick_fields
 from vicmpc.common.safety import stop_torque
 from vicmpc.common.strategies import Gains, MpcStrategy
 
+from .approach import Approach
+from .robot_start import restart_core
+
 
 class Ticks:
     """The tick, the safety stop's periods, latching and clearing (for
@@ -142,8 +145,6 @@ class Ticks:
         """
         if not self.safety.kind:
             return ""
-        from .robot import Approach, restart_core  # robot.py imports main.py, main.py this
-
         plant_state, core = self.plant_state, self.core
         approach = Approach(self.scenario.reference)
         approach.anchor(plant_state.t, *core.dynamics.pose(plant_state.q))
