@@ -8,7 +8,8 @@ bash "$root/deploy/franka-sim-setup.sh" || echo "franka-sim could not be install
 cd "$root"
 .venv/bin/ruff check .
 # The whole system against franka-sim with its reflexes enforced: reported, not yet gating —
-# under load the simulator's communication reflex trips at start-up (see README, Real robot).
+# the simulator's communication reflex still trips at the system's start-up on a 2-core VM
+# (see README, Real robot).
 if [ $# -eq 0 ]; then
   timeout 600 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
     tests/test_franka_loop.py || echo "franka-sim system tests failed (reported, not gating)" >&2

@@ -98,6 +98,26 @@ def franka_sim(tmp_path_factory):
             server.wait()
 
 
+def realtime_neighbours() -> list[str]:
+    """Other users' realtime processes on this machine (SCHED_FIFO or SCHED_RR, not kernel
+    threads, not started from this repository): on a shared machine they take the CPU time
+    a robot's loop needs, and a failure message should say so."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if os.sched_getscheduler(int(entry.name)) not in (os.SCHED_FIFO, os.SCHED_RR):
+                continue
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            cwd = os.readlink(entry / "cwd")
+        except OSError:  # ended meanwhile, or not ours to look at
+            continue
+        if command and not cwd.startswith(str(REPO)):
+            found.append(f"{entry.name} ({cwd}): {command[:100]}")
+    return found
+
+
 def _off_the_loops_cpu() -> None:
     """Keep the simulator (SCHED_FIFO, about half a CPU) off the last CPU, where the loop
     pins itself (``--cpus auto``): it would otherwise preempt the loop inside its 1 ms."""
@@ -110,6 +130,18 @@ def _first_line(process: subprocess.Popen, timeout: float) -> str:
     """The first stdout line of ``process`` ('' if it exits or ``timeout`` [s] passes first)."""
     ready, _, _ = select.select([process.stdout], [], [], timeout)
     return process.stdout.readline().strip() if ready else ""
+
+
+class NonFiniteStrategy:
+    """A strategy gone wrong: NaN gains, so a non-finite torque (for the guards' tests)."""
+
+    name = "broken"
+
+    def gains(self, t, modes, K_ref):
+        from vicmpc.common.strategies import Gains
+
+        nan = np.full_like(K_ref, np.nan)
+        return Gains(nan, nan, modes.v, modes.v, "reference")
 
 
 def free_port() -> int:
@@ -181,6 +213,54 @@ class System:
                 return status
         raise AssertionError(f"timed out waiting for {what}; last status {status}\n"
                              f"{self.logs()}")
+
+
+
+class ClosedLoop:
+    """A LoopCore of a scenario on a fresh emulator, run tick by tick without an optimiser
+    (the simulator's loop), so a test can look at, or switch, the core between ticks."""
+
+    def __init__(self, core, scenario):
+        from vicmpc.common.plant import MujocoPlant
+
+        self.core, self.scenario = core, scenario
+        self.plant = MujocoPlant(scenario.robot, scenario.q0, scenario.qd0,
+                                 friction=scenario.friction)
+        self.state = self.plant.state()
+
+    def run(self, duration: float, on_tick=None) -> None:
+        """``duration`` [s] of ticks; ``on_tick(core, tick)`` after each tick's torque."""
+        for _ in range(int(round(duration / self.scenario.robot.dt))):
+            self.core.prepare(self.state)
+            tick = self.core.act(self.state)
+            if on_tick is not None:
+                on_tick(self.core, tick)
+            wrench = self.scenario.wrench_at(self.state.t)
+            if (wrench != self.plant.applied_wrench).any():
+                self.plant.set_wrench(wrench)
+            self.state = self.plant.step(tick.tau)
+
+
+@pytest.fixture
+def peer_sessions():
+    """Two zenoh peer sessions of this process linked on a free loopback port: (the
+    listener, the one that connects to it)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sessions = []
+    for kind in ("listen", "connect"):
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5(f"{kind}/endpoints", json.dumps([endpoint]))
+        sessions.append(zenoh.open(config))
+    deadline = time.monotonic() + 10.0
+    while not list(sessions[1].info.peers_zid()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    try:
+        yield tuple(sessions)
+    finally:
+        for session in sessions:
+            session.close()
 
 
 # -- the attack tests' read-back of what the loop applied ------------------------------------

@@ -7,7 +7,9 @@ request and waits, bounded, for the plan solved for that instant; ``robot``, wit
 ``--plant franka``: the robot's state packets pace it, see :mod:`.robot`), reads plans,
 schedules and wrenches from zenoh without ever blocking, validates every sample (rejections
 are counted by key and reason, never applied), and publishes state, status and a liveliness
-token.
+token. Every tick watches the reflexes of :mod:`vicmpc.common.safety`; a reflex, or any
+error inside a tick, latches the safety stop (:mod:`.ticks`): the process never dies of a
+tick.
 """
 
 from __future__ import annotations
@@ -16,18 +18,20 @@ import argparse
 import collections
 import os
 import sys
+import threading
 import time
 
 import numpy as np
 import zenoh
 
 from vicmpc.common import protocol as P
-from vicmpc.common.errors import GainError, VicmpcError
-from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy, tick_fields
+from vicmpc.common.errors import VicmpcError
+from vicmpc.common.kref import TimedSchedule, TooManySchedules
+from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy
 from vicmpc.common.plant import MujocoPlant
+from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySettings, SafetyStop
 from vicmpc.common.scenarios import Scenario, make_scenario
-from vicmpc.common.schedules import TimedSchedule
-from vicmpc.common.strategies import MpcStrategy, Plan
+from vicmpc.common.strategies import Gains, MpcStrategy, Plan, Strategy
 
 from ..affinity import apply_affinity
 from ..plant_flags import choose_clock
@@ -39,7 +43,15 @@ from ..transport import (
 from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
-from .realtime import RingStats, SlackCollector, lock_memory, realtime_priority
+from .realtime import (
+    RingStats,
+    SlackCollector,
+    StealMeter,
+    lock_memory,
+    realtime_priority,
+)
+from .settings_server import SettingsServer, Snapshot
+from .ticks import Ticks
 from .wrenches import WrenchBoard
 
 #: Samples read per channel per tick (bounded work).
@@ -48,7 +60,7 @@ READS_PER_TICK = 4
 INPUT_EVERY = 10
 
 
-class LoopService(Commands):
+class LoopService(Commands, Ticks):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
@@ -63,11 +75,17 @@ class LoopService(Commands):
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
         self.latency = RingStats()
-        self.inbox = PlanInbox(0, self.latency)  # m is set by reset()
+        self.inbox = PlanInbox(self.latency)  # configured by reset()
+        self.kref_lock = threading.Lock()  # K_ref is read by the inbox on zenoh's thread
+        self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
         self.commands = {verb: session.declare_queryable(P.key(self.robot, f"cmd/{verb}"),
-                                                         ring(8)) for verb in P.VERBS}
+                                                         ring(8)) for verb in P.COMMANDS}
+        self.kref: TimedSchedule | None = None  # the one owner of K_ref (set by reset)
+        self.settings = SettingsServer(self.sender)
+        self.settings_q = session.declare_queryable(P.key(self.robot, "cmd/settings"),
+                                                    self.settings)
         self.token = session.liveliness().declare_token(P.key(self.robot, "alive/loop"))
         self.shutdown = False
         self.status_period = args.status_period
@@ -80,6 +98,7 @@ class LoopService(Commands):
         self.scheduling = "n/a"
         self.memory = "n/a"
         self.affinity = "n/a"
+        self.steal: StealMeter | None = None
         self.collector: SlackCollector | None = None
         self.stop_at: float | None = None
         self.reset(args.scenario, args.strategy, args.friction)
@@ -91,23 +110,32 @@ class LoopService(Commands):
         self.scenario, self.plant = self.start_plant(make_scenario(scenario, friction=friction))
         self.strategy_name = strategy
         self.friction = self.scenario.friction
-        self.kref = TimedSchedule(self.scenario.schedule)
-        self.strategy = make_strategy(strategy, self.scenario)
+        if self.kref is None:
+            self.kref = TimedSchedule(self.scenario.schedule)
+        else:  # the same store: its version moves on, so an MPC sees the change
+            self.kref.reset(self.scenario.schedule)
+        self.max_age = (self.plan_max_age if self.plan_max_age is not None
+                        else self.scenario.mpc.T)
+        self.reflexes = Reflexes.for_scenario(self.scenario)
+        self.gain_limits = GainLimits.for_task(self.scenario.task, self.scenario.safety)
+        self.safety.non_finite_ticks = self.scenario.safety.non_finite_ticks
+        self.strategy = self._make_strategy(strategy)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
+        self._non_finite_seen = 0  # the guard's non-finite count at the last tick
         self.plant_state = self.plant.state()
         self.k = 0
         self.wrench_board = WrenchBoard()
-        self.inbox.m = self.scenario.task.m
+        self.inbox.configure(self.m, self.scenario.mpc, PlanLimits.for_scenario(self.scenario),
+                             self._kref_at_many)
         self.inbox.reset()
         self.kref_guard = P.SequenceGuard()
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
-        self.max_age = (self.plan_max_age if self.plan_max_age is not None
-                        else self.scenario.mpc.T)
         self.tick_times, self.periods = RingStats(), RingStats()
         self.misses = self.overruns = self.sim_timeouts = 0
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
         self._tau_peak = np.zeros(self.scenario.robot.n)  # largest |τ| per joint since reset
+        self._offer_settings()
 
     def start_plant(self, scenario: Scenario) -> tuple[Scenario, MujocoPlant]:
         """The scenario as run and a new emulator at its initial state."""
@@ -121,6 +149,20 @@ class LoopService(Commands):
     @property
     def m(self) -> int:
         return self.scenario.task.m
+
+    def _make_strategy(self, name: str, current: Gains | None = None) -> Strategy:
+        """A strategy for the scenario; an MPC one follows plans at most the plan age old,
+        checks their gains against the absolute bounds and counts what it refuses here."""
+        strategy = make_strategy(name, self.scenario, current=current)
+        if isinstance(strategy, MpcStrategy):
+            strategy.max_age, strategy.limits = self.max_age, self.gain_limits
+            strategy.rejections = self.rejections
+        return strategy
+
+    def _kref_at_many(self, times: np.ndarray) -> np.ndarray:
+        """K_ref at ``times`` [s] (len(times), m, m), from any thread."""
+        with self.kref_lock:
+            return self.kref.at_many(times)
 
     # -- inputs ---------------------------------------------------------------------------
     def _reject(self, name: str, reason: str) -> None:
@@ -142,11 +184,15 @@ class LoopService(Commands):
             if self.strategy.accept(plan):
                 self.accepted["gains"] += 1
 
-    def _read_inputs(self) -> None:
+    def _read_inputs(self, plans: bool = True) -> None:
+        """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks
+        schedules and wrenches."""
         self.inbox.now, self.inbox.max_age = self.plant_state.t, self.max_age
-        self._apply_plan(self._timely(self.inbox.take()))
+        if plans:
+            self._apply_plan(self._timely(self.inbox.take()))
         if self.k % INPUT_EVERY:
             return
+        self.kref.prune(self.plant_state.t)
         for _ in range(READS_PER_TICK):
             sample = self.kref_sub.try_recv()
             if sample is None:
@@ -164,8 +210,20 @@ class LoopService(Commands):
         except P.ProtocolError as exc:
             self._reject("kref", exc.reason)
             return
-        self.kref.add(start, schedule)
+        try:
+            with self.kref_lock:
+                self.kref.add(start, schedule)
+        except TooManySchedules:
+            self._reject("kref", "too_many")
+            return
         self.accepted["kref"] += 1
+
+    def _offer_settings(self) -> None:
+        """Hand cmd/settings the store at its current version (before a sample states it)."""
+        if self.settings.version != self.kref.version:
+            self.settings.offer(Snapshot(self.kref.version, self.plant_state.t,
+                                         self.scenario.name, self.m, self.scenario.mpc,
+                                         self.kref.entries()))
 
     def _read_wrench(self, sample) -> None:
         try:
@@ -180,19 +238,21 @@ class LoopService(Commands):
         """The next state sample: this tick's fields (:func:`tick_fields`) and the loop's."""
         self.seq += 1
         core = self.core
+        self._offer_settings()
         source = fields.pop("gain_source", None)
+        fields.pop("safety", None)  # the stop's reason goes instead
         del fields["t"]
         return P.encode(
             "state", seq=self.seq, t=self.plant_state.t, sender=self.sender,
             m=self.m, n=self.scenario.robot.n, Lambda=core.state.Lambda, H=core.modes.H,
             watchdog=getattr(self.strategy, "state", "n/a"), strategy=self.strategy_name,
             solve=solve, kref_count=self.kref.count, plant=self.plant_name,
-            fault=self.fault or "",
+            fault=self.fault or "", kref_version=self.kref.version, safety=self.safety.reason,
             gain_source=SOURCES[source] if source is not None else "n/a", **fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         payload = self.encode_state(fields, solve)
-        self.inbox.sent(self.seq)
+        self.inbox.sent(self.seq, self.plant_state.t, self.core.state.Lambda, self.core.modes.H)
         self.state_pub.put(payload)
 
     def _solve_request(self) -> None:
@@ -228,45 +288,28 @@ class LoopService(Commands):
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "memory": self.memory, "affinity": self.affinity,
+            "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
             "state_to_gains_ms": self.latency.summary(scale=1e3),
+            "plan_check_us": self.inbox.check_cost(),
             "watchdog": getattr(strategy, "state", "n/a"),
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
+            **self._safety_status(),
             "rejections": dict(self.rejections + self.inbox.rejections),
             "accepted": dict(self.accepted + self.inbox.counts),
             "guard": self.core.guard.counters.as_dict(),
             "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
+            "kref_version": self.kref.version, "kref_ids": self.kref.ids(),
+            "settings_replies": self.settings.replies,
+            "settings_replies_failed": self.settings.failed,
             **self.plant_status(),
         }
         self.status_pub.put(P.encode("status", seq=self.status_seq, t=self.plant_state.t,
                                      sender=self.sender, service="loop", data=data))
 
-    # -- the tick -------------------------------------------------------------------------
-    def tick(self) -> None:
-        self._read_inputs()
-        plant_state = self.plant_state
-        try:
-            self.core.prepare(plant_state)
-        except GainError as exc:
-            ident = self.kref.id_at(plant_state.t)
-            if ident != 0 and self.kref.drop(ident):  # a schedule that is not SPD here: drop it
-                self._reject("kref", "not_spd_at_runtime")
-                self.core.prepare(plant_state)
-            else:
-                self.fault = str(exc)
-                self.running = False
-                return
-        if (self.clock == "sim" and isinstance(self.strategy, MpcStrategy)
-                and self.k % self.period_ticks == 0):
-            self._solve_request()
-        tick = self.core.act(plant_state)
-        wrench = self.wrench_board.at(plant_state.t)
-        if self.k % self.decimation == 0:
-            self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
-        self.step_plant(tick.tau, wrench)
-
+    # -- the tick (:mod:`.ticks`) ------------------------------------------------------------
     def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
         """The tick's last step: the wrench (set only when it changes), one plant period."""
         if (wrench != self.plant.applied_wrench).any():
@@ -281,6 +324,7 @@ class LoopService(Commands):
         if self.clock in ("realtime", "robot"):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()
+            self.steal = StealMeter(os.sched_getaffinity(0))
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
@@ -294,6 +338,8 @@ class LoopService(Commands):
             if now_mono >= next_status:  # in the slack before this tick's deadline
                 self._publish_status()
                 collector.collect()
+                if self.steal is not None:
+                    self.steal.period(self.misses)
                 next_status = now_mono + self.status_period
             if not self.running or self.k % INPUT_EVERY == 0:
                 self._handle_commands()

@@ -2,10 +2,11 @@
 
 In one process:
 
-    vicmpc sim SCENARIO --strategy {constant,naive,mpc} [--duration S] --out DIR
+    vicmpc sim SCENARIO --strategy STRATEGY [--duration S] --out DIR
     vicmpc solve PROBLEM.json [--solver reference]
     vicmpc plot DIR
     vicmpc export TRACE.npz --format mcap --out FILE.mcap
+    vicmpc compare SCENARIO… [--strategies a,b,…] [--duration S] --out DIR
 
 Against the running services (see :mod:`.live`): up, down, status, kref, force, scenario,
 record, recover, watch, router, fleet, soak (:mod:`.soak`).
@@ -34,6 +35,7 @@ from vicmpc.common.trace import check_trace
 from ..plant_flags import add_plant_arguments, choose_clock
 from ..transport import add_zenoh_arguments, robot_id
 from .arguments import check_bench_arguments, check_placement, check_seconds, load_run
+from .tracefile import write_trace
 
 
 def _on_off(value: str) -> bool:
@@ -82,7 +84,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     result = run(scenario, args.strategy, args.duration, args.latency, progress)
     check_trace(result.trace)
-    np.savez_compressed(out / "trace.npz", **result.trace)
+    write_trace(out / "trace.npz", result.trace)
     metrics = summarise(result.trace, result.info)
     metrics["wall_s"] = time.perf_counter() - started
     metrics["info"] = result.info
@@ -321,6 +323,9 @@ def parser() -> argparse.ArgumentParser:
                         help="mcap: protobuf channels for Foxglove and Rerun")
     export.add_argument("--out", required=True, help="the file to write, e.g. run.mcap")
     export.set_defaults(func=cmd_export)
+    from .compare import add_parser as add_compare
+
+    add_compare(sub)
     bench = sub.add_parser("bench", help="benchmarks, side by side in one run")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     mpc = bench_sub.add_parser("mpc", help="the solvers side by side, cold and warm")

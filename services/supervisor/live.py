@@ -33,6 +33,7 @@ from vicmpc.common.errors import VicmpcError
 from vicmpc.common.inputs import output_dir, parse_json, read_json
 from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.metrics import summarise
+from vicmpc.common.safety import reflex_index
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import from_dict, to_dict, validate
 from vicmpc.common.trace import TraceBuilder, check_trace
@@ -40,6 +41,7 @@ from vicmpc.common.trace import TraceBuilder, check_trace
 from ..security import credentials
 from ..transport import open_session, publisher, wait_for_peers
 from .fleet import SERVICES, collect, report, rows
+from .tracefile import write_trace
 
 
 class Link:
@@ -138,7 +140,7 @@ def _zenoh_flags(args) -> list[str]:
 
 def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
     py = sys.executable
-    common = ["--scenario", args.scenario, "--clock", args.clock, *_zenoh_flags(args)]
+    common = ["--clock", args.clock, *_zenoh_flags(args)]  # the MPC asks the loop the rest
     if args.cpus is not None:
         common += ["--cpus", args.cpus]
     loop_only = ["--friction", args.friction] if args.friction else []
@@ -147,8 +149,8 @@ def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
     if args.spin is not None:
         loop_only += ["--spin", str(args.spin)]
     return {
-        "loop": [py, "-m", "vicmpc.services.loop.main", *common, "--strategy", args.strategy,
-                 *loop_only, *_plant_flags(args)],
+        "loop": [py, "-m", "vicmpc.services.loop.main", "--scenario", args.scenario, *common,
+                 "--strategy", args.strategy, *loop_only, *_plant_flags(args)],
         "mpc": [py, "-m", "vicmpc.services.mpc.main", *common, "--solver", args.solver],
         "supervisor": [py, "-m", "vicmpc.services.supervisor.cli", "watch", *_zenoh_flags(args)],
     }
@@ -234,7 +236,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     finally:
         link.close()
     print(json.dumps({k: answer.get(k) for k in ("message", "recovered", "recovery_s",
-                                                  "running", "t", "plant")}))
+                                                  "running", "t", "plant", "safety")}))
     return 0
 
 
@@ -407,6 +409,7 @@ class Recorder:
                 msg["wrench"] = np.zeros(6)
             msg["gain_source"] = SOURCES.index(msg["gain_source"]) \
                 if msg["gain_source"] in SOURCES else 0
+            msg["safety"] = reflex_index(msg["safety"] or "")
             self.trace.add_tick(msg)
             self.t = msg["t"]
         for msg in self._drain(self.gains, "gains"):
@@ -418,7 +421,7 @@ class Recorder:
 def write_run(trace: dict, info: dict, out: Path, plots: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     check_trace(trace)
-    np.savez_compressed(out / "trace.npz", **trace)
+    write_trace(out / "trace.npz", trace)
     metrics = summarise(trace, info)
     metrics["info"] = info
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
