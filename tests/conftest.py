@@ -1,4 +1,5 @@
 import bisect
+import contextlib
 import json
 import os
 import random
@@ -424,6 +425,28 @@ def absolute_gain_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     K = [safety.k_max_translation] * translations + [safety.k_max_rotation] * rotations
     D = [safety.d_max_translation] * translations + [safety.d_max_rotation] * rotations
     return np.array(K), np.array(D)
+
+
+def ended(pid: int) -> bool:
+    """Whether process ``pid`` has exited (gone, or a zombie nobody has reaped yet)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def wait_json(path: Path, predicate, timeout: float, what: str, logs=lambda: "") -> dict:
+    """The JSON in ``path`` once ``predicate`` holds for it (another process rewrites it);
+    AssertionError with the last one seen and ``logs()`` after ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    seen: dict = {}
+    while time.monotonic() < deadline:
+        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):
+            seen = json.loads(path.read_text())
+            if predicate(seen):
+                return seen
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}; last seen {seen}\n{logs()}")
 
 
 # -- two hosts: network namespaces --------------------------------------------------------------

@@ -19,7 +19,6 @@ to supersede the fuzzer's).
 
 import collections
 import json
-import os
 import time
 
 import msgpack
@@ -31,7 +30,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate, to_dict
 
-from .conftest import StateWatch, System, limit_violations
+from .conftest import StateWatch, System, ended, limit_violations
 from .fuzzing import Fuzzer, Tally, plan
 
 pytestmark = pytest.mark.integration
@@ -172,7 +171,7 @@ def test_fuzzing_every_key_while_the_loop_and_the_mpc_run(tmp_path):
         applied = watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=attack_start)
         replies = _replies(queries)
         final = _status(system)
-        alive = {name: _alive(pid) for name, pid in system.pids().items()}
+        alive = {name: not ended(pid) for name, pid in system.pids().items()}
         watch.close()
         session.close()
     finally:
@@ -219,10 +218,3 @@ def test_fuzzing_every_key_while_the_loop_and_the_mpc_run(tmp_path):
         assert counts["loop_unanswered"] <= 0.1 * QUERIES[key[4:]], (key, counts)
         assert rejected["cmd (loop)"].get(f"{key}:refused", 0) >= counts["loop_refused"]
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-        return True
-    except OSError:
-        return False

@@ -12,7 +12,6 @@ Times are printed (pytest -s); what is asserted is what the design promises in l
 watchdog holds once the newest plan is older than the plan age) and generous wall-clock bounds.
 """
 
-import contextlib
 import json
 import os
 import signal
@@ -29,7 +28,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
 
-from .conftest import CELL_ADDRESS, StateWatch, System
+from .conftest import CELL_ADDRESS, StateWatch, System, ended, wait_json
 
 pytestmark = pytest.mark.integration
 
@@ -87,7 +86,7 @@ class Faults:
         pid, killed_at = self.system.pids()[service], time.monotonic()
         os.kill(pid, signal.SIGKILL)
         deadline = time.monotonic() + 30.0
-        while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        while not ended(pid) and time.monotonic() < deadline:
             time.sleep(0.02)
         return killed_at
 
@@ -284,18 +283,6 @@ def record(out: str, endpoint: str) -> None:
     Path(out).write_text(json.dumps({"states": rows, "status": statuses}))
 
 
-def _wait_now(path: Path, predicate, timeout: float, what: str, logs) -> dict:
-    deadline = time.monotonic() + timeout
-    now: dict = {}
-    while time.monotonic() < deadline:
-        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):
-            now = json.loads(path.read_text())
-            if predicate(now):
-                return now
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}; last {now}\n{logs()}")
-
-
 def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_hosts, tmp_path):
     hub, cell = two_hosts.prefix(two_hosts.hub), two_hosts.prefix(two_hosts.cell)
     config = tmp_path / "peer.json5"
@@ -322,7 +309,7 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
             [*cell, sys.executable, "-c", "import sys; from tests.test_faults import record; "
              "record(*sys.argv[1:])", str(records), OBSERVER_ENDPOINT], cwd=REPO)
         now_file = Path(f"{records}.now")
-        now = _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["speed"], 90,
+        now = wait_json(now_file, lambda n: n["row"][2] == "plan" and n["speed"], 90,
                         "the loop following plans", logs)
         cut_s = min(max(2.0, (T + 0.5) / now["speed"]), 15.0)  # the plan runs out in the cut
         asked = time.time()
@@ -332,7 +319,7 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
         restoring = time.time()
         two_hosts.set_link(up=True)
         restored = time.time()
-        _wait_now(now_file, lambda n: n["row"][2] == "plan" and n["row"][0] > restored, 60,
+        wait_json(now_file, lambda n: n["row"][2] == "plan" and n["row"][0] > restored, 60,
                   "the loop following plans again", logs)
         observer.send_signal(signal.SIGTERM)
         observer.wait(30)

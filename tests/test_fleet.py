@@ -24,7 +24,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.supervisor.live import cmd_down
 from vicmpc.services.transport import open_session, wait_for_peers
 
-from .conftest import HUB_ADDRESS, free_port
+from .conftest import HUB_ADDRESS, free_port, wait_json
 
 pytestmark = pytest.mark.integration
 
@@ -190,18 +190,6 @@ def _progress(records: dict) -> dict:
     return now
 
 
-def _wait_observed(path: Path, predicate, timeout: float, what: str, logs=()) -> dict:
-    deadline = time.monotonic() + timeout
-    now: dict = {}
-    while time.monotonic() < deadline:
-        with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):
-            now = json.loads(path.read_text())
-            if predicate(now):
-                return now
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}; last seen {now}\n{_logs(*logs)}")
-
-
 def _no_cross_talk(records: dict, robot: str, other: str) -> dict:
     """Each plan of ``robot`` names a state of ``robot`` with the plan's loop time; plans checked
     against the other robot's states mostly do not fit (the check can fail)."""
@@ -289,8 +277,8 @@ def test_two_hosts_router_and_mpcs_on_one_loops_on_the_other(two_hosts, tmp_path
                 return all(now.get(r, {}).get("watchdog") == "plan"
                            and now[r]["wall"] > since and now[r]["speed"] for r in ("a", "b"))
 
-            now = _wait_observed(now_file, following, 60, "both loops following plans",
-                                 dirs.values())
+            now = wait_json(now_file, following, 60, "both loops following plans",
+                            lambda: _logs(*dirs.values()))
             before = _fleet(hub, flags, wait=1.5)
             assert before["a"]["alive"] == before["b"]["alive"] == {
                 "loop": True, "mpc": True, "supervisor": True}
@@ -303,8 +291,8 @@ def test_two_hosts_router_and_mpcs_on_one_loops_on_the_other(two_hosts, tmp_path
             time.sleep(cut_s)
             two_hosts.set_link(up=True)
             restored = time.time()
-            _wait_observed(now_file, lambda n: following(n, since=restored), 30,
-                           "both loops following plans again", dirs.values())
+            wait_json(now_file, lambda n: following(n, since=restored), 30,
+                      "both loops following plans again", lambda: _logs(*dirs.values()))
             after = _fleet(hub, flags, wait=1.5)
             started[-1].send_signal(signal.SIGTERM)
             started[-1].wait(30)

@@ -4,7 +4,6 @@ processes, and its checks of what it is given."""
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ import pytest
 from vicmpc.common.schedules import evaluate, validate
 from vicmpc.services.supervisor.soak import _growth, random_push, random_schedule
 
-from .conftest import free_port
+from .conftest import ended, free_port
 
 CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]
 
@@ -43,15 +42,8 @@ def test_a_short_soak_reports_rss_misses_holds_and_rejections(tmp_path):
     assert done.returncode == (0 if report["ok"] else 1), done.stderr[-3000:]
     assert report["ok"], (report["faults"], report["rss_growth"])
     assert not (tmp_path / "run" / "pids.json").exists()  # taken down
-    assert all(_ended(pid) for pid in report["pids"].values())
+    assert all(ended(pid) for pid in report["pids"].values())
 
-
-def _ended(pid: int) -> bool:
-    """Whether process ``pid`` has exited (gone, or a zombie nobody has reaped yet)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 def test_random_inputs_are_valid_and_vary():
