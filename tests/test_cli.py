@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -102,3 +103,20 @@ def test_a_client_without_its_router_gets_a_clear_error():
     done = _vicmpc("fleet", "--mode", "client", "--connect", "tcp/127.0.0.1:1")
     assert done.returncode == 2 and "router not reachable" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_a_killed_service_s_zombie_is_not_running():
+    """``up`` starts a killed service again before its new parent has reaped it."""
+    from vicmpc.services.supervisor.live import _alive
+
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        assert _alive(child.pid)
+        child.kill()
+        deadline = time.monotonic() + 10.0
+        while _alive(child.pid) and time.monotonic() < deadline:  # a zombie until wait()
+            time.sleep(0.01)
+        assert not _alive(child.pid) and child.poll() is not None
+    finally:
+        child.kill()
+        child.wait()

@@ -12,6 +12,7 @@ Times are printed (pytest -s); what is asserted is what the design promises in l
 watchdog holds once the newest plan is older than the plan age) and generous wall-clock bounds.
 """
 
+import collections
 import json
 import os
 import signal
@@ -106,13 +107,18 @@ class Faults:
         return self.watch.wait(lambda r: r[3] == "hold", timeout, "the watchdog holding",
                                since=since)
 
-    def ratio(self, since: float, seconds: float = 0.5) -> float:
-        """The median v/v_ref of the plans followed within ``seconds`` after wall time
-        ``since``."""
-        a = self.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=since)
-        keep = (a["source"] == "plan") & (a["wall"] <= since + seconds)
-        assert keep.sum() > 10, "too few plan samples to compare with v_ref"
-        return float(np.median(a["v"][keep] / a["v_ref"][keep]))
+    def ratio(self, since: float, samples: int = 200) -> float:
+        """The median v/v_ref of the first ``samples`` plan samples followed after wall time
+        ``since`` (waiting up to 30 s for them: on a busy machine plans come late)."""
+        deadline = time.monotonic() + 30.0
+        while True:
+            a = self.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=since)
+            plan = np.flatnonzero(a["source"] == "plan")[:samples]
+            if len(plan) == samples or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert len(plan) > 10, f"{len(plan)} plan samples heard: too few to compare with v_ref"
+        return float(np.median(a["v"][plan] / a["v_ref"][plan]))
 
     def close(self) -> None:
         for sub in self._subs:
@@ -332,8 +338,11 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
     heard = json.loads(records.read_text())
     rows = heard["states"]
     before = [r for r in rows if r[0] < cut]
-    held = next(r for r in rows if r[0] >= cut and r[2] == "hold")
-    resumed = next(r for r in rows if r[0] > restored and r[2] == "plan")
+    seen = collections.Counter(r[2] for r in rows if cut <= r[0] <= restored)
+    held = next((r for r in rows if r[0] >= cut and r[2] == "hold"), None)
+    resumed = next((r for r in rows if r[0] > restored and r[2] == "plan"), None)
+    assert held and resumed, (f"cut {cut_s:.1f} s at loop speed {now['speed']:.2f}: watchdog "
+                              f"during the cut {dict(seen)}, held {held}, resumed {resumed}")
     during = [r[2] for r in rows if held[0] <= r[0] <= restoring]
     lease = LEASE_MS / 1000.0
     in_cut = [r for r in rows if cut <= r[0] <= restored]

@@ -241,11 +241,16 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie does not: a killed service's, until its new
+    parent reaps it, must not keep ``up`` from starting it again)."""
     try:
         os.kill(pid, 0)
-        return True
     except OSError:
         return False
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True  # no /proc: what kill(pid, 0) said
 
 
 def _stop(pids: dict[str, int]) -> None:
