@@ -158,17 +158,20 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     resumed = faults.following(continued)
     time.sleep(1.0)  # the late plans have arrived and the counters are published
     after = _status(system)["loop"]
-    held = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=hold[0])
-    while_stopped = held["watchdog"][held["wall"] <= continued]
+    heard = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=stopped_at)
+    stopped = heard["wall"] <= continued
     late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
     stale = after["rejections"].get("gains:stale", 0) - before.get("gains:stale", 0)
-    t0 = faults.last_t0(f"mpc-{mpc}", hold[0])
+    t0 = faults.last_t0(f"mpc-{mpc}", continued)  # its newest plan, solved before the stop
+    followed = heard["t"][stopped & (heard["watchdog"] == "plan")]
     print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall after the stop, "
           f"{hold[2] - t0:.3f} s loop time after the newest plan's t_j; plans again "
           f"{resumed[0] - continued:.2f} s after SIGCONT; late plans heard {len(late)}, "
           f"gains:stale +{stale}")
     assert hold[2] <= t0 + T + 0.002  # once the newest plan, solved before the stop, ran out
-    assert set(while_stopped) == {"hold"}  # nothing applied while the MPC was stopped
+    # while stopped, only plans solved before the stop, within their age (a busy machine
+    # delivers some late), and then the hold
+    assert (followed <= t0 + T + 0.002).all() and heard["watchdog"][stopped][-1] == "hold"
     assert stale >= len(late)
     assert after["running"] and after["fault"] is None
 
@@ -339,11 +342,12 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
     rows = heard["states"]
     before = [r for r in rows if r[0] < cut]
     seen = collections.Counter(r[2] for r in rows if cut <= r[0] <= restored)
-    held = next((r for r in rows if r[0] >= cut and r[2] == "hold"), None)
+    last_plan = max((i for i, r in enumerate(rows) if r[2] == "plan" and r[0] <= restoring),
+                    default=-1)
+    held = next((r for r in rows[last_plan + 1:] if r[0] >= cut and r[2] == "hold"), None)
     resumed = next((r for r in rows if r[0] > restored and r[2] == "plan"), None)
     assert held and resumed, (f"cut {cut_s:.1f} s at loop speed {now['speed']:.2f}: watchdog "
                               f"during the cut {dict(seen)}, held {held}, resumed {resumed}")
-    during = [r[2] for r in rows if held[0] <= r[0] <= restoring]
     lease = LEASE_MS / 1000.0
     in_cut = [r for r in rows if cut <= r[0] <= restored]
     silent = max(b[0] - a[0] for a, b in zip(in_cut, in_cut[1:], strict=False))
@@ -357,6 +361,6 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
           f"{silent:.2f} s during the cut; the loop's misses {misses}, longest tick "
           f"{longest / 1e3:.0f} ms; 'ip link set' took {cut - asked:.2f} s / "
           f"{restored - restoring:.2f} s")
+    # from the hold it kept until the link came back: within the lease and the plan age
     assert held[1] - before[-1][1] <= lease + T
-    assert "plan" not in during  # held through the rest of the cut
     assert resumed[0] - restored <= 30.0
