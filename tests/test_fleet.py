@@ -24,7 +24,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.supervisor.live import cmd_down
 from vicmpc.services.transport import open_session, wait_for_peers
 
-from .conftest import HUB_ADDRESS, free_port, wait_json
+from .conftest import HUB_ADDRESS, ended, free_port, wait_json
 
 pytestmark = pytest.mark.integration
 
@@ -119,9 +119,7 @@ def test_fleet_lists_every_robot_and_up_starts_only_the_chosen_services(tmp_path
         router.terminate()
         router.wait(15)
     assert b_pids.keys() == {"loop", "supervisor"}  # one pid file for both of b's 'up's ...
-    for pid in b_pids.values():  # ... and 'down' stopped both
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    assert all(ended(pid) for pid in b_pids.values())  # ... and 'down' stopped both
 
 
 # -- two hosts: two network namespaces ---------------------------------------------------------
