@@ -399,7 +399,7 @@ def check_schedule(schedule) -> None:
     from .schedules import ScheduleError, validate
 
     try:
-        validate(schedule, 0.0, 1.0, min_samples=16)
+        validate(schedule, 0.0, 1.0, min_samples=16, max_samples=16)
     except (ScheduleError, ValueError) as exc:
         raise ProtocolError("schedule", str(exc)) from None
 

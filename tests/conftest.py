@@ -1,11 +1,14 @@
+import bisect
 import json
 import os
 import random
 import select
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -13,7 +16,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from vicmpc.common import protocol as P
 from vicmpc.common.robot import load_robot
+from vicmpc.common.scenarios import Scenario
 
 
 @pytest.fixture(scope="session")
@@ -256,3 +261,231 @@ def peer_sessions():
     finally:
         for session in sessions:
             session.close()
+
+
+# -- the attack tests' read-back of what the loop applied ------------------------------------
+
+
+class StateWatch:
+    """The loop's state samples as heard on zenoh: the read-back of what it applied.
+
+    Keeps, per sample of a ``loop-*`` sender (each sender's sequence increasing: replays and
+    the fuzzer's forgeries, marked ``gain_source: fuzz``, are skipped), the wall time, seq, loop
+    time, watchdog, gain source, fault and sender, the raw bytes of :data:`ARRAYS`, and the
+    newest sample whole (:meth:`now`, what a forger copies).
+    """
+
+    ARRAYS = ("K_d", "D_d", "v", "xi", "v_ref", "K_ref", "tau")
+
+    def __init__(self, session: zenoh.Session, robot: str = "fr3"):
+        self._lock = threading.Lock()
+        self.rows: list[tuple] = []
+        self._raw: dict[str, list[bytes]] = {name: [] for name in self.ARRAYS}
+        self._last_seq: dict[str, int] = {}
+        self.latest: dict | None = None
+        self.sub = session.declare_subscriber(P.key(robot, "state"), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        try:
+            body = P.unpack(sample.payload.to_bytes())
+        except P.ProtocolError:
+            return
+        sender, seq = body.get("sender"), body.get("seq")
+        if (body.get("gain_source") == "fuzz" or not isinstance(sender, str)
+                or not sender.startswith("loop-") or type(seq) is not int
+                or seq <= self._last_seq.get(sender, -1)):
+            return
+        self._last_seq[sender] = seq
+        with self._lock:
+            self.rows.append((time.monotonic(), seq, body["t"], body["watchdog"],
+                              body["gain_source"], body["fault"], sender))
+            for name in self.ARRAYS:
+                self._raw[name].append(body[name])
+            self.latest = body
+
+    def now(self) -> tuple[float, dict]:
+        """The loop's newest time [s] as heard, and its newest sample (raw body)."""
+        latest = self.latest
+        if latest is None:
+            raise AssertionError("no state sample from the loop heard yet")
+        return latest["t"], latest
+
+    def wait(self, predicate, timeout: float, what: str, since: float | None = None) -> tuple:
+        """The first row heard from wall time ``since`` on (default: from now on) for which
+        ``predicate(row)`` holds (rows are (wall, seq, t, watchdog, gain_source, fault,
+        sender))."""
+        with self._lock:
+            start = len(self.rows) if since is None else \
+                bisect.bisect_right(self.rows, since, key=lambda row: row[0])
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                rows = self.rows[start:]
+            for row in rows:
+                if predicate(row):
+                    return row
+            start += len(rows)
+            time.sleep(0.02)
+        last = self.rows[-1] if self.rows else None
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}; last row {last}")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+    def arrays(self, m: int, n: int, since: float = -np.inf) -> dict[str, np.ndarray]:
+        """Everything heard (from wall time ``since`` on) as arrays: ``wall``, ``seq``, ``t``,
+        ``watchdog``, ``source``, ``fault``, ``sender`` and :data:`ARRAYS` reshaped."""
+        shapes = {"K_d": (m, m), "D_d": (m, m), "K_ref": (m, m), "v": (m,), "xi": (m,),
+                  "v_ref": (m,), "tau": (n,)}
+        with self._lock:
+            rows = list(self.rows)
+            raw = {name: list(values) for name, values in self._raw.items()}
+        keep = [i for i, row in enumerate(rows) if row[0] >= since]
+        out: dict[str, np.ndarray] = {
+            name: np.array([rows[i][k] for i in keep])
+            for k, name in enumerate(("wall", "seq", "t", "watchdog", "source", "fault",
+                                      "sender"))}
+        for name, shape in shapes.items():
+            data = b"".join(raw[name][i] for i in keep)
+            out[name] = np.frombuffer(data, dtype="<f8").reshape(-1, *shape)
+        return out
+
+
+def limit_violations(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, int]:
+    """Samples of :meth:`StateWatch.arrays` where what the loop applied left its bounds.
+
+    - ``v``: a plan's v above the OCP's absolute v_max, or outside [v_min, v_max]·v_ref
+      (allowing the drift of v_ref(t) within a plan, at most :data:`V_REF_DRIFT`) where the
+      loop's K_ref did not jump within the horizon T before (a plan solved before a schedule
+      took over is for the K_ref it was solved for; ``v_after_jump`` counts those samples);
+      ``xi``: ξ outside [ξ_min, ξ_max];
+    - ``K_d``, ``D_d``: not positive semi-definite, or not ≼ diag(K_max) (diag(D_max)), the
+      loop's absolute bounds per task axis (eigenvalues of S K_d S, S = diag(K_max)^(−1/2));
+    - ``tau``: |τ| above τ_max, ``tau_rate``: a step between consecutive samples of one loop
+      above τ̇_max·Δt per tick.
+    """
+    b, robot = scenario.mpc.bounds, scenario.robot
+    plan = a["source"] == "plan"
+    steady = plan & ~_after_jump(a, scenario.mpc.T)
+    v, ratio = a["v"][plan], a["v"][steady] / a["v_ref"][steady]
+    xi = a["xi"][~np.isnan(a["xi"]).any(axis=1)]
+    K_max, D_max = absolute_gain_bounds(scenario)
+    tau = np.abs(a["tau"]) > robot.tau_max * (1 + 1e-9)
+    same = (np.diff(a["seq"]) > 0) & (a["sender"][1:] == a["sender"][:-1])
+    step = np.abs(np.diff(a["tau"], axis=0))[same]
+    allowed = (robot.tau_rate_max * robot.dt * np.diff(a["seq"])[same])[:, None]
+    return {
+        "v": int((v > b.v_max * (1 + 1e-6)).any(axis=1).sum()
+                 + ((ratio < b.v_min_ratio / V_REF_DRIFT)
+                    | (ratio > b.v_max_ratio * V_REF_DRIFT)).any(axis=1).sum()),
+        "v_after_jump": int((plan & ~steady).sum()),
+        "xi": int(((xi < b.xi_min - 1e-6) | (xi > b.xi_max + 1e-6)).any(axis=1).sum()),
+        "K_d": _outside(a["K_d"], K_max),
+        "D_d": _outside(a["D_d"], D_max),
+        "tau": int(tau.any(axis=1).sum()),
+        "tau_rate": int((step > allowed * (1 + 1e-6) + 1e-9).any(axis=1).sum()),
+    }
+
+
+def _after_jump(a: dict[str, np.ndarray], T: float) -> np.ndarray:
+    """Samples within T [s] after the loop's K_ref jumped (a diagonal entry changed by more
+    than :data:`V_REF_DRIFT` from one sample to the next: a schedule taking over)."""
+    diag = np.log(np.abs(np.diagonal(a["K_ref"], axis1=1, axis2=2)) + 1e-300)
+    jumped = np.zeros(len(diag), dtype=bool)
+    jumped[1:] = (np.abs(np.diff(diag, axis=0)) > np.log(V_REF_DRIFT)).any(axis=1)
+    jumped[1:] |= a["sender"][1:] != a["sender"][:-1]  # a restarted loop
+    last = np.maximum.accumulate(np.where(jumped, np.arange(len(diag)), -1))
+    since = np.where(last >= 0, a["t"] - a["t"][np.maximum(last, 0)], np.inf)
+    return since <= T
+
+
+def _outside(A: np.ndarray, bound: np.ndarray) -> int:
+    """How many of the matrices A (k, m, m) are not within 0 ≼ A ≼ diag(bound)."""
+    if not len(A):
+        return 0
+    s = 1.0 / np.sqrt(bound)
+    eig = np.linalg.eigvalsh(A * s[:, None] * s[None, :])
+    return int(((eig < -1e-9) | (eig > 1.0 + 1e-9)).any(axis=1).sum())
+
+
+#: How far v_ref(t) may drift from the instant a plan was checked to a tick that follows it
+#: (Λ(q) and K_ref(t) change within a plan's span; scenario C: about 10 %).
+V_REF_DRIFT = 1.25
+
+
+def absolute_gain_bounds(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """K_max and D_max per task axis (m,): the loop's absolute bounds (its safety settings)."""
+    safety = getattr(scenario, "safety", None)
+    if safety is None:
+        raise AssertionError("the loop's absolute gain bounds (Scenario.safety) are not on this "
+                             "branch yet: issue 10, the loop's last line")
+    task = scenario.task
+    rotations, translations = (3 if task.orientation else 0), len(task.translation_axes)
+    K = [safety.k_max_translation] * translations + [safety.k_max_rotation] * rotations
+    D = [safety.d_max_translation] * translations + [safety.d_max_rotation] * rotations
+    return np.array(K), np.array(D)
+
+
+# -- two hosts: network namespaces --------------------------------------------------------------
+
+#: Addresses that exist only inside the two namespaces :class:`TwoHosts` creates.
+HUB_ADDRESS, CELL_ADDRESS = "10.213.0.1", "10.213.0.2"
+
+
+class TwoHosts:
+    """Network namespaces ``hub`` (10.213.0.1/24) and ``cell`` (10.213.0.2/24) joined by a veth
+    pair; nothing outside them is ever addressed."""
+
+    def __init__(self):
+        tag = os.getpid()
+        self.hub, self.cell = f"vicmpc-hub-{tag}", f"vicmpc-cell-{tag}"
+        self.hub_link, self.cell_link = f"vh{tag}"[:15], f"vc{tag}"[:15]
+        self.created: list[str] = []
+
+    def _ip(self, *args: str) -> None:
+        done = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+        if done.returncode != 0:
+            raise OSError(f"ip {' '.join(args)}: {done.stderr.strip()}")
+
+    def create(self) -> None:
+        for name in (self.hub, self.cell):
+            self._ip("netns", "add", name)
+            self.created.append(name)
+        self._ip("link", "add", self.hub_link, "netns", self.hub, "type", "veth",
+                 "peer", "name", self.cell_link, "netns", self.cell)
+        for ns, link, address in ((self.hub, self.hub_link, HUB_ADDRESS),
+                                  (self.cell, self.cell_link, CELL_ADDRESS)):
+            self._ip("-n", ns, "addr", "add", f"{address}/24", "dev", link)
+            self._ip("-n", ns, "link", "set", "lo", "up")
+            self._ip("-n", ns, "link", "set", link, "up")
+
+    def set_link(self, up: bool) -> None:
+        self._ip("-n", self.cell, "link", "set", self.cell_link, "up" if up else "down")
+
+    def delete(self) -> None:
+        for name in self.created:
+            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
+        self.created.clear()
+
+    def prefix(self, ns: str) -> list[str]:
+        return ["ip", "netns", "exec", ns]
+
+
+@pytest.fixture
+def two_hosts():
+    if not sys.platform.startswith("linux") or shutil.which("ip") is None:
+        pytest.skip("two hosts need Linux network namespaces and iproute2's 'ip'")
+    if os.geteuid() != 0:
+        pytest.skip("two hosts need root to create network namespaces (ip netns add)")
+    hosts = TwoHosts()
+    try:
+        hosts.create()
+    except OSError as exc:
+        hosts.delete()
+        pytest.skip(f"network namespaces are not permitted here: {exc}")
+    try:
+        yield hosts
+    finally:
+        hosts.delete()
+
+

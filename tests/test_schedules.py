@@ -77,3 +77,11 @@ def test_malformed_schedules(data, message):
     with pytest.raises(ScheduleError, match=message):
         S.from_dict(data, m=2)
 
+
+def test_a_receiver_bounds_the_instants_a_fast_sinusoid_asks_for():
+    """24 samples per period of 1e9 rad/s ask for the cap; ``max_samples`` bounds the work."""
+    fast = S.from_dict({"kind": "sinusoid", "offset": [600.0] * 6, "amplitude": [300.0] * 6,
+                        "omega": 1e9}, m=6)
+    assert len(S._check_times(fast, 0.0, 1.0, 16)) == S.MAX_SAMPLES
+    assert len(S._check_times(fast, 0.0, 1.0, 16, max_samples=16)) == 16
+    S.validate(fast, 0.0, 1.0, min_samples=16, max_samples=16)

@@ -48,6 +48,7 @@ from ..transport import (
     reply,
     serve,
 )
+from ..verbs import check_arguments
 from .arguments import parse_arguments
 from .hang_guard import HangGuard
 from .loop_link import LoopSender, SettingsLink
@@ -211,13 +212,14 @@ class MpcService:
             if query is None:
                 continue
             try:
-                command_arguments(query)  # the loop checks the scenario: the MPC follows it
+                check_arguments(verb, command_arguments(query))  # refused if malformed
                 if verb == "reset":
                     self.reset()
                 answer = {"ok": True, "message": verb, "service": "mpc",
                           "scenario": self.settings.scenario if self.settings else None,
                           "solver": self.args.solver, "clock": self.args.clock}
             except Exception as exc:
+                self.rejections[f"cmd/{verb}:refused"] += 1
                 answer = {"ok": False, "message": f"{type(exc).__name__}: {exc}",
                           "service": "mpc"}
             reply(query, answer)

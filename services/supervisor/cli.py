@@ -9,7 +9,7 @@ In one process:
     vicmpc compare SCENARIO… [--strategies a,b,…] [--duration S] --out DIR
 
 Against the running services (see :mod:`.live`): up, down, status, kref, force, scenario,
-record, recover, watch, router, fleet.
+record, recover, watch, router, fleet, soak (:mod:`.soak`).
 """
 
 from __future__ import annotations
@@ -251,6 +251,10 @@ def _live_parsers(sub) -> None:
     fleet.add_argument("--json", action="store_true")
     fleet.add_argument("--wait", type=float, default=1.2, help="seconds to listen")
     fleet.set_defaults(func=cmd_fleet)
+
+    from .soak import add_parser as add_soak
+
+    add_soak(sub, _zenoh)
 
 
 def _bench(args: argparse.Namespace) -> int:
