@@ -11,7 +11,7 @@ cd "$root"
 # the simulator's communication reflex still trips at the system's start-up on a 2-core VM
 # (see README, Real robot).
 if [ $# -eq 0 ]; then
-  timeout 600 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
+  timeout 300 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
     tests/test_franka_loop.py || echo "franka-sim system tests failed (reported, not gating)" >&2
 fi
 exec .venv/bin/python -m pytest -q -m "not robot_timing" "$@"
