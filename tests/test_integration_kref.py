@@ -201,4 +201,6 @@ def test_a_schedule_the_loop_drops_is_gone_from_the_mpc_too(system):
     loop, mpc = _statuses(system)
     assert loop["rejections"].get("kref:too_many") == 1
     assert len(loop["kref_ids"]) == MAX_SCHEDULES + 1 and mpc["kref_ids"] == loop["kref_ids"]
-    assert mpc["counts"].get("stale_schedules", 0) == 0
+    # a sample whose settings could not be fetched in time is skipped, never solved stale
+    # (how many depends on the machine's load): the MPC ends on the loop's version
+    assert mpc["kref_version"] == loop["kref_version"]
