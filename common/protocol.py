@@ -210,7 +210,7 @@ def encode(kind: str, *, seq: int, t: float, sender: str, **fields: Any) -> byte
         if kind is np.ndarray:  # tobytes() is row-major whatever the strides
             body[name] = (value if value.dtype == _WIRE_FLOAT
                           else value.astype(_WIRE_FLOAT)).tobytes()
-        elif kind in _SCALARS:
+        elif kind in _SCALARS or kind is np.float64:  # a float64 scalar packs as a float
             body[name] = value
         else:
             body[name] = _plain(value)
