@@ -167,59 +167,50 @@ def _paper_fr3() -> Scenario:
     )
 
 
-def _paper_fr3_contact() -> Scenario:
+def _fr3_at_home(name: str, schedule: Schedule, duration: float, friction: bool,
+                 pushes: tuple[Push, ...]) -> Scenario:
+    """The FR3 holding its home pose (full 6-D task, null-space posture at home, the MPC's
+    N = 30 settings), under ``schedule`` and ``pushes``."""
     robot = load_robot("fr3")
-    dynamics = TaskDynamics(robot)
-    p_home, R_home = dynamics.pose(FR3_HOME)
+    p_home, R_home = TaskDynamics(robot).pose(FR3_HOME)
     settings = _fr3_settings(robot, 30)
-    pushes = (
-        Push(1.0, 9.0, np.array([15.0, 0, 0, 0, 0, 0])),
-        Push(19.0, 9.0, np.array([0, -15.0, 0, 0, 0, 0])),
-        Push(40.0, 9.0, np.array([0, 0, 10.0, 0.5, 0, 0])),
-    )
     return Scenario(
-        name="paper-fr3-contact",
+        name=name,
         robot=robot,
         task=FULL_TASK,
         q0=FR3_HOME.copy(),
         qd0=np.zeros(robot.n),
         reference=SinusoidalPose(position=p_home, rotation=R_home),
-        schedule=Sinusoid(
-            offset=as_matrix([600.0, 600, 600, 80, 80, 80], 6),
-            amplitude=as_matrix([0.0, 100, 0, 0, 0, 0], 6),
-            omega=np.full((6, 6), 1.0),
-            phase=np.zeros((6, 6)),
-        ),
-        duration=50.0,
+        schedule=schedule,
+        duration=duration,
         mpc=settings,
         naive_damping=DampingRule(ratio=settings.xi_ref),
-        friction=True,
+        friction=friction,
         pushes=pushes,
         posture=NullSpacePosture(q_nominal=FR3_HOME.copy()),
     )
 
 
-def _stiffen_while_pushed() -> Scenario:
-    robot = load_robot("fr3")
-    dynamics = TaskDynamics(robot)
-    p_home, R_home = dynamics.pose(FR3_HOME)
-    settings = _fr3_settings(robot, 30)
-    low, high = np.diag([200.0, 600, 600, 80, 80, 80]), np.diag([2000.0, 600, 600, 80, 80, 80])
-    return Scenario(
-        name="stiffen-while-pushed",
-        robot=robot,
-        task=FULL_TASK,
-        q0=FR3_HOME.copy(),
-        qd0=np.zeros(robot.n),
-        reference=SinusoidalPose(position=p_home, rotation=R_home),
-        schedule=Table(times=[2.0, 2.1, 4.0, 4.1], values=[low, high, high, low]),
-        duration=8.0,
-        mpc=settings,
-        naive_damping=DampingRule(ratio=settings.xi_ref),
-        friction=False,
-        pushes=(Push(0.5, 6.0, np.array([15.0, 0, 0, 0, 0, 0])),),
-        posture=NullSpacePosture(q_nominal=FR3_HOME.copy()),
+def _paper_fr3_contact() -> Scenario:
+    schedule = Sinusoid(
+        offset=as_matrix([600.0, 600, 600, 80, 80, 80], 6),
+        amplitude=as_matrix([0.0, 100, 0, 0, 0, 0], 6),
+        omega=np.full((6, 6), 1.0),
+        phase=np.zeros((6, 6)),
     )
+    pushes = (
+        Push(1.0, 9.0, np.array([15.0, 0, 0, 0, 0, 0])),
+        Push(19.0, 9.0, np.array([0, -15.0, 0, 0, 0, 0])),
+        Push(40.0, 9.0, np.array([0, 0, 10.0, 0.5, 0, 0])),
+    )
+    return _fr3_at_home("paper-fr3-contact", schedule, 50.0, True, pushes)
+
+
+def _stiffen_while_pushed() -> Scenario:
+    low, high = np.diag([200.0, 600, 600, 80, 80, 80]), np.diag([2000.0, 600, 600, 80, 80, 80])
+    schedule = Table(times=[2.0, 2.1, 4.0, 4.1], values=[low, high, high, low])
+    pushes = (Push(0.5, 6.0, np.array([15.0, 0, 0, 0, 0, 0])),)
+    return _fr3_at_home("stiffen-while-pushed", schedule, 8.0, False, pushes)
 
 
 _BUILDERS = {
