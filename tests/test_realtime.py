@@ -39,8 +39,11 @@ def test_steal_meter_files_misses_by_whether_the_period_had_steal(tmp_path):
     assert abs(summary["stolen_ms"] - 2 * tick_ms) < 1e-9
 
 
-def test_steal_meter_reads_this_machine_s_proc_stat():
-    meter = StealMeter(os.sched_getaffinity(0))
-    assert meter._read() >= 0.0
-    meter.period(0)
-    assert meter.summary()["stolen_ms"] >= 0.0
+def test_steal_meter_reads_the_steal_column_of_this_machine_s_cpus():
+    cpus = os.sched_getaffinity(0)
+    meter = StealMeter(cpus)
+    with open("/proc/stat") as stat:
+        rows = {r[0]: r for r in (line.split() for line in stat) if r[0].startswith("cpu")}
+    expected = sum(int(rows[f"cpu{c}"][8]) for c in cpus) / os.sysconf("SC_CLK_TCK")
+    assert abs(meter._read() - expected) <= 0.1  # steal may tick on between the two reads
+    assert "cpu" not in meter.names  # the per-CPU rows, not the machine's total
