@@ -64,19 +64,30 @@ PHASE_2, PHASE_2_GAP_S = 400, 0.004
 
 def _capture(session: zenoh.Session, system: System, seconds: float) -> dict[str, list[bytes]]:
     """Real samples of every key, as the fuzzer's templates and replays: the services' own, and
-    a schedule and a wrench sent by the CLI."""
+    a schedule and a wrench sent by the CLI (sent again, up to three times, while this
+    session's subscribers have not seen them: the CLI confirms what the loop took, not what
+    every other subscriber did)."""
     ring = zenoh.handlers.RingChannel
     subs = {key: session.declare_subscriber(P.key("fr3", key), ring(256))
             for key in ("gains", "state", "status/loop", "kref", "wrench")}
     K0 = np.diag(evaluate(SCENARIO.schedule, 0.0))
-    system.cli("kref", "set", "--diag", *map(str, K0), "--in", "0.2", *system.zenoh_flags())
-    system.cli("force", "apply", "--wrench", "1", "0", "0", "0", "0", "0", "--duration", "0.05",
-               "--in", "0.1", *system.zenoh_flags())
-    time.sleep(seconds)
+    sends = {
+        "kref": ("kref", "set", "--diag", *map(str, K0), "--in", "0.2", *system.zenoh_flags()),
+        "wrench": ("force", "apply", "--wrench", "1", "0", "0", "0", "0", "0", "--duration",
+                   "0.05", "--in", "0.1", *system.zenoh_flags()),
+    }
     captured: dict[str, list[bytes]] = {}
-    for key, sub in subs.items():
-        while (sample := sub.try_recv()) is not None:
-            captured.setdefault(key, []).append(sample.payload.to_bytes())
+    for _ in range(3):
+        for key, command in sends.items():
+            if not captured.get(key):
+                system.cli(*command)
+        time.sleep(seconds)
+        for key, sub in subs.items():
+            while (sample := sub.try_recv()) is not None:
+                captured.setdefault(key, []).append(sample.payload.to_bytes())
+        if all(captured.get(key) for key in subs):
+            break
+    for sub in subs.values():
         sub.undeclare()
     assert all(captured.get(key) for key in subs), {k: len(v) for k, v in captured.items()}
     return captured

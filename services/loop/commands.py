@@ -82,5 +82,7 @@ class Commands:
             "t": self.plant_state.t, "decimation": self.decimation, "plan_max_age": self.max_age,
             "mpc_period": self.scenario.mpc.period, "T": self.scenario.mpc.T,
             "N": self.scenario.mpc.N, "robot": self.robot, "plant": self.plant_name,
-            "safety": self.safety.reason,
+            "safety": self.safety.reason, "kref_version": self.kref.version,
+            "kref_ids": self.kref.ids(), "kref_accepted": self.accepted["kref"],
+            "wrench_accepted": self.accepted["wrench"],
         }

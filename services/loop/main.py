@@ -301,7 +301,6 @@ class LoopService(Commands, Ticks):
             "accepted": dict(self.accepted + self.inbox.counts),
             "guard": self.core.guard.counters.as_dict(),
             "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
-            "kref_version": self.kref.version, "kref_ids": self.kref.ids(),
             "settings_replies": self.settings.replies,
             "settings_replies_failed": self.settings.failed,
             **self.plant_status(),

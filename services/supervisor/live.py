@@ -310,11 +310,28 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_time(link: Link, args) -> float:
-    if args.at is not None:
-        return float(args.at)
-    t = float(link.loop_reply("config")["t"])
-    return t + float(args.in_)
+#: Seconds ``kref set`` and ``force apply`` wait for the loop to count what they sent.
+CONFIRM_S = 2.0
+
+
+def _start_time(config: dict, args) -> float:
+    return float(args.at) if args.at is not None else float(config["t"]) + float(args.in_)
+
+
+def _send_confirmed(link: Link, kind: str, config: dict, start: float, **fields) -> dict:
+    """Put one ``kref`` or ``wrench`` and return the loop's configuration once it has counted
+    it: a message the loop refused (or never received) is an error, not a silent loss."""
+    before = int(config[f"{kind}_accepted"])
+    link.put(kind, t=start, start=start, **fields)
+    deadline = time.monotonic() + CONFIRM_S
+    while True:
+        config = link.loop_reply("config")
+        if int(config[f"{kind}_accepted"]) > before:
+            return config
+        if time.monotonic() > deadline:
+            raise VicmpcError(f"the loop did not take the {kind} within {CONFIRM_S:g} s: "
+                              f"'vicmpc status' lists its rejections ({kind}:<reason>)")
+        time.sleep(0.05)
 
 
 def _schedule_from_args(args, m: int):
@@ -338,11 +355,13 @@ def cmd_kref(args: argparse.Namespace) -> int:
     schedule = _schedule_from_args(args, m)  # refuses invalid input before any I/O
     link = Link(args)
     try:
-        start = _start_time(link, args)
-        link.put("kref", t=start, start=start, schedule=to_dict(schedule))
+        config = link.loop_reply("config")
+        start = _start_time(config, args)
+        taken = _send_confirmed(link, "kref", config, start, schedule=to_dict(schedule))
     finally:
         link.close()
-    print(json.dumps({"sent": "kref", "start": start, "schedule": to_dict(schedule)}))
+    print(json.dumps({"sent": "kref", "start": start, "schedule": to_dict(schedule),
+                      "kref_version": taken["kref_version"], "kref_ids": taken["kref_ids"]}))
     return 0
 
 
@@ -364,9 +383,10 @@ def cmd_force(args: argparse.Namespace) -> int:
     wrench = check_wrench(args.wrench, args.duration)
     link = Link(args)
     try:
-        start = _start_time(link, args)
-        link.put("wrench", t=start, wrench=wrench, frame="world", start=start,
-                 duration=float(args.duration))
+        config = link.loop_reply("config")
+        start = _start_time(config, args)
+        _send_confirmed(link, "wrench", config, start, wrench=wrench, frame="world",
+                        duration=float(args.duration))
     finally:
         link.close()
     print(json.dumps({"sent": "wrench", "start": start, "duration": args.duration,
