@@ -23,6 +23,9 @@ from .schedules import Schedule, dimension, evaluate, evaluate_many, from_dict, 
 
 #: Schedules besides the initial one a store holds at once (in force or waiting to start).
 MAX_SCHEDULES = 16
+#: Latest start a schedule may have, ahead of the loop's clock [s]: without a limit, sixteen
+#: schedules starting in 1e308 s would hold the store full and refuse every later one.
+MAX_LEAD = 600.0
 
 #: One schedule of a store: (start time [s] on the loop clock, id, schedule).
 Entry = tuple[float, int, Schedule]
@@ -30,6 +33,10 @@ Entry = tuple[float, int, Schedule]
 
 class TooManySchedules(ScheduleError):
     """A schedule arrived while the store already holds :data:`MAX_SCHEDULES`."""
+
+
+class StartTooLate(ScheduleError):
+    """A schedule would start more than :data:`MAX_LEAD` after the loop's time."""
 
 
 class TimedSchedule:
@@ -59,13 +66,21 @@ class TimedSchedule:
         self._start(initial)
         self.version += 1
 
-    def add(self, start: float, schedule: Schedule) -> int:
+    def add(self, start: float, schedule: Schedule, now: float | None = None) -> int:
         """Let ``schedule`` take over at ``start`` [s] (loop clock); returns its id (1, 2, …).
+
+        Args:
+            now: the loop's time [s], if the start is to be checked against :data:`MAX_LEAD`.
 
         Raises:
             ScheduleError: a schedule of another task dimension.
+            StartTooLate: ``start`` is more than :data:`MAX_LEAD` after ``now``.
             TooManySchedules: the store holds :attr:`limit` schedules besides the initial one.
         """
+        if now is not None and not start <= now + MAX_LEAD:
+            raise StartTooLate(
+                f"the schedule starts at {start:g} s, more than {MAX_LEAD:g} s after the "
+                f"loop's time {now:g} s: send it closer to its start")
         if dimension(schedule) != self.m:
             raise ScheduleError(
                 f"schedule is {dimension(schedule)}-dimensional, the task space is {self.m}"

@@ -157,7 +157,9 @@ class Fuzzer:
             body[name] = self._pick([1e308, -1e308, 1e30])
         else:
             body[name] = np.full(_array(body[name]).shape, self._pick([1e300, 1e30])).tobytes()
-        return self._encode(key, body), name in _HUGE_REJECTED[key]
+        must = name in _HUGE_REJECTED[key] or (key == "kref" and name == "start"
+                                              and body[name] > 0)  # a past start is fine
+        return self._encode(key, body), must
 
     def _not_spd(self, key: str):
         body = self._fresh(key)

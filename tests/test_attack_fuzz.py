@@ -145,8 +145,14 @@ def _delta(after: dict, before: dict, prefix: str) -> dict[str, int]:
 def _restore(system: System, watch: StateWatch) -> float:
     """The scenario's schedule from now on; the seconds until the loop follows a plan again."""
     started = time.monotonic()
-    system.cli("kref", "set", "--schedule", json.dumps(to_dict(SCENARIO.schedule)), "--in", "0",
-               *system.zenoh_flags())
+    for _ in range(5):  # the fuzzer's last schedules fill the store until they start (0.5 s)
+        done = system.cli("kref", "set", "--schedule", json.dumps(to_dict(SCENARIO.schedule)),
+                          "--in", "0", *system.zenoh_flags(), check=False)
+        if done.returncode == 0:
+            break
+        assert "too_many" in done.stderr, done.stderr
+        time.sleep(0.6)
+    assert done.returncode == 0, done.stderr
     watch.wait(lambda row: row[3] == "plan" and row[0] > started + 1.0, 60,
                "the loop following plans after the attack")
     return time.monotonic() - started

@@ -6,7 +6,13 @@ import pytest
 
 from vicmpc.common import schedules as S
 from vicmpc.common.errors import ScheduleError
-from vicmpc.common.kref import MAX_SCHEDULES, TimedSchedule, TooManySchedules
+from vicmpc.common.kref import (
+    MAX_LEAD,
+    MAX_SCHEDULES,
+    StartTooLate,
+    TimedSchedule,
+    TooManySchedules,
+)
 
 
 def _constant(k: float, m: int = 1) -> S.Schedule:
@@ -82,6 +88,18 @@ def test_past_the_limit_a_schedule_is_refused_until_some_have_started():
     timed.prune(12.0)  # three have started: two are superseded
     timed.add(50.0, _constant(1.0))
     assert timed.at(60.0)[0, 0] == 1.0
+
+
+@pytest.mark.parametrize("start", [5.0 + MAX_LEAD + 1e-6, 1e308, float("inf"), float("nan")])
+def test_a_start_past_the_lead_is_refused_and_leaves_the_store_as_it_was(start):
+    timed = TimedSchedule(_constant(100.0))
+    version = timed.version
+    with pytest.raises(StartTooLate, match="closer to its start"):
+        timed.add(start, _constant(200.0), now=5.0)
+    assert timed.version == version and timed.ids() == [0]
+    timed.add(5.0 + MAX_LEAD, _constant(200.0), now=5.0)  # the lead itself is allowed
+    timed.add(2.0, _constant(300.0), now=5.0)  # so is a past start
+    assert timed.ids() == [0, 2, 1]
 
 
 def test_the_wire_form_rebuilds_the_same_store():

@@ -83,6 +83,13 @@ class Commands:
             "mpc_period": self.scenario.mpc.period, "T": self.scenario.mpc.T,
             "N": self.scenario.mpc.N, "robot": self.robot, "plant": self.plant_name,
             "safety": self.safety.reason, "kref_version": self.kref.version,
-            "kref_ids": self.kref.ids(), "kref_accepted": self.accepted["kref"],
-            "wrench_accepted": self.accepted["wrench"],
+            "kref_ids": self.kref.ids(), **self._received("kref"), **self._received("wrench"),
         }
+
+    def _received(self, kind: str) -> dict:
+        """How many ``kind`` samples the loop took, and refused by reason (for a sender that
+        confirms what it put)."""
+        prefix = f"{kind}:"
+        return {f"{kind}_accepted": self.accepted[kind],
+                f"{kind}_rejected": {k[len(prefix):]: n for k, n in self.rejections.items()
+                                     if k.startswith(prefix)}}

@@ -26,7 +26,7 @@ import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
-from vicmpc.common.kref import TimedSchedule, TooManySchedules
+from vicmpc.common.kref import StartTooLate, TimedSchedule, TooManySchedules
 from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy
 from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySettings, SafetyStop
@@ -212,9 +212,12 @@ class LoopService(Commands, Ticks):
             return
         try:
             with self.kref_lock:
-                self.kref.add(start, schedule)
+                self.kref.add(start, schedule, now=self.plant_state.t)
         except TooManySchedules:
             self._reject("kref", "too_many")
+            return
+        except StartTooLate:
+            self._reject("kref", "start_too_late")
             return
         self.accepted["kref"] += 1
 

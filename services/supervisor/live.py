@@ -320,17 +320,23 @@ def _start_time(config: dict, args) -> float:
 
 def _send_confirmed(link: Link, kind: str, config: dict, start: float, **fields) -> dict:
     """Put one ``kref`` or ``wrench`` and return the loop's configuration once it has counted
-    it: a message the loop refused (or never received) is an error, not a silent loss."""
-    before = int(config[f"{kind}_accepted"])
+    it: a message the loop refused (or never received) is an error naming the reason, not a
+    silent loss."""
+    accepted, rejected = int(config[f"{kind}_accepted"]), dict(config[f"{kind}_rejected"])
     link.put(kind, t=start, start=start, **fields)
     deadline = time.monotonic() + CONFIRM_S
     while True:
         config = link.loop_reply("config")
-        if int(config[f"{kind}_accepted"]) > before:
+        if int(config[f"{kind}_accepted"]) > accepted:
             return config
+        refused = sorted(reason for reason, n in config[f"{kind}_rejected"].items()
+                         if n > rejected.get(reason, 0))
+        if refused:
+            raise VicmpcError(f"the loop refused the {kind}: {', '.join(refused)} (its "
+                              "rejection counts; 'vicmpc status' shows them all)")
         if time.monotonic() > deadline:
             raise VicmpcError(f"the loop did not take the {kind} within {CONFIRM_S:g} s: "
-                              f"'vicmpc status' lists its rejections ({kind}:<reason>)")
+                              "is another supervisor sending, or the network dropping it?")
         time.sleep(0.05)
 
 
