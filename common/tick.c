@@ -445,6 +445,18 @@ int vicmpc_tick_dynamics(vicmpc_tick *c) { return task_dynamics(c); }
 
 int vicmpc_tick_modes(vicmpc_tick *c) { return modes(c); }
 
+int vicmpc_tick_modes_stack(vicmpc_tick *c) {
+    const int m = c->m, mm = m * m;
+    for (int i = 0; i < c->steps; i++) {
+        memcpy(c->K_ref, c->K_stack + i * mm, sizeof(double) * mm);
+        int status = modes(c);
+        if (status != VICMPC_TICK_OK) { c->failed_step = i; return status; }
+        memcpy(c->H_stack + i * mm, c->H, sizeof(double) * mm);
+        memcpy(c->v_stack + i * m, c->v, sizeof(double) * m);
+    }
+    return VICMPC_TICK_OK;
+}
+
 /* ---- eq. 3, the guards, the observer --------------------------------------------------- */
 
 static void control_torque(vicmpc_tick *c) {

@@ -31,12 +31,14 @@ SOURCE = Path(__file__).with_name("tick.c")
 
 #: Largest joint count and task dimension the kernel's stack buffers hold.
 NMAX, MMAX = 16, 6
+#: Most steps one ``modes_stack`` call diagonalises (a horizon's N + 1 nodes).
+STEPS_MAX = 64
 #: A task-space inertia entry above this [kg or kg m²] means the arm is at a singularity.
 SINGULAR_INERTIA = 1e4
 
 #: Values shared by C and Python: return codes of the entry points, the guard's bits.
 CONSTANTS = {
-    "NMAX": NMAX, "MMAX": MMAX, "SINGULAR_INERTIA": repr(SINGULAR_INERTIA),
+    "NMAX": NMAX, "MMAX": MMAX, "STEPS_MAX": STEPS_MAX, "SINGULAR_INERTIA": repr(SINGULAR_INERTIA),
     "OK": 0, "SINGULAR": 1, "NOT_SPD": 2,
     "GUARD_SATURATED": SATURATED, "GUARD_RATE_LIMITED": RATE_LIMITED,
     "GUARD_NON_FINITE": NON_FINITE,
@@ -80,10 +82,15 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("momentum0", "double*", ("n",)), ("integral", "double*", ("n",)),
     # task_wrench: a world-frame wrench [f; τ] at the frame in task coordinates (eq. 1)
     ("wrench", "double*", (6,)), ("F_ext", "double*", ("m",)),
+    # modes_stack: eq. 6 for one Λ and each K of a stack, slots continuing H step by step
+    ("steps", "int", ()), ("failed_step", "int", ()),
+    ("K_stack", "double*", (STEPS_MAX, "m", "m")), ("H_stack", "double*", (STEPS_MAX, "m", "m")),
+    ("v_stack", "double*", (STEPS_MAX, "m")),
 )
 
-#: The kernel's functions, each ``int vicmpc_tick_<name>(vicmpc_tick *)``, in tick order.
-ENTRY_POINTS = ("dynamics", "modes", "command", "observe", "task_wrench")
+#: The kernel's functions, each ``int vicmpc_tick_<name>(vicmpc_tick *)``: a tick's, in tick
+#: order, then the horizon's (the optimiser's eq. 6 and the loop's check of a plan).
+ENTRY_POINTS = ("dynamics", "modes", "command", "observe", "task_wrench", "modes_stack")
 
 _C_TYPES = {"int": ("int", ctypes.c_int), "int3": ("int", ctypes.c_int * 3),
             "double": ("double", ctypes.c_double),
@@ -163,8 +170,8 @@ class TickKernel:
             setattr(self._context, name, array.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
         self._context.n, self._context.m = n, m
         self._pointer = ctypes.byref(self._context)
-        self._dynamics, self._modes, self._command, self._observe, self._task_wrench = (
-            getattr(lib, f"vicmpc_tick_{name}") for name in ENTRY_POINTS)
+        (self._dynamics, self._modes, self._command, self._observe, self._task_wrench,
+         self._modes_stack) = (getattr(lib, f"vicmpc_tick_{name}") for name in ENTRY_POINTS)
 
     @property
     def context(self) -> _Context:
@@ -179,6 +186,12 @@ class TickKernel:
         """Eq. 6 for (Λ, K_ref), continuing the slots of ``H``; returns OK, SINGULAR or
         NOT_SPD (CONSTANTS)."""
         return self._modes(self._pointer)
+
+    def modes_stack(self) -> int:
+        """:meth:`modes` for ``K_stack[:steps]``, each step continuing the previous one's
+        slots (from ``H``), into ``H_stack`` and ``v_stack``; returns OK, or SINGULAR or
+        NOT_SPD with ``failed_step`` the step that was not positive definite."""
+        return self._modes_stack(self._pointer)
 
     def command(self) -> int:
         """Eq. 3 with ``K_d``, ``D_d`` into ``tau``, then the guards; returns the guard bits
@@ -212,23 +225,22 @@ def horizon_modes(Lambda: np.ndarray, K: np.ndarray,
                   H0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Eq. 6 for one Λ and each K of a stack (N+1, m, m), slots continuing H0 and then each
     previous step (what :meth:`.diagonalisation.ModeTracker.update_many` computes, to
-    round-off): H (N+1, m, m) and v (N+1, m); None where the kernel cannot be built.
+    round-off): H (N+1, m, m) and v (N+1, m); None where the kernel cannot be built or the
+    stack has more than :data:`STEPS_MAX` steps.
 
     Raises:
         GainError: Λ or a K of the stack is not positive definite (naming the step).
     """
-    m = Lambda.shape[0]
+    m, steps = Lambda.shape[0], len(K)
     kernel = _horizon_kernel(m)
-    if kernel is None:
+    if kernel is None or steps > STEPS_MAX:
         return None
     kernel.Lambda[:] = Lambda
     kernel.H[:] = H0
-    H, v = np.empty_like(K), np.empty(K.shape[:2])
-    for i in range(len(K)):
-        kernel.K_ref[:] = K[i]
-        status = kernel.modes()
-        if status != CONSTANTS["OK"]:
-            what = "Λ" if status == CONSTANTS["SINGULAR"] else f"K_ref[{i}]"
-            raise GainError(f"{what} is not positive definite")
-        H[i], v[i] = kernel.H, kernel.v
-    return H, v
+    kernel.K_stack[:steps] = K
+    kernel.context.steps = steps
+    status = kernel.modes_stack()
+    if status != CONSTANTS["OK"]:
+        what = "Λ" if status == CONSTANTS["SINGULAR"] else f"K_ref[{kernel.context.failed_step}]"
+        raise GainError(f"{what} is not positive definite")
+    return kernel.H_stack[:steps].copy(), kernel.v_stack[:steps].copy()
