@@ -8,14 +8,15 @@ diagonalisation (``modes``: slot-ordered H and v_ref of Λ(q(t)) and K_ref(t)). 
 - ``mpc``: the optimiser's plan through eq. 14, K_d = H_t diag(v*) H_tᵀ,
   D_d = 2 H_t diag(ξ* ⊙ √v*) H_tᵀ, with a watchdog (:class:`MpcStrategy`).
 
-Later baselines (energy tank, stability-condition VIC, filtered gains) implement the same
-protocol.
+The baselines (:mod:`.baselines`: filtered gains, energy tank, stability condition) implement
+the same protocol.
 """
 
 from __future__ import annotations
 
 import collections
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING, Protocol
 
@@ -57,6 +58,8 @@ class Plan:
         v: transformed eigenvalues per step and slot (N, m), positive.
         xi: damping ratios per step and slot (N, m).
         found: only found plans are applied.
+        verify: ``verify(i)`` is None where element i may be applied, else the reason it may
+            not (asked once per element, before it first applies; None: nothing to ask).
     """
 
     t0: float
@@ -64,6 +67,7 @@ class Plan:
     v: np.ndarray
     xi: np.ndarray
     found: bool = True
+    verify: Callable[[int], str | None] | None = field(default=None, compare=False)
 
     @property
     def N(self) -> int:
@@ -151,7 +155,8 @@ class MpcStrategy:
     Before the first plan it holds K_ref with the reference damping ratios.
 
     With ``limits``, the gains of each plan element are checked at the first tick it applies
-    (:class:`.safety.GainLimits`); an element past them drops the plan, counted in
+    (:class:`.safety.GainLimits`), and so is a received plan's element by its own
+    :attr:`Plan.verify`; an element failing either drops the plan, counted in
     :attr:`rejections`, and the watchdog holds.
 
     Args:
@@ -201,9 +206,10 @@ class MpcStrategy:
         index = max(index, 0)
         v, xi = plan.v[index], plan.xi[index]
         g = Gains(stiffness(modes.H, v), damping(modes.H, v, xi), v, xi, "plan")
-        if self.limits is not None and (self._checked[0] is not plan
-                                        or self._checked[1] != index):
-            reason = self.limits.exceeded(g.K, g.D)
+        if self._checked[0] is not plan or self._checked[1] != index:
+            verify = getattr(plan, "verify", None)  # a Solution has none: solved here
+            reason = (verify(index) if verify is not None else None) or (
+                self.limits.exceeded(g.K, g.D) if self.limits is not None else None)
             if reason:
                 self.rejections[f"gains:{reason}"] += 1
                 self.plan = None

@@ -9,6 +9,7 @@ from vicmpc.common.mpc import MpcSettings, build_problem
 from vicmpc.common.ocp import OcpBounds, prepare
 from vicmpc.common.safety import PlanLimits, sampled_v_max
 from vicmpc.common.schedules import Sinusoid, as_matrix
+from vicmpc.common.strategies import MpcStrategy
 from vicmpc.services.loop.inbox import PlanInbox
 from vicmpc.services.loop.realtime import RingStats
 
@@ -41,13 +42,18 @@ def _inbox(latency=None, now=10.0):
     return inbox
 
 
+def _modes(t0):
+    return ModeTracker().update(LAMBDA, KREF.at(t0))
+
+
 def _H(t0):
-    return ModeTracker().update(LAMBDA, KREF.at(t0)).H
+    return _modes(t0).H
 
 
 def _send(inbox, seq, t0):
     """The loop sent state sample ``seq`` at t0 (the plans below are solved for it)."""
-    inbox.sent(seq, t0, LAMBDA, _H(t0))
+    modes = _modes(t0)
+    inbox.sent(seq, t0, LAMBDA, modes.H, modes.v)
 
 
 def _v_ref(t0):
@@ -132,21 +138,40 @@ def test_each_bound_of_the_settings_is_a_reason_of_its_own():
 
 def test_the_box_is_the_optimisers_own_along_the_horizon():
     """v_ref changes from step to step (K_ref(t) does): the loop bounds each element as the
-    optimiser did, from the sample's Λ, H and its own K_ref(t_j + iΔt)."""
+    optimiser did, from the sample's Λ, H and its own K_ref(t_j + iΔt) — the first on
+    arrival, the later ones by the plan's ``verify``, the horizon computed once per plan."""
     inbox = _inbox()
     _send(inbox, 3, 1.0)
     horizon = _v_ref(1.0)
     assert np.ptp(horizon.v_ref[:, 0]) > 1.0  # the steps differ
-    inbox(_gains(1, v=horizon.v_upper))
-    inbox(_gains(2, v=horizon.v_lower))
-    assert not inbox.rejections
-    inbox(_gains(3, v=horizon.v_upper * (1 + 1e-4)))
+    for seq, v in ((1, horizon.v_upper), (2, horizon.v_lower)):
+        inbox(_gains(seq, v=v))
+        plan = inbox.take()
+        assert np.array_equal(plan.v, v) and [plan.verify(i) for i in range(3)] == [None] * 3
+    assert not inbox.rejections and inbox.check_cost()["count"] == 2
+    inbox(_gains(3, v=horizon.v_upper * (1 + 1e-4)))  # its first element is out: on arrival
+    assert inbox.rejections == {"gains:v_bounds": 1} and inbox.take() is None
     assert horizon.v_upper[0, 0] > horizon.v_upper[-1, 0]  # K_ref falls over this horizon
     inbox(_gains(4, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))  # the first step's bound
-    assert inbox.rejections == {"gains:v_bounds": 2}
-    assert inbox.check_cost()["count"] == 4 and inbox.check_cost()["max"] > 0.0
     plan = inbox.take()
-    assert np.array_equal(plan.v, horizon.v_lower)
+    assert plan.verify(0) is None and plan.verify(2) == "v_bounds"
+    assert plan.verify(1) == "v_bounds" and inbox.check_cost()["count"] == 3
+
+
+def test_a_later_element_out_of_its_box_is_refused_by_the_strategy_before_it_applies():
+    """The watchdog follows a plan whose second element is over its box: the first applies,
+    the second is refused (counted) at its first tick, and the strategy holds."""
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    horizon = _v_ref(1.0)
+    inbox(_gains(1, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))
+    strategy = MpcStrategy(SETTINGS.xi_ref)
+    assert strategy.accept(inbox.take())
+    modes = _modes(1.0)
+    assert strategy.gains(1.0, modes, KREF.at(1.0)).source == "plan"
+    held = strategy.gains(1.0 + SETTINGS.T / SETTINGS.N, modes, KREF.at(1.0))
+    assert held.source == "hold" and strategy.rejections == {"gains:v_bounds": 1}
+    assert strategy.plan is None and strategy.state == "hold"
 
 
 def test_reset_forgets_the_plan_the_samples_and_the_senders():

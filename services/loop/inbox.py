@@ -1,19 +1,26 @@
 """Plans received by the loop, decoded and checked on zenoh's thread rather than in a tick.
 
 The optimiser may publish a plan every millisecond; decoding and validating one costs tens of
-microseconds, checking it against the loop's settings a few hundred. :class:`PlanInbox` is
-the ``gains`` subscriber's callback: it runs on zenoh's thread, which holds the interpreter
-while the loop sleeps towards its next deadline, checks everything that does not depend on
-the loop's clock and keeps the newest valid plan. A tick only takes it (one reference) and
-checks its age again. Rejections are counted by reason here; the loop merges them into its
-own.
+microseconds. :class:`PlanInbox` is the ``gains`` subscriber's callback: it runs on zenoh's
+thread, which holds the interpreter while the loop sleeps towards its next deadline, checks
+everything that does not depend on the loop's clock and keeps the newest valid plan. A tick
+only takes it (one reference) and checks its age again. Rejections are counted by reason
+here; the loop merges them into its own.
 
 What a plan must be (:class:`vicmpc.common.safety.PlanLimits`): the layout, shapes and
 finiteness of the protocol, a strictly increasing sequence per sender, an age within the plan
 age, solved for a state sample this loop sent (``state_seq`` and t_j as sent, else
 ``unknown_state``), and one the optimiser could have returned for the loop's settings — its
-bounds recomputed here as the optimiser computes them, from the Λ and H of that sample and
-the loop's K_ref schedule over the plan's horizon.
+bounds recomputed as the optimiser computes them, from the Λ and H of that sample and the
+loop's K_ref schedule over the plan's horizon.
+
+The box of the first element is the sample's own v_ref (what the tick sent: eq. 6 of the
+same Λ and K_ref(t_j)), checked on arrival at no cost. The boxes of the later elements take
+eq. 6 over the whole horizon: they are recomputed once per plan, in the tick where its second
+element is first to apply (:attr:`~vicmpc.common.strategies.Plan.verify`). While the optimiser
+keeps up, every plan is superseded within its first element and none is recomputed; checking
+every arriving plan's horizon on zenoh's thread held the interpreter for hundreds of plans a
+second and delayed the plans behind it by tens of milliseconds.
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ class PlanInbox:
         self.settings: MpcSettings | None = None
         self.limits: PlanLimits | None = None
         self.reference: Callable[[np.ndarray], np.ndarray] | None = None
-        # per slot: (seq, t [s], perf_counter when sent [s], Λ, H) of a state sample sent
+        # per slot: (seq, t [s], perf_counter when sent [s], Λ, H, v_ref) of a state sample
         self._sent: list[tuple | None] = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._plan: Plan | None = None
@@ -68,10 +75,11 @@ class PlanInbox:
         (len(times), m, m), safe to call from zenoh's thread."""
         self.m, self.settings, self.limits, self.reference = m, settings, limits, reference
 
-    def sent(self, seq: int, t: float, Lambda: np.ndarray, H: np.ndarray) -> None:
-        """Note that state sample ``seq`` at loop time ``t`` [s] with Λ and H left now (the
-        arrays are kept, not copied: the loop makes new ones every tick)."""
-        self._sent[seq % SENT_SLOTS] = (seq, t, time.perf_counter(), Lambda, H)
+    def sent(self, seq: int, t: float, Lambda: np.ndarray, H: np.ndarray,
+             v_ref: np.ndarray) -> None:
+        """Note that state sample ``seq`` at loop time ``t`` [s] with Λ, H and v_ref left now
+        (the arrays are kept, not copied: the loop makes new ones every tick)."""
+        self._sent[seq % SENT_SLOTS] = (seq, t, time.perf_counter(), Lambda, H, v_ref)
 
     def reset(self) -> None:
         """Forget the held plan, the samples sent and the senders' sequences."""
@@ -96,7 +104,8 @@ class PlanInbox:
         self.latency.add(time.perf_counter() - sent[2])
         if self._plan is not None:
             self.counts["gains_superseded"] += 1
-        self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"])
+        self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],
+                          verify=self._later_elements(msg, sent))
         self._arrived.set()
 
     def _check(self, msg: dict) -> tuple:
@@ -107,25 +116,48 @@ class PlanInbox:
             raise P.ProtocolError("unknown_state", f"plan for state {msg['state_seq']} at "
                                                    f"t0 = {msg['t0']}: not a sample this loop "
                                                    "sent")
-        limits = self.limits
-        limits.check_plan(msg["N"], msg["dt"], msg["v"], msg["xi"])
+        self.limits.check_plan(msg["N"], msg["dt"], msg["v"], msg["xi"])
+        self.limits.check_box(msg["v"][:1], sent[5][None])
+        return sent
+
+    def _later_elements(self, msg: dict, sent: tuple) -> Callable[[int], str | None]:
+        """The plan's ``verify``: element i ≥ 1 against its box, the horizon's boxes computed
+        at the first call for such an element (in a tick)."""
+        v, t0, Lambda, H = msg["v"], msg["t0"], sent[3], sent[4]
+        boxes: list[np.ndarray | str] = []
+
+        def verify(index: int) -> str | None:
+            if index == 0:
+                return None  # checked on arrival
+            if not boxes:
+                boxes.append(self._horizon_v_ref(t0, Lambda, H))
+            if isinstance(boxes[0], str):
+                return boxes[0]
+            try:
+                self.limits.check_box(v[index:index + 1], boxes[0][index:index + 1])
+            except P.ProtocolError as exc:
+                return exc.reason
+            return None
+        return verify
+
+    def _horizon_v_ref(self, t0: float, Lambda: np.ndarray, H: np.ndarray) -> np.ndarray | str:
+        """v_ref (N, m) of eq. 6 over a plan's horizon as the optimiser bounded it, or
+        ``"reference"`` where the loop's K_ref there is not positive definite."""
         start = time.perf_counter()
         try:
-            K_ref = self.reference(horizon_times(self.settings, msg["t0"]))
-            _, v_ref = reference_modes(sent[3], K_ref, sent[4])
-        except (VicmpcError, ValueError, np.linalg.LinAlgError) as exc:
-            raise P.ProtocolError("reference", f"the loop's K_ref over the plan's horizon: "
-                                               f"{exc}") from None
+            K_ref = self.reference(horizon_times(self.settings, t0))
+            return reference_modes(Lambda, K_ref, H)[1][:-1]
+        except (VicmpcError, ValueError, np.linalg.LinAlgError):
+            return "reference"
         finally:
             seconds = time.perf_counter() - start
             self._checks += 1
             self._check_total += seconds
             self._check_max = max(self._check_max, seconds)
-        limits.check_box(msg["v"], v_ref[:-1])
-        return sent
 
     def check_cost(self) -> dict:
-        """The plans' v boxes recomputed so far: count, mean and max time [µs] (status/loop)."""
+        """The plans' horizon boxes recomputed so far: count, mean and max time [µs]
+        (status/loop)."""
         count = self._checks
         return {"count": count, "mean": 1e6 * self._check_total / count if count else None,
                 "max": 1e6 * self._check_max}

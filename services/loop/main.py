@@ -255,7 +255,8 @@ class LoopService(Commands, Ticks):
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         payload = self.encode_state(fields, solve)
-        self.inbox.sent(self.seq, self.plant_state.t, self.core.state.Lambda, self.core.modes.H)
+        self.inbox.sent(self.seq, self.plant_state.t, self.core.state.Lambda, self.core.modes.H,
+                        self.core.modes.v)
         self.state_pub.put(payload)
 
     def _solve_request(self) -> None:

@@ -318,12 +318,16 @@ def _start_time(config: dict, args) -> float:
     return float(args.at) if args.at is not None else float(config["t"]) + float(args.in_)
 
 
-def _send_confirmed(link: Link, kind: str, config: dict, start: float, **fields) -> dict:
+def _send_confirmed(link: Link, kind: str, config: dict, start: float,
+                    **fields) -> dict | None:
     """Put one ``kref`` or ``wrench`` and return the loop's configuration once it has counted
     it: a message the loop refused (or never received) is an error naming the reason, not a
-    silent loss."""
+    silent loss. None where the loop is not ticking (stopped, or on the sim clock between
+    steps): it reads the message at its next tick."""
     accepted, rejected = int(config[f"{kind}_accepted"]), dict(config[f"{kind}_rejected"])
     link.put(kind, t=start, start=start, **fields)
+    if config["clock"] == "sim" or not config["running"]:
+        return None  # read at the loop's next tick, which whoever drives the clock makes
     deadline = time.monotonic() + CONFIRM_S
     while True:
         config = link.loop_reply("config")
@@ -366,8 +370,10 @@ def cmd_kref(args: argparse.Namespace) -> int:
         taken = _send_confirmed(link, "kref", config, start, schedule=to_dict(schedule))
     finally:
         link.close()
+    confirmed = {} if taken is None else {"kref_version": taken["kref_version"],
+                                          "kref_ids": taken["kref_ids"]}
     print(json.dumps({"sent": "kref", "start": start, "schedule": to_dict(schedule),
-                      "kref_version": taken["kref_version"], "kref_ids": taken["kref_ids"]}))
+                      "taken": taken is not None, **confirmed}))
     return 0
 
 
@@ -391,12 +397,12 @@ def cmd_force(args: argparse.Namespace) -> int:
     try:
         config = link.loop_reply("config")
         start = _start_time(config, args)
-        _send_confirmed(link, "wrench", config, start, wrench=wrench, frame="world",
-                        duration=float(args.duration))
+        taken = _send_confirmed(link, "wrench", config, start, wrench=wrench, frame="world",
+                                duration=float(args.duration))
     finally:
         link.close()
     print(json.dumps({"sent": "wrench", "start": start, "duration": args.duration,
-                      "wrench": wrench.tolist()}))
+                      "wrench": wrench.tolist(), "taken": taken is not None}))
     return 0
 
 
