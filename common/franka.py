@@ -254,7 +254,8 @@ class FrankaPlant:
             FrankaError: after a fault, or when the robot refuses.
         """
         if self.fault is not None:
-            raise FrankaError(f"the robot stopped ({self.fault.describe()}): recover first")
+            raise FrankaError(f"the robot stopped ({self.fault.describe()}): clear it with "
+                              "'vicmpc recover' (cmd/recover) first")
         if self._control is None:
             try:
                 self._start()

@@ -240,6 +240,9 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
         quiet = franka_up.loop()
         time.sleep(0.5)
         still = franka_up.loop()
+        asked = time.monotonic()
+        refused = franka_up.command("start")  # the robot holds its reflex until a recovery
+        refused_in = time.monotonic() - asked
         started = time.monotonic()
         answer = franka_up.recover()
         recovered_in = time.monotonic() - started
@@ -249,11 +252,14 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
     print(f"\nstall 100 ms: '{faults[0][2]}' named {named_after * 1e3:.0f} ms after SIGCONT; "
           f"{len(after)} states after it; vicmpc recover took {recovered_in:.2f} s "
           f"(the loop's recovery {answer['recovery_s']:.2f} s), then {len(running)} states "
-          f"in 1 s")
+          f"in 1 s; a start before it refused in {refused_in * 1e3:.0f} ms")
     assert "communication_constraints_violation" in faults[0][2]
     assert named_after < 0.5
     assert not after  # no tick, hence no command, after the fault
     assert quiet["plant_guard"]["ticks"] == still["plant_guard"]["ticks"] and not still["running"]
+    assert not refused["ok"] and not refused["running"] and refused_in < 2.0, refused
+    assert "communication_constraints_violation" in refused["message"]
+    assert "vicmpc recover" in refused["message"]
     assert "communication_constraints_violation" in answer["recovered"]
     assert len(running) > 500 and running[-1][1] > running[0][1]
     assert status["running"] and status["fault"] is None

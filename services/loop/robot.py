@@ -165,9 +165,13 @@ class FrankaLoopService(LoopService):
                        posture=posture), self.franka
 
     def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
+        """A new scenario from the robot's state; a reflex the robot still holds stays the
+        loop's fault (only ``cmd/recover`` clears it)."""
         super().reset(scenario, strategy, friction)
         self.tick_times, self.periods = CachedStats(), CachedStats()
         restart_core(self.core, self.plant_state.tau)
+        if self.franka.fault is not None:
+            self.fault = self.franka.fault.describe()
 
     def plant_status(self) -> dict:
         f, count = self.franka, self.franka.count
@@ -228,8 +232,13 @@ class FrankaLoopService(LoopService):
         self._publish_status()
 
     def _command(self, verb: str, args: dict) -> dict:
+        """A verb's answer; one the robot refuses (a start after a reflex) is answered at
+        once as a refusal naming why, with the loop's configuration like any other answer."""
         if verb != "recover" or (self.fault is None and self.plant_state.fault is None):
-            return super()._command(verb, args)  # a safety stop alone: the loop's to clear
+            try:  # a safety stop alone is the loop's to clear
+                return super()._command(verb, args)
+            except FrankaError as exc:
+                return {"ok": False, "message": str(exc), **self._config()}
         self.clear_safety()  # a libfranka fault after (or with) a safety stop clears both
         was, started = self.fault, time.monotonic()
         state = self.franka.recover()  # libfranka's automatic error recovery, control again
