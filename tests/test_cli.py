@@ -107,7 +107,7 @@ def test_a_client_without_its_router_gets_a_clear_error():
 
 def test_a_killed_service_s_zombie_is_not_running():
     """``up`` starts a killed service again before its new parent has reaped it."""
-    from vicmpc.services.supervisor.live import _alive
+    from vicmpc.services.supervisor.lifecycle import _alive
 
     child = subprocess.Popen(["sleep", "30"])
     try:

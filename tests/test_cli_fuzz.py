@@ -24,7 +24,7 @@ from vicmpc.common.errors import VicmpcError
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import to_dict
 from vicmpc.services.supervisor.cli import main
-from vicmpc.services.supervisor.live import _read_pids
+from vicmpc.services.supervisor.lifecycle import _read_pids
 
 from .test_solvers_reference import scenario_a_problem
 

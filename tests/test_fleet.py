@@ -21,7 +21,7 @@ import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
-from vicmpc.services.supervisor.live import cmd_down
+from vicmpc.services.supervisor.lifecycle import cmd_down
 from vicmpc.services.transport import open_session, wait_for_peers
 
 from .conftest import HUB_ADDRESS, ended, free_port, wait_json

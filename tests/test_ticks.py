@@ -22,7 +22,8 @@ from vicmpc.common.schedules import Constant
 from vicmpc.services.loop.arguments import parser as loop_parser
 from vicmpc.services.loop.main import LoopService
 from vicmpc.services.supervisor.cli import parser as cli_parser
-from vicmpc.services.supervisor.live import Link, Recorder
+from vicmpc.services.supervisor.link import Link
+from vicmpc.services.supervisor.recorder import Recorder
 from vicmpc.services.transport import open_session
 
 from .conftest import NonFiniteStrategy, System
