@@ -15,18 +15,19 @@ FATROP has no wall-time option: a solve runs to its iteration cap, and one that 
 
 from __future__ import annotations
 
-import time
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
+from .nlp import NlpSolver
 from .transcription import (
+    plan_parameter_symbols,
+    plan_parameter_vector,
+    plan_parameters,
     split_step_parameters,
     step_expression,
-    step_parameter_count,
-    step_parameters,
 )
 
 #: FATROP's return flags (``stats()["fatrop"]["return_flag"]``, its IpSolverReturnFlag) in
@@ -44,11 +45,7 @@ _FOUND_FLAGS = (0, 3)
 def _build(m: int, N: int) -> dict:
     """The parametric stage-ordered NLP for task dimension m and N steps."""
     n = 2 * m
-    steps = ca.SX.sym("steps", step_parameter_count(m), N)  # columns of step_parameters()
-    v_ref = ca.SX.sym("v_ref", m, N)
-    xi_ref = ca.SX.sym("xi_ref", m, N)
-    w2 = ca.SX.sym("w2", m)
-    eta = ca.SX.sym("eta")
+    steps, v_ref, xi_ref, w2, eta = symbols = plan_parameter_symbols(m, N)
     z = [ca.SX.sym(f"z{k}", n) for k in range(N + 1)]
     u = [ca.SX.sym(f"u{k}", n) for k in range(N)]
     x, g, objective = [], [], 0
@@ -58,8 +55,8 @@ def _build(m: int, N: int) -> dict:
         g.append(z[k + 1] - step_expression(z[k], v, xi, *split_step_parameters(steps[:, k], m)))
         objective += ca.dot(w2, (v - v_ref[:, k]) ** 2) + eta * ca.sumsqr(xi - xi_ref[:, k])
     x.append(z[N])
-    p = ca.vertcat(ca.vec(steps), ca.vec(v_ref), ca.vec(xi_ref), w2, eta)
-    return {"x": ca.vertcat(*x), "p": p, "f": objective, "g": ca.vertcat(*g)}
+    return {"x": ca.vertcat(*x), "p": plan_parameter_vector(*symbols), "f": objective,
+            "g": ca.vertcat(*g)}
 
 
 def stage_ordered(z: np.ndarray, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -75,7 +72,7 @@ def plan_of(x: np.ndarray, m: int, N: int) -> tuple[np.ndarray, np.ndarray]:
     return stages[:, 2 * m : 3 * m].copy(), stages[:, 3 * m :].copy()
 
 
-class FatropSolver:
+class FatropSolver(NlpSolver):
     """FATROP on the stage-ordered reference formulation (see the module docstring).
 
     Args:
@@ -89,24 +86,16 @@ class FatropSolver:
 
     def __init__(self, max_wall_s: float = 1.0, max_iter: int = 1000,
                  options: dict | None = None):
-        self.max_wall_s = float(max_wall_s)
+        super().__init__(max_wall_s)
         self.fatrop_options = {"print_level": 0, "max_iter": int(max_iter), "tol": 1e-8}
         self.fatrop_options.update(options or {})
-        self._solvers: dict[tuple[int, int], ca.Function] = {}
 
-    def build(self, m: int, N: int) -> None:
-        """Build the NLP and its solver of this shape (once; excluded from the limit)."""
-        self._solver(m, N)
-
-    def _solver(self, m: int, N: int) -> ca.Function:
-        key = (m, N)
-        if key not in self._solvers:
-            nlp = _build(m, N)
-            opts = {"structure_detection": "auto", "equality": [True] * nlp["g"].numel(),
-                    "fatrop": self.fatrop_options, "print_time": False,
-                    "error_on_fail": False, "show_eval_warnings": False}
-            self._solvers[key] = ca.nlpsol(f"vicmpc_fatrop_{m}_{N}", "fatrop", nlp, opts)
-        return self._solvers[key]
+    def _make(self, m: int, N: int) -> ca.Function:
+        nlp = _build(m, N)
+        opts = {"structure_detection": "auto", "equality": [True] * nlp["g"].numel(),
+                "fatrop": self.fatrop_options, "print_time": False,
+                "error_on_fail": False, "show_eval_warnings": False}
+        return ca.nlpsol(f"vicmpc_fatrop_{m}_{N}", "fatrop", nlp, opts)
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve the prepared problem from the shifted previous plan if given (primal only:
@@ -123,14 +112,9 @@ class FatropSolver:
         states_lo[N], states_hi[N] = horizon.target - p.eps, horizon.target + p.eps
         lbx = stage_ordered(states_lo, horizon.v_lower, xi_lo)
         ubx = stage_ordered(states_hi, horizon.v_upper, xi_hi)
-        params = np.concatenate([step_parameters(horizon).ravel(order="F"),
-                                 horizon.v_ref.ravel(), p.xi_ref.ravel(), p.w**2, [p.eta]])
-        start = time.perf_counter()
-        result = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-        wall = time.perf_counter() - start
-        stats = solver.stats()
+        x, stats, wall = self._call(solver, x0, plan_parameters(horizon), lbx, ubx)
         flag = int(stats.get("fatrop", {}).get("return_flag", -1))
-        v, xi = plan_of(np.asarray(result["x"]).ravel(), m, N)
+        v, xi = plan_of(x, m, N)
         late = wall > self.max_wall_s
         status = ("Maximum_WallTime_Exceeded" if late else RETURN_FLAGS[flag]
                   if 0 <= flag < len(RETURN_FLAGS) else f"fatrop return flag {flag}")

@@ -13,18 +13,19 @@ an accurate discretisation, not a deliberately slow one.
 
 from __future__ import annotations
 
-import time
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
+from .nlp import NlpSolver
 from .transcription import (
+    plan_parameter_symbols,
+    plan_parameter_vector,
+    plan_parameters,
     split_step_parameters,
     step_expression,
-    step_parameter_count,
-    step_parameters,
 )
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -34,14 +35,10 @@ _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 def _build(m: int, N: int) -> dict:
     """The parametric NLP (multiple shooting) for task dimension m and N steps."""
     z0 = ca.SX.sym("z0", 2 * m)
-    steps = ca.SX.sym("steps", step_parameter_count(m), N)  # columns of step_parameters()
     v = ca.SX.sym("v", m, N)
     xi = ca.SX.sym("xi", m, N)
     z = ca.SX.sym("z", 2 * m, N)  # z_1..z_N
-    v_ref = ca.SX.sym("v_ref", m, N)
-    xi_ref = ca.SX.sym("xi_ref", m, N)
-    w2 = ca.SX.sym("w2", m)
-    eta_w = ca.SX.sym("eta")
+    steps, v_ref, xi_ref, w2, eta_w = symbols = plan_parameter_symbols(m, N)
     g = []
     previous = z0
     for i in range(N):
@@ -51,11 +48,11 @@ def _build(m: int, N: int) -> dict:
         previous = z[:, i]
     objective = ca.sum1(ca.sum2(ca.diag(w2) @ (v - v_ref) ** 2)) + eta_w * ca.sumsqr(xi - xi_ref)
     x = ca.vertcat(ca.vec(v), ca.vec(xi), ca.vec(z))
-    p = ca.vertcat(z0, ca.vec(steps), ca.vec(v_ref), ca.vec(xi_ref), w2, eta_w)
+    p = ca.vertcat(z0, plan_parameter_vector(*symbols))
     return {"x": x, "p": p, "f": objective, "g": ca.vertcat(*g)}
 
 
-class ReferenceSolver:
+class ReferenceSolver(NlpSolver):
     """CasADi + Ipopt on the paper's formulation (see the module docstring).
 
     Args:
@@ -68,7 +65,7 @@ class ReferenceSolver:
     name = "reference"
 
     def __init__(self, max_wall_s: float = 1.0, max_iter: int = 1000, options: dict | None = None):
-        self.max_wall_s = float(max_wall_s)
+        super().__init__(max_wall_s)
         self.ipopt_options = {
             "print_level": 0,
             "sb": "yes",
@@ -79,18 +76,10 @@ class ReferenceSolver:
             "mu_strategy": "adaptive",
         }
         self.ipopt_options.update(options or {})
-        self._solvers: dict[tuple[int, int], ca.Function] = {}
 
-    def build(self, m: int, N: int) -> None:
-        """Build the NLP of this shape (cached; excluded from the wall-time limit)."""
-        self._solver(m, N)
-
-    def _solver(self, m: int, N: int) -> ca.Function:
-        key = (m, N)
-        if key not in self._solvers:
-            opts = {"ipopt": self.ipopt_options, "print_time": False, "error_on_fail": False}
-            self._solvers[key] = ca.nlpsol(f"vicmpc_ref_{m}_{N}", "ipopt", _build(m, N), opts)
-        return self._solvers[key]
+    def _make(self, m: int, N: int) -> ca.Function:
+        opts = {"ipopt": self.ipopt_options, "print_time": False, "error_on_fail": False}
+        return ca.nlpsol(f"vicmpc_ref_{m}_{N}", "ipopt", _build(m, N), opts)
 
     def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
         """Solve the prepared problem; warm-start from the shifted previous plan if given."""
@@ -110,16 +99,9 @@ class ReferenceSolver:
         ubx = np.concatenate(
             [horizon.v_upper.ravel(), np.full(N * m, b.xi_max), z_hi]
         )
-        params = np.concatenate(
-            [p.z0, step_parameters(horizon).ravel(order="F"), horizon.v_ref.ravel(),
-             p.xi_ref.ravel(), p.w**2, [p.eta]]
-        )
-        start = time.perf_counter()
-        result = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-        wall = time.perf_counter() - start
-        stats = solver.stats()
+        params = np.concatenate([p.z0, plan_parameters(horizon)])
+        x, stats, wall = self._call(solver, x0, params, lbx, ubx)
         status = str(stats.get("return_status", "unknown"))
-        x = np.asarray(result["x"]).ravel()
         v = x[: N * m].reshape(N, m)
         xi = x[N * m : 2 * N * m].reshape(N, m)
         return make_solution(

@@ -97,3 +97,25 @@ def modal_step_parameters(horizon: Horizon, inverses: np.ndarray | None = None) 
     out[:, m * m : m * m + m] = horizon.modal_force
     out[:, -1] = horizon.dt
     return out.T
+
+
+def plan_parameter_symbols(m: int, N: int) -> tuple[ca.SX, ...]:
+    """The symbols of a plan's parameters, all but the initial state: (steps, v_ref, ξ_ref,
+    w², η), the step columns (``step_parameter_count(m)``, N) of :func:`step_parameters` and
+    the cost's references (m, N) and weights (m; 1) of eq. 12."""
+    return (ca.SX.sym("steps", step_parameter_count(m), N), ca.SX.sym("v_ref", m, N),
+            ca.SX.sym("xi_ref", m, N), ca.SX.sym("w2", m), ca.SX.sym("eta"))
+
+
+def plan_parameter_vector(steps, v_ref, xi_ref, w2, eta) -> ca.SX:
+    """The symbols of :func:`plan_parameter_symbols` as one column, in the order of
+    :func:`plan_parameters`."""
+    return ca.vertcat(ca.vec(steps), ca.vec(v_ref), ca.vec(xi_ref), w2, eta)
+
+
+def plan_parameters(horizon: Horizon) -> np.ndarray:
+    """The values of :func:`plan_parameter_vector` for ``horizon``: its step columns, v_ref,
+    ξ_ref, w² and η."""
+    p = horizon.problem
+    return np.concatenate([step_parameters(horizon).ravel(order="F"), horizon.v_ref.ravel(),
+                           p.xi_ref.ravel(), p.w**2, [p.eta]])
