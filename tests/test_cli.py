@@ -9,7 +9,7 @@ import numpy as np
 
 from vicmpc.common.trace import REQUIRED
 
-from .test_solvers_reference import scenario_a_problem
+from .conftest import scenario_a_problem
 
 
 def _vicmpc(*args, cwd=None):

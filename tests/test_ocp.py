@@ -10,20 +10,7 @@ from vicmpc.common.errors import ProblemError
 from vicmpc.common.ocp import OcpBounds, OcpProblem, initial_guess, predict, prepare
 from vicmpc.common.solvers import make_solver
 
-
-def fr3_like_problem(rng, N=26, F=None):
-    """Λ with an FR3-like spread (a light tool axis) and scenario B's K_ref."""
-    A = np.eye(6) + 0.2 * rng.normal(size=(6, 6))
-    Lambda = A @ np.diag([4.0, 3.0, 2.5, 0.05, 0.04, 0.0035]) @ A.T
-    t = np.arange(N + 1) / N
-    K_ref = np.array([np.diag([100 + 75 * np.sin(2 * s), 200, 200, 50, 50, 50]) for s in t])
-    return OcpProblem(
-        Lambda=Lambda,
-        z0=np.r_[0.01 * rng.normal(size=6), 0.1 * rng.normal(size=6)],
-        F_ext=np.zeros(6) if F is None else F,
-        K_ref=K_ref, T=1.0, w=[0.01, 0.1, 0.1, 1, 1, 1], eta=1400.0,
-        xi_ref=np.sqrt(0.5), eps=1e-3 * np.ones(12),
-    )
+from .conftest import fr3_like_problem
 
 
 def _expm_prediction(horizon, v, xi):

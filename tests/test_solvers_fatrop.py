@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import OcpBounds, OcpProblem, predict, prepare, terminal_excess
+from vicmpc.common.ocp import predict, prepare, terminal_excess
 from vicmpc.common.solvers.fatrop import FatropSolver, plan_of, stage_ordered
 from vicmpc.common.solvers.reference import ReferenceSolver
 
-from .test_ocp import fr3_like_problem
-from .test_solvers_reference import scenario_a_problem
+from .conftest import fr3_like_problem, infeasible_box_problem, scenario_a_problem
 
 
 @pytest.fixture(scope="module")
@@ -68,11 +67,7 @@ def test_the_stage_order_round_trips():
 
 def test_an_infeasible_box_is_not_found(rng):
     """Gains pinned near the references cannot bring a large error into the box in 50 ms."""
-    problem = fr3_like_problem(rng)
-    pinned = OcpBounds(v_min_ratio=0.99, v_max_ratio=1.01, xi_min=0.70, xi_max=0.71)
-    problem = OcpProblem(**{**problem.__dict__, "T": 0.05, "bounds": pinned,
-                            "z0": np.r_[0.2 * np.ones(6), np.zeros(6)]})
-    solution = FatropSolver(max_wall_s=20.0).solve(prepare(problem))
+    solution = FatropSolver(max_wall_s=20.0).solve(prepare(infeasible_box_problem(rng)))
     assert not solution.found
     assert np.any(solution.terminal_excess > 0)
 

@@ -3,19 +3,10 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import OcpBounds, OcpProblem, cost, predict, prepare, terminal_excess
+from vicmpc.common.ocp import cost, predict, prepare, terminal_excess
 from vicmpc.common.solvers.reference import ReferenceSolver
 
-from .test_ocp import fr3_like_problem
-
-
-def scenario_a_problem():
-    N, T = 100, 10.0
-    t = np.arange(N + 1) * T / N
-    return OcpProblem(
-        Lambda=[[10.0]], z0=[4.0, 8.0], F_ext=[0.0], K_ref=(12 + 10 * np.sin(t)).reshape(-1, 1, 1),
-        T=T, w=[1.0], eta=20.0, xi_ref=0.5 / np.sqrt(120.0), eps=[1e-3, 1e-3],
-    )
+from .conftest import fr3_like_problem, infeasible_box_problem, scenario_a_problem
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +53,5 @@ def test_fr3_problem_is_solved_and_warm_start_is_not_worse(solver, rng):
 
 def test_infeasible_box_is_not_found(rng):
     """Gains pinned near the references cannot bring a large error into the box in 50 ms."""
-    problem = fr3_like_problem(rng)
-    pinned = OcpBounds(v_min_ratio=0.99, v_max_ratio=1.01, xi_min=0.70, xi_max=0.71)
-    problem = OcpProblem(**{**problem.__dict__, "T": 0.05, "bounds": pinned,
-                            "z0": np.r_[0.2 * np.ones(6), np.zeros(6)]})
-    solution = ReferenceSolver(max_wall_s=20.0).solve(prepare(problem))
+    solution = ReferenceSolver(max_wall_s=20.0).solve(prepare(infeasible_box_problem(rng)))
     assert not solution.found
