@@ -93,6 +93,18 @@ class Scenario:
                 total += push.wrench
         return total
 
+    def run_info(self) -> dict:
+        """The scenario's part of a run's ``info`` (plain data): its name, the plant's period
+        [s] and friction, the torque limits [Nm] and rate limit [Nm/s], the task's axis names
+        and the pushes (start and duration [s], wrench [N, Nm])."""
+        return {
+            "scenario": self.name, "dt": self.robot.dt, "friction": self.friction,
+            "tau_max": self.robot.tau_max.tolist(), "tau_rate_max": self.robot.tau_rate_max,
+            "axis_names": self.task.axis_names(),
+            "pushes": [{"start": p.start, "duration": p.duration, "wrench": p.wrench.tolist()}
+                       for p in self.pushes],
+        }
+
 
 SCENARIOS = ("paper-1dof", "paper-fr3", "paper-fr3-contact", "stiffen-while-pushed")
 

@@ -100,28 +100,20 @@ def run(
         state = plant.step(tick.tau)
         if progress is not None and k % 1000 == 0:
             progress(state.t)
-    arrays = trace.arrays()
-    info = {
-        "scenario": scenario.name,
-        "strategy": strategy,
-        "duration": duration,
-        "dt": dt,
-        "friction": scenario.friction,
-        "latency": latency,
-        "mpc": scenario.mpc.to_dict(),
-        "terminated": terminated,
-        "guard": core.guard.counters.as_dict(),
-        "tau_max": robot.tau_max.tolist(),
-        "tau_rate_max": robot.tau_rate_max,
-        "axis_names": scenario.task.axis_names(),
-        "pushes": [
-            {"start": p.start, "duration": p.duration, "wrench": p.wrench.tolist()}
-            for p in scenario.pushes
-        ],
-    }
+    return RunResult(trace=trace.arrays(), info=_info(scenario, strategy, duration, latency,
+                                                      terminated, core, chosen))
+
+
+def _info(scenario: Scenario, strategy: str, duration: float, latency: float | str,
+          terminated: dict | None, core: LoopCore, chosen) -> dict:
+    """A run's ``info``: the scenario's (:meth:`.Scenario.run_info`), the strategy, duration
+    [s], latency, MPC settings, termination, the guard's counters and the strategy's own."""
+    info = {**scenario.run_info(), "strategy": strategy, "duration": duration,
+            "latency": latency, "mpc": scenario.mpc.to_dict(), "terminated": terminated,
+            "guard": core.guard.counters.as_dict()}
     if isinstance(chosen, MpcStrategy):
         info["watchdog_transitions"] = chosen.transitions
     describe = getattr(chosen, "describe", None)
     if describe is not None:
         info["strategy_parameters"] = describe()
-    return RunResult(trace=arrays, info=info)
+    return info

@@ -98,13 +98,8 @@ def run_info(scenario_name: str, strategy: str, clock: str, friction: bool | Non
           recorder: Recorder) -> dict:
     scenario = make_scenario(scenario_name, friction=friction)
     return {
-        "scenario": scenario.name, "strategy": strategy, "clock": clock, "dt": scenario.robot.dt,
-        "friction": scenario.friction, "terminated": None, "guard": None,
-        "tau_max": scenario.robot.tau_max.tolist(), "tau_rate_max": scenario.robot.tau_rate_max,
-        "axis_names": scenario.task.axis_names(),
-        "pushes": [{"start": p.start, "duration": p.duration, "wrench": p.wrench.tolist()}
-                   for p in scenario.pushes],
-        "recorded_over_zenoh": True, "missing_samples": recorder.missing,
+        **scenario.run_info(), "strategy": strategy, "clock": clock, "terminated": None,
+        "guard": None, "recorded_over_zenoh": True, "missing_samples": recorder.missing,
         "rejected_samples": recorder.rejected,
     }
 
