@@ -86,3 +86,12 @@ def test_a_switch_to_naive_is_booked_and_samples_carry_the_monitor(service):
         assert isinstance(message[name], float), name
     assert message["switch_energy"] == core.monitor.switch_energy
     assert _ask(service, "strategy", {"name": "bogus"})["ok"] is False
+
+
+def test_a_refusal_carries_the_loops_configuration_and_is_counted(service):
+    """A client tells the loop's answer from others by its configuration: a refused command
+    (unknown strategy) says why and carries it too, and the loop counts the refusal."""
+    answer = _ask(service, "strategy", {"name": "nope"})
+    assert answer["ok"] is False and "name must be one of" in answer["message"]
+    assert answer["clock"] == "sim" and answer["strategy"] == "constant"
+    assert service.rejections["cmd/strategy:refused"] == 1
