@@ -6,27 +6,41 @@ With the storage V = ½ x̃̇ᵀ Λ x̃̇ + ½ x̃ᵀ K_d x̃ the closed loop (e
 
     V̇ = −x̃̇ᵀ D_d x̃̇ + x̃̇ᵀ F_ext + ½ x̃ᵀ K̇_d x̃
 
-The loop holds the gains over each period Δt (zero-order hold), so K_d is piecewise constant
-and K̇_d is a train of impulses at the ticks: what a change of K_d at tick k injects is,
-exactly, the jump of V at fixed state
+The loop holds its gains and its torque over each period Δt (zero-order hold); the monitor
+books each term as the held loop produces it (docs/method.md, "The sampled-data energy
+balance"):
 
-    S_k = ½ x̃_kᵀ (K_d,k − K_d,k−1) x̃_k        [J]   (the stiffness-variation term)
+- stiffness variation: K_d is piecewise constant and K̇_d a train of impulses at the ticks, so
+  what a change of K_d at tick k injects is, exactly, the jump of V at fixed state
 
-A strategy switch is such a jump too; its S is also booked as ``switch_energy``. Between
-ticks the gains are constant and V changes by the damping and the external port; those
-powers are integrated with the rectangle rule on the tick's own values (the power of
-tick k, held over [t_k, t_k+1)), as the loop holds its torque. Over a run
+      S_k = ½ x̃_kᵀ (K_d,k − K_d,k−1) x̃_k        [J]
+
+  (a strategy switch is such a jump too; its S is also booked as ``switch_energy``);
+- damping and port over the period [t_k, t_k+1): the forces of tick k, D_d,k x̃̇_k and
+  F̂_ext,k, held over the period's displacement Δt (x̃̇_k + x̃̇_k+1)/2
+
+      Δt/2 (D_d,k x̃̇_k)ᵀ (x̃̇_k + x̃̇_k+1),    Δt/2 F̂_ext,kᵀ (x̃̇_k + x̃̇_k+1)        [J]
+
+  At constant Λ a held force changes x̃̇ linearly over the period, so this is exactly the
+  kinetic energy each held force puts in, on the emulator's step and on a continuous plant
+  alike. (Where x̃̇ reverses within a period the held damping force does positive work:
+  ``dissipated_energy`` is not strictly monotonic.)
+
+Over a run
 
     V(t_k) − V(t_0) = stiffness_energy + port_energy − dissipated_energy + residual
 
-where ``residual`` is what the model of eq. 4 does not explain in the measured motion: the
-plant's integration over the period, joint friction the observer has not yet seen, the
-observer's lag in F̂_ext, the drift of Λ(q) over a period, the null-space posture. The
-stiffness term is exact; the residual is the sampled-data loop's own discretisation error
-(a torque held over a plant step), first order in Δt (tests/test_passivity.py bounds it
-relative to the energy exchanged; the README gives the measured figures).
+and ``residual`` is what the held loop does that eq. 4 does not describe, all of it first
+order in Δt: the spring force held at K_d,k x̃_k while the spring stretches (on the emulator's
+semi-implicit Euler step exactly ½ Δt (x̃̇_k+1ᵀ K_d,k x̃_k+1 − x̃̇_kᵀ K_d,k x̃_k) per period); the
+feed-forward Λ ẍ_ref(t_k) held while ẍ_ref moves; on the arm, Λ(q) drifting within a period
+against the held Coriolis and μ x̃̇ terms, the null-space posture, and the observer's own
+discretisation in F̂_ext; with joint friction, the observer's lag. The monitor books none of
+these (it sees neither the integrator nor x_ref): tests/test_passivity.py shows the residual
+halving with the step, and on the 1-DoF plant equal to the spring and feed-forward terms to
+round-off; the README gives the measured figures.
 
-Per tick the monitor costs four quadratic forms and one dot product on the loop's arrays
+Per tick the monitor costs four quadratic forms and four dot products on the loop's arrays
 (the README gives the measured cost); it keeps no history (the trace does).
 """
 
@@ -45,8 +59,8 @@ PASSIVITY_UNITS = {
     "dissipation_power": ("W", "x̃̇ᵀ D_d x̃̇ (≥ 0: power the damping takes out)"),
     "port_power": ("W", "x̃̇ᵀ F̂_ext (power the external wrench puts in, as observed)"),
     "stiffness_power": ("W", "½ x̃ᵀ K̇_d x̃ with K̇_d = (K_d,k − K_d,k−1)/Δt"),
-    "dissipated_energy": ("J", "∫ x̃̇ᵀ D_d x̃̇ dt since the start"),
-    "port_energy": ("J", "∫ x̃̇ᵀ F̂_ext dt since the start"),
+    "dissipated_energy": ("J", "∫ x̃̇ᵀ D_d x̃̇ dt since the start (D_d x̃̇ held over each period)"),
+    "port_energy": ("J", "∫ x̃̇ᵀ F̂_ext dt since the start (F̂_ext held over each period)"),
     "stiffness_energy": ("J", "Σ ½ x̃ᵀ ΔK_d x̃ since the start (net)"),
     "stiffness_energy_injected": ("J", "Σ max(0, ½ x̃ᵀ ΔK_d x̃) since the start"),
     "switch_energy": ("J", "Σ ½ x̃ᵀ ΔK_d x̃ at strategy switches since the start"),
@@ -72,6 +86,8 @@ class PassivityMonitor:
         self.dissipated_energy = self.port_energy = 0.0
         self.stiffness_energy = self.stiffness_energy_injected = self.switch_energy = 0.0
         self.step = 0.0  #: S of the last tick [J]
+        self._damping_force: np.ndarray | None = None  #: D_d x̃̇ of the last tick [N, Nm]
+        self._port_force: np.ndarray | None = None  #: F̂_ext of the last tick [N, Nm]
         self._switching = False
 
     def mark_switch(self) -> None:
@@ -88,9 +104,11 @@ class PassivityMonitor:
             K, D: the gains applied at the tick (m, m).
             F_ext_hat: the observer's task wrench for the tick (m,) [N, Nm].
         """
-        dt = self.dt
-        self.dissipated_energy += dt * self.dissipation_power  # the period just ended
-        self.port_energy += dt * self.port_power
+        force = self._damping_force
+        if force is not None:  # the period just ended, its forces held
+            half = 0.5 * self.dt
+            self.dissipated_energy += half * (self.dissipation_power + force.dot(xd_err))
+            self.port_energy += half * (self.port_power + self._port_force.dot(xd_err))
         spring = x_err.dot(K.dot(x_err))
         last = self.K_last
         if last is None or last is K:
@@ -106,9 +124,12 @@ class PassivityMonitor:
             if self._switching:
                 self.switch_energy += step
         self._switching = False
-        self.stiffness_power = step / dt
+        self.stiffness_power = step / self.dt
         self.storage = 0.5 * (xd_err.dot(Lambda.dot(xd_err)) + spring)
-        self.dissipation_power = xd_err.dot(D.dot(xd_err))
+        force = D.dot(xd_err)
+        self._damping_force = force
+        self._port_force = F_ext_hat.copy()
+        self.dissipation_power = xd_err.dot(force)
         self.port_power = xd_err.dot(F_ext_hat)
 
     def fields(self) -> dict[str, float]:

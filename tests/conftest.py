@@ -512,3 +512,23 @@ def two_hosts():
         hosts.delete()
 
 
+
+
+def with_plant_step(scenario: Scenario, divisor: int, directory: Path) -> Scenario:
+    """``scenario`` with its plant's (and so its loop's) period divided by ``divisor``: the
+    robot reloaded from a copy of its MJCF file in ``directory`` whose MuJoCo timestep is
+    Δt / divisor (same file name, so the model keeps its name and limits)."""
+    import dataclasses
+    import re
+
+    source = scenario.robot.path.read_text()
+    step = scenario.robot.dt / divisor
+    text, count = re.subn(r'timestep="[^"]*"', f'timestep="{step!r}"', source, count=1)
+    assert count == 1, f"{scenario.robot.path} sets no timestep"
+    folder = directory / f"step-{divisor}"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / scenario.robot.path.name
+    path.write_text(text)
+    robot = load_robot(str(path))
+    assert robot.dt == step
+    return dataclasses.replace(scenario, robot=robot)
