@@ -123,7 +123,7 @@ def _held_terms(trace, scenario):
     x̃̇) stretches the spring held at K_d,k x̃_k by Δt x̃̇_k+1, which adds
     ½ Δt (x̃̇_k+1 K_d,k x̃_k+1 − x̃̇_k K_d,k x̃_k); the feed-forward Λ ẍ_ref(t_k) held over the
     period moves x̃̇ by δv = Δt ẍ_ref(t_k) − Δẋ_ref and x̃ by δx = Δt ẋ_ref(t_k+1) − Δx_ref,
-    which adds x̃̇̄ Λ δv + x̃̄ K_d,k δx (bars: the period's means)."""
+    which adds Λ δv (x̃̇_k + x̃̇_k+1)/2 + K_d,k δx (x̃_k + x̃_k+1)/2."""
     dt = scenario.robot.dt
     x, v, K = trace["x_err"][:, 0], trace["xd_err"][:, 0], trace["K_d"][:-1, 0, 0]
     references = [scenario.reference.at(t) for t in trace["t"]]
@@ -141,7 +141,7 @@ def _held_terms(trace, scenario):
 @pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["naive", "constant"])
 def test_on_the_1dof_plant_the_residual_is_the_held_loops_own(strategy):
-    """On the 1-DoF plant (Λ constant, no observer signal, no posture) every term the monitor
+    """On the 1-DoF plant (Λ constant, no posture, F̂_ext at round-off) every term the monitor
     books is exact, and the residual is, to round-off, what holding the spring and the
     feed-forward over the plant's step adds (recomputed here from the trace and x_ref)."""
     scenario = make_scenario("paper-1dof")
