@@ -23,8 +23,8 @@ storage            (T,)         V = ½ x̃̇ᵀΛx̃̇ + ½ x̃ᵀK_d x̃ [J] (:
 dissipation_power  (T,)         x̃̇ᵀD_d x̃̇ [W]
 port_power         (T,)         x̃̇ᵀF̂_ext [W]
 stiffness_power    (T,)         ½ x̃ᵀK̇_d x̃ [W], K̇_d the change of K_d at the tick over Δt
-dissipated_energy  (T,)         ∫ dissipation_power dt since the start [J]
-port_energy        (T,)         ∫ port_power dt since the start [J]
+dissipated_energy  (T,)         ∫ x̃̇ᵀD_d x̃̇ dt since the start, D_d x̃̇ held over each period [J]
+port_energy        (T,)         ∫ x̃̇ᵀF̂_ext dt since the start, F̂_ext held over each period [J]
 stiffness_energy   (T,)         Σ ½ x̃ᵀΔK_d x̃ since the start, net [J]
 stiffness_energy_injected (T,)  the same, positive steps only [J]
 switch_energy      (T,)         the same, at strategy switches only [J]
