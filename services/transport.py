@@ -96,6 +96,13 @@ def _embedded_default() -> zenoh.Config:
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps("peer"))
     config.insert_json5("scouting/multicast/enabled", "false")
+    # zenoh's shared memory off (so in every file of deploy/zenoh/ too): with it on, the first
+    # message above 3072 bytes a process puts, queries or replies has it allocate a 16 MiB
+    # pool in /dev/shm, which every peer it reaches maps as well. Ours are a few kB (a plan of
+    # N = 30 passes the threshold once its sequence numbers take four bytes, a settings reply
+    # at a few schedules), so each service's RSS stepped up by 16 MiB per pool at a moment
+    # set by the traffic, minutes into a run, instead of once at start-up.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 
