@@ -37,6 +37,7 @@ names them all, with the sender's :func:`encode`, :func:`decode` and :class:`Seq
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -155,11 +156,21 @@ def check_schedule(schedule) -> None:
         raise ProtocolError("schedule", str(exc)) from None
 
 
+#: Most senders a :class:`SequenceGuard` remembers.
+MAX_SENDERS = 256
+
+
 @dataclass
 class SequenceGuard:
-    """Rejects replayed or reordered samples: seq must increase strictly per sender."""
+    """Rejects replayed or reordered samples: seq must increase strictly per sender.
 
-    last: dict[str, int] = field(default_factory=dict)
+    Remembers the ``capacity`` (:data:`MAX_SENDERS`) most recently seen senders, so forged
+    sender names cannot grow it without bound: a sender is forgotten once that many others
+    were heard after it, and only then could its old samples pass again.
+    """
+
+    last: OrderedDict[str, int] = field(default_factory=OrderedDict)
+    capacity: int = MAX_SENDERS
 
     def check(self, message: dict[str, Any]) -> None:
         sender, seq = message["sender"], message["seq"]
@@ -167,3 +178,6 @@ class SequenceGuard:
         if previous is not None and seq <= previous:
             raise ProtocolError("replay", f"seq {seq} from {sender!r} after {previous}")
         self.last[sender] = seq
+        self.last.move_to_end(sender)
+        if len(self.last) > self.capacity:
+            self.last.popitem(last=False)

@@ -109,6 +109,22 @@ def test_sequence_guard_rejects_replays_per_sender():
         assert info.value.reason == "replay"
 
 
+
+def test_sequence_guard_remembers_the_most_recent_senders_only():
+    guard = P.SequenceGuard()
+    guard.check({"sender": "loop", "seq": 5})
+    for i in range(P.MAX_SENDERS - 1):  # the loop stays the least recent one still held
+        guard.check({"sender": f"forged-{i}", "seq": 1})
+    guard.check({"sender": "loop", "seq": 6})  # seen again: now the most recent
+    for i in range(P.MAX_SENDERS, 10 * P.MAX_SENDERS):
+        guard.check({"sender": f"forged-{i}", "seq": 1})
+        if i == 2 * P.MAX_SENDERS - 3:  # 254 newer senders: the loop is still held
+            with pytest.raises(P.ProtocolError):
+                guard.check({"sender": "loop", "seq": 6})
+    assert len(guard.last) == P.MAX_SENDERS
+    assert "forged-0" not in guard.last and f"forged-{10 * P.MAX_SENDERS - 1}" in guard.last
+    guard.check({"sender": "loop", "seq": 1})  # forgotten after 256 newer senders
+
 def test_keys():
     assert P.key("fr3", "state") == "vicmpc/fr3/state"
     assert P.key("left", "cmd/start") == "vicmpc/left/cmd/start"
