@@ -14,6 +14,7 @@ import zenoh
 from vicmpc.common import protocol as P
 
 from ..transport import open_session, publisher
+from .watch import StatusAges
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
@@ -26,26 +27,23 @@ def cmd_watch(args: argparse.Namespace) -> int:
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
-    seen: dict[str, float] = {}
+    seen = StatusAges(args.robot)
     seq = 0
     next_report = time.monotonic()
     sender = f"supervisor-{os.getpid()}"
     while not stop["now"]:
         sample = sub.try_recv()
         if sample is not None:
-            try:
-                msg = P.decode("status", sample.payload.to_bytes())
-                if msg["service"] != "supervisor":
-                    seen[msg["service"]] = time.monotonic()
-            except P.ProtocolError:
-                pass
+            seen.receive(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
             continue
         now = time.monotonic()
         if now >= next_report:
             seq += 1
-            health = {name: round(now - at, 2) for name, at in seen.items()}
+            health = seen.ages(now)
             status_pub.put(P.encode("status", seq=seq, t=0.0, sender=sender,
-                                   service="supervisor", data={"last_status_age_s": health}))
+                                   service="supervisor", data={
+                                       "last_status_age_s": health,
+                                       "rejections": dict(seen.rejections)}))
             print(f"vicmpc watch: status ages {health}", flush=True)
             next_report = now + args.period
         time.sleep(0.01)

@@ -35,6 +35,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import Constant, Sinusoid, evaluate, to_dict, validate
 
 from . import live
+from .watch import read_status
 
 #: The share of the run, and the least time [s], before RSS growth is measured (start-up
 #: allocations settle: the first solves of each kind, the first pushes and schedules).
@@ -128,12 +129,13 @@ def random_push(rng: np.random.Generator) -> tuple[np.ndarray, float]:
 
 class Watch:
     """What the soak hears: every state sample's watchdog (holds) and the newest status of each
-    service."""
+    service of the system (:func:`.watch.read_status`)."""
 
     def __init__(self, session: zenoh.Session, robot: str):
         ring = zenoh.handlers.RingChannel
         self.states = session.declare_subscriber(P.key(robot, "state"), ring(1 << 14))
         self.statuses = session.declare_subscriber(P.key(robot, "status/*"), ring(256))
+        self.robot = robot
         self.t = 0.0
         self.watchdog = "initial"
         self.holds = 0
@@ -154,10 +156,11 @@ class Watch:
             self.watchdog, self.t = watchdog, float(body.get("t", self.t))
         while (sample := self.statuses.try_recv()) is not None:
             try:
-                msg = P.decode("status", sample.payload.to_bytes())
+                service, data = read_status(self.robot, str(sample.key_expr),
+                                            sample.payload.to_bytes())
             except P.ProtocolError:
                 continue
-            self.status[msg["service"]] = msg["data"]
+            self.status[service] = data
 
 
 def _faults(pids: dict[str, int], watch: Watch) -> list[str]:
