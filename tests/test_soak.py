@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from vicmpc.common.schedules import evaluate, validate
-from vicmpc.services.supervisor.soak import _growth, random_push, random_schedule
+from vicmpc.services.supervisor.soak import (
+    _growth,
+    _rss_span,
+    random_push,
+    random_schedule,
+)
 
 from .conftest import ended, free_port
 
@@ -31,7 +36,9 @@ def test_a_short_soak_reports_rss_misses_holds_and_rejections(tmp_path):
           f"{report['sent']}, rejections {report['loop']['rejections']} / "
           f"{report['mpc']['rejections']}, faults {report['faults']}")
     assert json.loads(done.stdout) == report
-    assert set(report["rss_kb"]) == {"loop", "mpc", "supervisor"}
+    assert set(report["rss_kb"]) == set(report["rss"]) == {"loop", "mpc", "supervisor"}
+    assert all(span["growth"] == report["rss_growth"][name]
+               for name, span in report["rss"].items())
     for samples in report["rss_kb"].values():
         assert len(samples) >= 20 and all(kb and kb > 1000 for _, kb in samples)
     assert report["sent"]["kref"] + report["sent"]["wrench"] >= 20
@@ -66,6 +73,8 @@ def test_rss_growth_is_measured_from_the_end_of_the_warm_up():
     samples = [(0.0, 100), (20.0, 150), (59.0, 200), (200.0, 210)]
     assert _growth(samples, minutes=4.0) == pytest.approx(210 / 200 - 1.0)  # a quarter
     assert _growth([(0.0, None)], minutes=1.0) is None
+    assert _rss_span(samples, minutes=4.0) == {"baseline_kb": 200, "end_kb": 210,
+                                                "growth": pytest.approx(210 / 200 - 1.0)}
 
 
 @pytest.mark.parametrize("flags, message", [

@@ -7,11 +7,11 @@ push (``wrench``: up to :data:`PUSH_MAX` N for up to 3 s). Meanwhile it samples,
 ``--sample`` seconds, each service's resident set size (``VmRSS`` of /proc/PID/status), and
 reads every state sample (watchdog holds) and status sample (misses, rejections, faults).
 
-The report (stdout, and ``--json FILE``) gives RSS over time per process and its growth from
-the end of the warm-up (the first :data:`WARMUP` of the run, at least :data:`WARMUP_S`) to
-the end, the loop's misses and
-ticks, the watchdog's holds (entries into ``hold``) and the time spent holding, the
-rejections of the loop and of the MPC, and what was sent. The exit status is 1 on a fault — a
+The report (stdout, and ``--json FILE``) gives RSS over time per process, and its value at the
+end of the warm-up (the first :data:`WARMUP` of the run, at least :data:`WARMUP_S`), at the end
+and the growth between them, the loop's misses and ticks, the watchdog's holds (entries into
+``hold``) and the time spent holding, the rejections of the loop and of the MPC, and what was
+sent. The exit status is 1 on a fault — a
 service gone, the loop stopped or faulted (its ``fault`` or safety stop) — or an RSS growth of
 :data:`RSS_GROWTH_MAX` or more; else 0. The services are taken down at the end either way.
 """
@@ -176,14 +176,20 @@ def _faults(pids: dict[str, int], watch: Watch) -> list[str]:
     return out
 
 
-def _growth(samples: list[tuple[float, int | None]], minutes: float) -> float | None:
-    """RSS growth of one process: its last sample over its last one within the warm-up
-    (samples are (seconds since the start, kB))."""
+def _rss_span(samples: list[tuple[float, int | None]], minutes: float) -> dict | None:
+    """RSS of one process at the end of the warm-up (its last sample within it) and at the
+    end [kB], and the growth between them (samples are (seconds since the start, kB))."""
     warm = [kb for t, kb in samples if t <= max(WARMUP * 60.0 * minutes, WARMUP_S) and kb]
     after = [kb for t, kb in samples if kb]
     if not warm or not after:
         return None
-    return after[-1] / warm[-1] - 1.0
+    return {"baseline_kb": warm[-1], "end_kb": after[-1], "growth": after[-1] / warm[-1] - 1.0}
+
+
+def _growth(samples: list[tuple[float, int | None]], minutes: float) -> float | None:
+    """RSS growth of one process from the end of the warm-up to the end (:func:`_rss_span`)."""
+    span = _rss_span(samples, minutes)
+    return None if span is None else span["growth"]
 
 
 def _run(args: argparse.Namespace, link: live.Link, pids: dict[str, int]) -> dict:
@@ -220,10 +226,11 @@ def _run(args: argparse.Namespace, link: live.Link, pids: dict[str, int]) -> dic
     time.sleep(1.0)  # a status period or two: the counters include the last inputs
     watch.poll()
     loop, mpc = watch.status.get("loop", {}), watch.status.get("mpc", {})
-    growth = {name: _growth(samples, args.minutes) for name, samples in rss.items()}
+    spans = {name: _rss_span(samples, args.minutes) for name, samples in rss.items()}
+    growth = {name: span and span["growth"] for name, span in spans.items()}
     return {
         "minutes": args.minutes, "seconds": round(time.monotonic() - start, 1), "pids": pids,
-        "rss_kb": rss, "rss_growth": growth, "faults": faults, "sent": sent,
+        "rss_kb": rss, "rss": spans, "rss_growth": growth, "faults": faults, "sent": sent,
         "loop": {"t": loop.get("t"), "ticks": loop.get("ticks"), "misses": loop.get("misses"),
                  "overruns": loop.get("overruns"), "tick_us": loop.get("tick_us"),
                  "rejections": loop.get("rejections"), "accepted": loop.get("accepted")},
