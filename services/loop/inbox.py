@@ -65,7 +65,7 @@ class PlanInbox:
         self.deferred = deferred
         self._queue: collections.deque[bytes] = collections.deque()
         self._queued = threading.Event()
-        # payloads dropped at a full queue: counted by zenoh's thread, booked by the loop's
+        # payloads refused at a full queue: counted by zenoh's thread, booked by the loop's
         self._overflow, self._overflow_booked = 0, 0
         self.rejections: collections.Counter = collections.Counter()
         self.counts: collections.Counter = collections.Counter()
