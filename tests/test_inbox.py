@@ -10,7 +10,7 @@ from vicmpc.common.ocp import OcpBounds, prepare
 from vicmpc.common.safety import PlanLimits, sampled_v_max
 from vicmpc.common.schedules import Sinusoid, as_matrix
 from vicmpc.common.strategies import MpcStrategy
-from vicmpc.services.loop.inbox import QUEUE, PlanInbox
+from vicmpc.services.loop.inbox import PlanInbox
 from vicmpc.services.loop.realtime import RingStats
 
 LAMBDA = np.diag([3.0, 2.0])
@@ -34,8 +34,8 @@ class _Sample:
         return self._bytes
 
 
-def _inbox(latency=None, now=10.0, deferred=False):
-    inbox = PlanInbox(latency if latency is not None else RingStats(), deferred=deferred)
+def _inbox(latency=None, now=10.0):
+    inbox = PlanInbox(latency if latency is not None else RingStats())
     limits = PlanLimits(N=3, dt=0.04, bounds=BOUNDS, loop_dt=1e-3, margin=0.1)
     inbox.configure(2, SETTINGS, limits, KREF.at_many)
     inbox.now = now  # the loop's time: the plans below are from its past
@@ -185,23 +185,3 @@ def test_reset_forgets_the_plan_the_samples_and_the_senders():
     _send(inbox, 3, 1.0)
     inbox(_gains(2))
     assert inbox.take() is not None and inbox.wait(0.0) is False
-
-
-def test_a_deferred_inbox_decodes_in_the_loops_slack_and_counts_a_full_queue():
-    """On the realtime clock the callback only queues: nothing is decoded (nor refused) until
-    the loop drains, in order; at a full queue the oldest payload goes, counted."""
-    inbox = _inbox(deferred=True)
-    _send(inbox, 3, 1.0)
-    inbox(_gains(1))
-    inbox(_Sample(b"\x93\x01\x02"))
-    assert inbox.take() is None and not inbox.rejections
-    inbox.wait_queued(5.0)  # returns at once: payloads are queued
-    assert inbox.drain_one() and inbox.take().t0 == 1.0
-    assert inbox.drain_one() and inbox.rejections == {"gains:malformed": 1}
-    assert not inbox.drain_one()
-    for seq in range(2, QUEUE + 5):
-        inbox(_gains(seq))
-    while inbox.drain_one():
-        pass
-    assert inbox.rejections == {"gains:malformed": 1, "gains:overflow": 3}
-    assert inbox.counts["gains_superseded"] == QUEUE - 1 and inbox.take().t0 == 1.0

@@ -1,15 +1,11 @@
-"""Plans received by the loop, decoded and checked outside its ticks.
+"""Plans received by the loop, decoded and checked on zenoh's thread rather than in a tick.
 
 The optimiser may publish a plan every millisecond; decoding and validating one costs tens of
-microseconds. :class:`PlanInbox` is the ``gains`` subscriber's callback. On the realtime
-clock it is ``deferred``: zenoh's thread only queues the payload, and the loop decodes and
-checks the queue in its own slack before each deadline (:meth:`PlanInbox.drain_one`), so no
-other thread holds the interpreter when a tick is due (decoding on zenoh's thread did, for
-hundreds of plans a second, and a tick waited up to a switch interval for it). Otherwise (the
-sim clock; the robot's clock, whose loop blocks in libfranka) the callback decodes at once.
-Either way everything that does not depend on the loop's clock is checked and the newest
-valid plan kept; a tick only takes it (one reference) and checks its age again. Rejections
-are counted by reason here; the loop merges them into its own.
+microseconds. :class:`PlanInbox` is the ``gains`` subscriber's callback: it runs on zenoh's
+thread, which holds the interpreter while the loop sleeps towards its next deadline, checks
+everything that does not depend on the loop's clock and keeps the newest valid plan. A tick
+only takes it (one reference) and checks its age again. Rejections are counted by reason
+here; the loop merges them into its own.
 
 What a plan must be (:class:`vicmpc.common.safety.PlanLimits`): the layout, shapes and
 finiteness of the protocol, a strictly increasing sequence per sender, an age within the plan
@@ -30,7 +26,6 @@ second and delayed the plans behind it by tens of milliseconds.
 from __future__ import annotations
 
 import collections
-import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -46,9 +41,6 @@ from vicmpc.common.strategies import Plan
 
 #: State samples remembered for the state→gains latency and the plan checks.
 SENT_SLOTS = 4096
-#: Payloads a deferred inbox queues at most; at a full queue the oldest is dropped, counted
-#: as ``gains:overflow``.
-QUEUE = 64
 
 
 class PlanInbox:
@@ -56,17 +48,10 @@ class PlanInbox:
 
     Args:
         latency: where the state→gains latency [s] of each valid plan is added (``add``).
-        deferred: queue payloads for :meth:`drain_one` instead of decoding them in the
-            callback.
     """
 
-    def __init__(self, latency, deferred: bool = False):
+    def __init__(self, latency):
         self.latency = latency
-        self.deferred = deferred
-        self._queue: collections.deque[bytes] = collections.deque()
-        self._queued = threading.Event()
-        # payloads refused at a full queue: counted by zenoh's thread, booked by the loop's
-        self._overflow, self._overflow_booked = 0, 0
         self.rejections: collections.Counter = collections.Counter()
         self.counts: collections.Counter = collections.Counter()
         self.m = 0
@@ -102,44 +87,11 @@ class PlanInbox:
         self._sent = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._arrived.clear()
-        self._queue.clear()
 
     def __call__(self, sample) -> None:
         """zenoh's callback for a ``gains`` sample."""
-        if not self.deferred:
-            self._receive(sample.payload.to_bytes())
-        else:
-            if len(self._queue) >= QUEUE:  # the oldest goes: a newer plan supersedes it
-                with contextlib.suppress(IndexError):  # the loop may have taken it meanwhile
-                    self._queue.popleft()
-                    self._overflow += 1
-            self._queue.append(sample.payload.to_bytes())
-            self._queued.set()
-
-    def drain_one(self) -> bool:
-        """Decode and check the oldest queued payload (loop thread); whether there was one."""
-        overflow = self._overflow
-        if overflow != self._overflow_booked:
-            self.rejections["gains:overflow"] += overflow - self._overflow_booked
-            self._overflow_booked = overflow
         try:
-            payload = self._queue.popleft()
-        except IndexError:
-            self._queued.clear()
-            return False
-        self._receive(payload)
-        return True
-
-    def wait_queued(self, timeout: float) -> None:
-        """Wait up to ``timeout`` seconds for a payload to be queued (loop thread)."""
-        if not self._queue:
-            self._queued.clear()
-            if not self._queue:
-                self._queued.wait(timeout)
-
-    def _receive(self, payload: bytes) -> None:
-        try:
-            msg = P.decode("gains", payload, {"m": self.m})
+            msg = P.decode("gains", sample.payload.to_bytes(), {"m": self.m})
             self._guard.check(msg)
             self.check_age(msg["t0"], self.now)
             if not msg["found"]:

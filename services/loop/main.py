@@ -58,9 +58,6 @@ from .wrenches import WrenchBoard
 READS_PER_TICK = 4
 #: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
 INPUT_EVERY = 10
-#: Realtime clock: the least time before a deadline's spin [s] in which the loop still
-#: decodes a queued plan (one takes tens of µs; a later plan waits for the next period).
-DRAIN_SLACK = 3e-4
 
 
 class LoopService(Commands, Ticks):
@@ -78,8 +75,7 @@ class LoopService(Commands, Ticks):
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
         self.latency = RingStats()
-        # configured by reset(); on the realtime clock plans are decoded in the loop's slack
-        self.inbox = PlanInbox(self.latency, deferred=args.clock == "realtime")
+        self.inbox = PlanInbox(self.latency)  # configured by reset()
         self.kref_lock = threading.Lock()  # K_ref is read by the inbox on zenoh's thread
         self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
@@ -332,8 +328,8 @@ class LoopService(Commands, Ticks):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()
             self.steal = StealMeter(os.sched_getaffinity(0))
-            # zenoh's threads run Python too (settings replies; the robot clock's plans): hand
-            # the interpreter back to the loop within 0.1 ms of its deadline, not after 5 ms
+            # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
+            # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
         collector = SlackCollector()
         self.collector = collector
@@ -357,8 +353,6 @@ class LoopService(Commands, Ticks):
                 self.running, self.stop_at = False, None  # cmd/start until: the tick at it ran
                 self._publish_status()
             if not self.running:
-                while self.inbox.drain_one():
-                    pass
                 time.sleep(0.002)
                 deadline = time.perf_counter()
                 last_start = None
@@ -378,16 +372,11 @@ class LoopService(Commands, Ticks):
         collector.close()
 
     def _wait_until(self, deadline: float, dt: float) -> float:
-        """Decode queued plans while more than DRAIN_SLACK is left, sleep, then spin the last
-        ``--spin`` seconds, to ``deadline``; a deadline missed by more than a period is
-        counted and skipped (returns the deadline to run at)."""
-        spin = self.args.spin
-        while (remaining := deadline - time.perf_counter()) > spin:
-            if remaining > spin + DRAIN_SLACK:
-                if not self.inbox.drain_one():  # wakes when zenoh's thread queues a plan
-                    self.inbox.wait_queued(remaining - spin - DRAIN_SLACK)
-            else:
-                time.sleep(remaining - spin)
+        """Sleep, then spin the last ``--spin`` seconds, to ``deadline``; a deadline missed by
+        more than a period is counted and skipped (returns the deadline to run at)."""
+        remaining = deadline - time.perf_counter()
+        if remaining > self.args.spin:
+            time.sleep(remaining - self.args.spin)
         while time.perf_counter() < deadline:
             pass
         late = time.perf_counter() - deadline
