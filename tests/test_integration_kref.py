@@ -191,11 +191,12 @@ def test_a_schedule_the_loop_drops_is_gone_from_the_mpc_too(system):
     assert loop["rejections"].get("kref:not_spd_at_runtime") == 1
     assert loop["kref_ids"] == [0] and mpc["kref_ids"] == [0]  # gone everywhere
     assert mpc["kref_version"] == loop["kref_version"] and mpc["loop"] == after["sender"]
-    # past the limit a schedule is refused; the MPC holds what the loop holds
+    # past the limit a schedule is refused; the MPC holds what the loop holds (the starts
+    # are within the loop's lead, and far enough not to start during the test)
     K = [700.0] * 6
     for k in range(MAX_SCHEDULES + 1):
         tap.session.put(P.key("fr3", "kref"), P.encode(
-            "kref", seq=k + 1, t=0.0, sender="cli-many", start=1e6 + k,
+            "kref", seq=k + 1, t=0.0, sender="cli-many", start=after["t"] + 300.0 + k,
             schedule={"kind": "constant", "K": K}))
     time.sleep(1.5)
     loop, mpc = _statuses(system)
