@@ -1,6 +1,8 @@
 """The MPC's link to its loop (services/mpc/loop_link.py): fetched settings, held by (sender,
 version); answers from another loop or unreadable ones are refused and counted."""
 
+import time
+
 import msgpack
 import pytest
 
@@ -22,6 +24,10 @@ def loop_side(peer_sessions):
     server = SettingsServer("loop-1")
     server.offer(Snapshot(store.version, 0.0, scenario.name, 6, scenario.mpc, store.entries()))
     queryable = loop.declare_queryable(KEY, server)
+    deadline = time.monotonic() + 5.0  # the declaration reaches the other session first
+    while not any(r.ok is not None for r in mpc.get(KEY, timeout=0.2)):
+        assert time.monotonic() < deadline, "the queryable never became reachable"
+        time.sleep(0.02)
     yield loop, mpc
     queryable.undeclare()
 
