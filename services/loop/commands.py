@@ -6,8 +6,6 @@ ticks, and every reply carries the loop's configuration (:meth:`Commands._config
 
 from __future__ import annotations
 
-import contextlib
-
 from vicmpc.common.loopcore import STRATEGIES
 from vicmpc.common.scenarios import SCENARIOS
 
@@ -30,8 +28,7 @@ class Commands:
             if not answer.get("ok"):
                 self._reject(f"cmd/{verb}", "refused")
                 # a refusal carries the configuration too: a client tells a loop's answer by it
-                with contextlib.suppress(Exception):
-                    answer = {**self._config(), **answer}
+                answer = {**self._config(), **answer}
             reply(query, answer)
 
     def _command(self, verb: str, args: dict) -> dict:

@@ -233,12 +233,13 @@ class FrankaLoopService(LoopService):
 
     def _command(self, verb: str, args: dict) -> dict:
         """A verb's answer; one the robot refuses (a start after a reflex) is answered at
-        once as a refusal naming why, with the loop's configuration like any other answer."""
+        once as a refusal naming why (which carries the loop's configuration, as every
+        refusal does)."""
         if verb != "recover" or (self.fault is None and self.plant_state.fault is None):
             try:  # a safety stop alone is the loop's to clear
                 return super()._command(verb, args)
             except FrankaError as exc:
-                return {"ok": False, "message": str(exc), **self._config()}
+                return {"ok": False, "message": str(exc)}
         self.clear_safety()  # a libfranka fault after (or with) a safety stop clears both
         was, started = self.fault, time.monotonic()
         state = self.franka.recover()  # libfranka's automatic error recovery, control again
