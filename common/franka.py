@@ -40,6 +40,7 @@ robot's 1 ms; :meth:`FrankaPlant.step` is the two in a row.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import replace
 
@@ -125,8 +126,13 @@ class FrankaPlant:
             raise FrankaError(f"the robot at {ip} refused torque control: {exc}") from exc
 
     def _connect(self, ip: str, realtime: str):
+        """libfranka's ``Robot`` at ``ip``. Constructing one raises the calling thread to
+        SCHED_FIFO 99, even under ``"ignore"``: the thread's scheduling is put back, because
+        its owner chose it (the loop's ``--rt-priority``; a test's process, whose FIFO 99
+        would starve a simulator on the same CPU)."""
         pf = self._pf
         config = pf.RealtimeConfig.kEnforce if realtime == "enforce" else pf.RealtimeConfig.kIgnore
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
         try:
             return pf.Robot(ip, config)
         except pf.RealtimeException as exc:
@@ -136,6 +142,8 @@ class FrankaPlant:
             ) from exc
         except pf.NetworkException as exc:
             raise FrankaError(f"cannot reach a Franka at {ip}: {exc}") from exc
+        finally:
+            os.sched_setscheduler(0, policy, param)
 
     def _start(self) -> None:
         """Start torque control at the current pose, the guard seeded with ``tau_J_d``."""

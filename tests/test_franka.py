@@ -167,6 +167,20 @@ def test_enforced_realtime_without_a_realtime_kernel_says_what_to_do(franka_sim,
 
 @pytest.mark.integration
 @pytest.mark.robot_timing
+def test_connecting_leaves_the_callers_scheduling_as_it_was(franka_sim, fr3):
+    """libfranka's Robot raises its caller to SCHED_FIFO 99; the plant puts it back (a test
+    process left at 99 starved the simulator of the next module's system)."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    p = FrankaPlant(fr3, franka_sim.host, realtime="ignore")
+    try:
+        during = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    finally:
+        p.close()
+    assert during == before, f"scheduling (policy, priority) {before} became {during}"
+
+
+@pytest.mark.integration
+@pytest.mark.robot_timing
 def test_our_gravity_is_the_robots(plant, fr3):
     """Our g(q) against libfranka's Model (built from the URDF the simulator serves)."""
     rng = np.random.default_rng(11)

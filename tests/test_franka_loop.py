@@ -99,10 +99,11 @@ class FrankaSystem(System):
 
 
 class States:
-    """State samples as they arrive: (wall time, t, fault, max |K_d|)."""
+    """State samples as they arrive: (wall time, t, fault, max |K_d|, seq), and the last."""
 
     def __init__(self, session):
-        self.rows: list[tuple[float, float, str, float]] = []
+        self.rows: list[tuple[float, float, str, float, int]] = []
+        self.last: dict = {}
         self._lock = threading.Lock()
         self._sub = session.declare_subscriber(P.key("fr3", "state"), self._on)
 
@@ -110,7 +111,8 @@ class States:
         msg = P.decode("state", sample.payload.to_bytes())
         with self._lock:
             self.rows.append((time.monotonic(), msg["t"], msg["fault"],
-                              float(np.abs(msg["K_d"]).max())))
+                              float(np.abs(msg["K_d"]).max()), msg["seq"]))
+            self.last = msg
 
     def since(self, wall: float):
         with self._lock:
@@ -267,34 +269,53 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
 
 @pytest.mark.integration
 @pytest.mark.robot_timing
-def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up):
+def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, franka_sim):
     if not franka_up.loop()["running"]:
         _start(franka_up)
     before = franka_up.loop()
     mpc_pid = franka_up.pids()["mpc"]
     with franka_up.session() as session:
         states = States(session)
-        time.sleep(0.3)
+        franka_sim.push((20.0, 0.0, 0.0))  # an error for a stiffer gain to act on (~3 cm)
+        time.sleep(1.0)
         os.kill(mpc_pid, signal.SIGSTOP)  # its plans would replace ours at once
         try:
             time.sleep(0.1)
-            t0 = states.since(0.0)[-1][1]
-            v = np.tile([8e3, 8e3, 8e3, 400.0, 400.0, 400.0], (30, 1))  # ~13x scenario C's K
-            session.put(P.key("fr3", "gains"), P.encode(
-                "gains", seq=1, t=t0, sender=f"bad-gain-{os.getpid()}", t0=t0, dt=1 / 30,
-                N=30, m=6, v=v, xi=np.full((30, 6), 0.7), found=True, status="bad",
-                solver="test", wall_s=0.0, iterations=0, cost=0.0, state_seq=0))
+            sender = f"bad-gain-{os.getpid()}"
+
+            def bad_plan(seq: int, state_seq: int, t0: float, v: np.ndarray) -> bytes:
+                return P.encode(
+                    "gains", seq=seq, t=t0, sender=sender, t0=t0, dt=1 / 30, N=30, m=6,
+                    v=np.tile(v, (30, 1)),
+                    xi=np.full((30, 6), 0.7), found=True, status="bad", solver="test",
+                    wall_s=0.0, iterations=0, cost=0.0, state_seq=state_seq)
+            # solved for no state the loop sent: refused on arrival
+            v = np.array([8e3, 8e3, 8e3, 400.0, 400.0, 400.0])  # ~13x scenario C's K
+            session.put(P.key("fr3", "gains"), bad_plan(1, 0, states.since(0.0)[-1][1], v))
+            time.sleep(0.2)
+            unbound_K = max(r[3] for r in states.since(0.0))
+            # 4x the latest state's v_ref: inside the optimiser's box (up to 100x) and the
+            # loop's K_max (5000 N/m, scenario C's K_ref 600 N/m), so followed, its step guarded
+            last = states.last
+            session.put(P.key("fr3", "gains"),
+                        bad_plan(2, last["seq"], last["t"], 4.0 * last["v_ref"]))
             time.sleep(0.4)
         finally:
             os.kill(mpc_pid, signal.SIGCONT)
+            franka_sim.push((0.0, 0.0, 0.0))
         time.sleep(1.0)
         peak_K = max(r[3] for r in states.since(0.0))
     after = franka_up.loop()
     limited = after["guard"]["rate_limited"] - before["guard"]["rate_limited"]
-    print(f"\nbad gain: K_d up to {peak_K:.0f}; the loop's guard rate-limited {limited} ticks, "
+    unknown = (after["rejections"].get("gains:unknown_state", 0)
+               - before["rejections"].get("gains:unknown_state", 0))
+    print(f"\nbad gain: unbound plan refused {unknown}x (K_d up to {unbound_K:.0f} meanwhile); "
+          f"bound: K_d up to {peak_K:.0f}; the loop's guard rate-limited {limited} ticks, "
           f"the plant's {after['plant_guard']['rate_limited']} in all; peak rate sent "
-          f"{after['plant_peak_rate']:.0f} Nm/s; fault {after['fault']}")
-    assert peak_K > 2e3  # the bad plan was followed
+          f"{after['plant_peak_rate']:.0f} Nm/s; fault {after['fault']}; rejections "
+          f"{ {k: n - before['rejections'].get(k, 0) for k, n in after['rejections'].items()} }")
+    assert unknown >= 1 and unbound_K < 2e3  # a plan for no state sent never applies
+    assert peak_K > 2 * unbound_K  # the bad plan was followed
     assert limited > 0  # it asked for a step, the guard ramped it
     assert after["fault"] is None and after["running"]  # no controller_torque_discontinuity
     assert after["plant_peak_rate"] <= FRANKA_TORQUE_RATE + 1e-6
