@@ -70,6 +70,10 @@ class _Symbols:
         self.target, self.eps = ca.MX.sym("target", n), ca.MX.sym("eps", n)
         self.w, self.y = ca.MX.sym("w", nw), ca.MX.sym("y", n)
         self.zl, self.zu = ca.MX.sym("zl", nw), ca.MX.sym("zu", nw)
+        # expressions of them that several functions use
+        self.d_lower, self.d_upper = self.w - self.lower, self.upper - self.w
+        self.grad_cost = 2.0 * self.weight * (self.w[: self.nx] - self.centre)
+        self.state = [self.w, self.y, self.zl, self.zu]
 
     def data(self) -> list:
         """The per-solve data, in the order every function takes them."""
@@ -88,17 +92,20 @@ class _Symbols:
 def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
     S = _Symbols(m, N)
     derivatives, factor, resolve = newton_functions(m, N)
-    nx = S.nx
-    x, s = S.w[:nx], S.w[nx:]
-    d_lower, d_upper = S.w - S.lower, S.upper - S.w
+    evaluate, blocks = _evaluate_function(S, derivatives)
+    newton, again = _newton_functions(S, factor, resolve, blocks)
+    return evaluate, newton, again, _trial_function(S)
 
-    # evaluate: derivatives at (x, λ_N = y/ε), residual and KKT scalars
+
+def _evaluate_function(S: _Symbols, derivatives) -> tuple[ca.Function, list]:
+    """``evaluate``: derivatives at (x, λ_N = y/ε), residual and KKT scalars; and the
+    derivative blocks' outputs (whose sparsity ``newton`` takes)."""
+    s = S.w[S.nx:]
     z_N, Phi, Bpsi, Huu, Huz, G = derivatives(S.zeta0, S.plan(S.w), S.params, S.scales, S.M,
                                               S.y / S.eps)
     c = (z_N - S.target) / S.eps - s
-    grad_cost = 2.0 * S.weight * (x - S.centre)
-    dual_residual = S.zu - S.zl + ca.vertcat(grad_cost + ca.vec(G), -S.y)
-    lower_products, upper_products = S.zl * d_lower, S.zu * d_upper
+    dual_residual = S.zu - S.zl + ca.vertcat(S.grad_cost + ca.vec(G), -S.y)
+    lower_products, upper_products = S.zl * S.d_lower, S.zu * S.d_upper
     kkt = ca.vertcat(*KKT.pack(
         stationarity=ca.mmax(ca.fabs(dual_residual)), feasibility=ca.mmax(ca.fabs(c)),
         theta=ca.sum1(ca.fabs(c)),
@@ -106,14 +113,19 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
         product_max=ca.fmax(ca.mmax(lower_products), ca.mmax(upper_products)),
         multiplier_sum=ca.sum1(S.zl) + ca.sum1(S.zu) + ca.sum1(ca.fabs(S.y)),
         objective=S.objective(S.w)))
-    state = [S.w, S.y, S.zl, S.zu]
-    evaluate = ca.Function(f"vicmpc_ip_evaluate_{m}_{N}", S.data() + state,
+    evaluate = ca.Function(f"vicmpc_ip_evaluate_{S.m}_{S.N}", S.data() + S.state,
                            [Phi, Bpsi, Huu, Huz, c, kkt])
+    return evaluate, [Phi, Bpsi, Huu, Huz]
 
-    # newton: the barrier terms of the Newton system, the Riccati solve, all directions
-    Phi_in = ca.MX.sym("Phi", Phi.sparsity())
-    B_in = ca.MX.sym("B", Bpsi.sparsity())
-    Huu_in, Huz_in = ca.MX.sym("Huu", Huu.sparsity()), ca.MX.sym("Huz", Huz.sparsity())
+
+def _newton_functions(S: _Symbols, factor, resolve,
+                      blocks: list) -> tuple[ca.Function, ca.Function]:
+    """``newton`` (the barrier terms of the Newton system, the Riccati solve, all
+    directions) and ``again`` (the same from stored factors)."""
+    nx, N = S.nx, S.N
+    d_lower, d_upper = S.d_lower, S.d_upper
+    Phi_in, B_in, Huu_in, Huz_in = (ca.MX.sym(name, block.sparsity()) for name, block in
+                                    zip(("Phi", "B", "Huu", "Huz"), blocks, strict=True))
     L_in, W_in = ca.MX.sym("L", S.n, S.n * N), ca.MX.sym("W", S.n, S.n * N)
     c_in = ca.MX.sym("c", S.n)
     mu, delta, tau = ca.MX.sym("mu"), ca.MX.sym("delta"), ca.MX.sym("tau")
@@ -121,7 +133,7 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
     sigma = sigma_lower + sigma_upper
     barrier_gradient = mu / d_upper - mu / d_lower
     sigma_s, r_s = sigma[nx:], barrier_gradient[nx:] - S.y
-    r = grad_cost + barrier_gradient[:nx]
+    r = S.grad_cost + barrier_gradient[:nx]
     R = 2.0 * S.weight + sigma[:nx] + delta
     P_N, p_N = sigma_s / S.eps**2, (S.y + sigma_s * c_in + r_s) / S.eps
 
@@ -143,30 +155,32 @@ def _functions(m: int, N: int) -> tuple[ca.Function, ...]:
         S.params, Phi_in, B_in, Huu_in, Huz_in, ca.reshape(R, S.n, N), ca.reshape(r, S.n, N),
         S.M, P_N, p_N)
     moves, scalars = directions(dX, dz_N)
-    blocks = [Phi_in, B_in, Huu_in, Huz_in]
-    system_inputs = S.data() + state + blocks + [c_in, mu, delta, tau]
-    newton = ca.Function(f"vicmpc_ip_newton_{m}_{N}", system_inputs,
+    system_inputs = S.data() + S.state + [Phi_in, B_in, Huu_in, Huz_in, c_in, mu, delta, tau]
+    newton = ca.Function(f"vicmpc_ip_newton_{S.m}_{N}", system_inputs,
                          moves + [L, W, pivots,
                                   ca.vertcat(*STEP.pack(pivot=ca.mmin(pivots), **scalars))])
     dX, dz_N = resolve(S.params, Phi_in, B_in, L_in, W_in, ca.reshape(r, S.n, N), S.M, p_N)
     moves, scalars = directions(dX, dz_N)
-    again = ca.Function(f"vicmpc_ip_again_{m}_{N}", system_inputs + [L_in, W_in],
+    again = ca.Function(f"vicmpc_ip_again_{S.m}_{N}", system_inputs + [L_in, W_in],
                         moves + [ca.vertcat(*STEP.pack(pivot=0.0, **scalars))])
+    return newton, again
 
-    # trial: barrier function and constraint violation at a trial point
-    final = final_state_function(m, N)
-    product = d_lower * d_upper  # log d_l + log d_u; ≤ 0 exactly when w is outside
+
+def _trial_function(S: _Symbols) -> ca.Function:
+    """``trial``: barrier function and constraint violation at a trial point."""
+    final = final_state_function(S.m, S.N)
+    mu = ca.MX.sym("mu")
+    product = S.d_lower * S.d_upper  # log d_l + log d_u; ≤ 0 exactly when w is outside
     inside = ca.mmin(product) > 0
     logs = ca.sum1(ca.log(ca.fmax(product, 1e-300)))
     objective = S.objective(S.w)
     phi = ca.if_else(inside, objective - mu * logs, np.inf)
     z_trial = final(S.zeta0, S.plan(S.w), S.params, S.scales, S.M)
-    c_trial = (z_trial - S.target) / S.eps - s
-    trial = ca.Function(f"vicmpc_ip_trial_{m}_{N}", S.data() + [S.w, mu],
-                        [ca.vertcat(*VALUES.pack(
-                            phi=phi, theta=ca.sum1(ca.fabs(c_trial)), objective=objective,
-                            barrier=ca.if_else(inside, -logs, np.inf))), c_trial])
-    return evaluate, newton, again, trial
+    c_trial = (z_trial - S.target) / S.eps - S.w[S.nx:]
+    return ca.Function(f"vicmpc_ip_trial_{S.m}_{S.N}", S.data() + [S.w, mu],
+                       [ca.vertcat(*VALUES.pack(
+                           phi=phi, theta=ca.sum1(ca.fabs(c_trial)), objective=objective,
+                           barrier=ca.if_else(inside, -logs, np.inf))), c_trial])
 
 
 #: the names of :func:`_functions`' results, in order
