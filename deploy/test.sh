@@ -7,11 +7,15 @@ bash "$root/deploy/setup.sh"
 bash "$root/deploy/franka-sim-setup.sh" || echo "franka-sim could not be installed: its tests skip" >&2
 cd "$root"
 .venv/bin/ruff check .
-# The whole system against franka-sim with its reflexes enforced: reported, not yet gating —
-# the simulator's communication reflex still trips at the system's start-up on a 2-core VM
-# (see README, Real robot).
+# The plant and the whole system against franka-sim with its reflexes enforced, first and
+# alone (nothing else may load the machine meanwhile). A 1 kHz loop on a shared 2-core machine
+# is soft real time: a failed run is repeated once, both runs' output shown; a second failure
+# fails the suite.
 if [ $# -eq 0 ]; then
-  timeout 300 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
-    tests/test_franka_loop.py || echo "franka-sim system tests failed (reported, not gating)" >&2
+  robot() {
+    timeout 400 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
+      tests/test_franka_loop.py
+  }
+  robot || { echo "franka-sim tests failed: running them once more" >&2; robot; }
 fi
 exec .venv/bin/python -m pytest -q -m "not robot_timing" "$@"
