@@ -3,7 +3,9 @@
 import gc
 import os
 
-from vicmpc.services.loop.realtime import SlackCollector, StealMeter
+import numpy as np
+
+from vicmpc.services.loop.realtime import RingStats, SlackCollector, StealMeter
 
 
 def test_slack_collector_turns_automatic_collection_off_until_closed():
@@ -47,3 +49,18 @@ def test_steal_meter_reads_the_steal_column_of_this_machine_s_cpus():
     expected = sum(int(rows[f"cpu{c}"][8]) for c in cpus) / os.sysconf("SC_CLK_TCK")
     assert abs(meter._read() - expected) <= 0.1  # steal may tick on between the two reads
     assert "cpu" not in meter.names  # the per-CPU rows, not the machine's total
+
+
+def test_ring_percentiles_are_numpys_linear_ones_over_the_last_values():
+    rng = np.random.default_rng(4)
+    for size, count in ((4096, 100), (4096, 9000), (7, 7), (1, 1), (64, 1000)):
+        ring = RingStats(size)
+        values = rng.lognormal(-7.0, 1.0, count)
+        for value in values:
+            ring.add(value)
+        kept = values[-size:] if count > size else values
+        expected = np.percentile(kept * 1e6, [50, 99, 99.9])
+        summary = ring.summary()
+        assert summary["count"] == count
+        assert [summary["p50"], summary["p99"], summary["p999"]] == list(expected), (size, count)
+        assert summary["max"] == kept.max() * 1e6

@@ -27,10 +27,21 @@ class RingStats:
         n = min(self.count, len(self.values))
         if n == 0:
             return {"count": 0}
-        v = self.values[:n] * scale
-        p50, p99, p999 = np.percentile(v, [50, 99, 99.9])
-        return {"count": self.count, "p50": float(p50), "p99": float(p99),
-                "p999": float(p999), "max": float(v.max())}
+        v = np.sort(self.values[:n]) * scale
+        p50, p99, p999 = (_linear_quantile(v, p / 100.0) for p in (50.0, 99.0, 99.9))
+        return {"count": self.count, "p50": p50, "p99": p99, "p999": p999, "max": float(v[-1])}
+
+
+def _linear_quantile(ordered: np.ndarray, q: float) -> float:
+    """numpy's default ("linear") quantile ``q`` of sorted values, interpolated as numpy does:
+    one sort serves all of a status sample's quantiles (they run in the loop's slack), where
+    each ``np.percentile`` call partitions again."""
+    position = q * (len(ordered) - 1)
+    below = int(position)
+    if below + 1 >= len(ordered):
+        return float(ordered[-1])
+    a, b, t = ordered[below], ordered[below + 1], position - below
+    return float(b - (b - a) * (1.0 - t) if t >= 0.5 else a + (b - a) * t)
 
 
 def lock_memory() -> str:
