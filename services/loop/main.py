@@ -58,6 +58,9 @@ from .wrenches import WrenchBoard
 READS_PER_TICK = 4
 #: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
 INPUT_EVERY = 10
+#: Seconds between the young generation's collections (in the slack; the fewer objects each
+#: finds, the shorter it holds the loop).
+COLLECT_PERIOD = 0.1
 
 
 class LoopService(Commands, Ticks):
@@ -333,17 +336,19 @@ class LoopService(Commands, Ticks):
             sys.setswitchinterval(1e-4)
         collector = SlackCollector()
         self.collector = collector
-        next_status = time.monotonic()
+        next_status = next_collect = time.monotonic()
         deadline = time.perf_counter()
         last_start = None
         while not self.shutdown:
             now_mono = time.monotonic()
             if now_mono >= next_status:  # in the slack before this tick's deadline
                 self._publish_status()
-                collector.collect()
                 if self.steal is not None:
                     self.steal.period(self.misses)
                 next_status = now_mono + self.status_period
+            elif now_mono >= next_collect:  # never in a status sample's slack
+                collector.collect()
+                next_collect = now_mono + COLLECT_PERIOD
             if not self.running or self.k % INPUT_EVERY == 0:
                 self._handle_commands()
             if self.args.duration is not None and self.plant_state.t >= self.args.duration:
