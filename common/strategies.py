@@ -181,6 +181,7 @@ class MpcStrategy:
         self._held: Gains | None = None
         self._accepted = False  # whether any plan was taken
         self._checked: tuple[object, int] = (None, -1)  # the plan (by identity) and element
+        self._prepared: object = None  # the plan whose later elements :meth:`prepare` checked
 
     def accept(self, plan: Plan | Solution) -> bool:
         """Take a newly solved plan; only a found plan newer than the current is taken."""
@@ -190,6 +191,20 @@ class MpcStrategy:
             return False
         self.plan, self._accepted = plan, True
         return True
+
+    def prepare(self, t: float) -> None:
+        """Between ticks, before the one at loop time ``t`` [s]: where that tick applies a
+        held plan's element i ≥ 1 for the first time, call its :attr:`Plan.verify` now, so
+        that its first call for a later element (eq. 6 over the horizon) does not fall in
+        the tick; the tick's own call then only compares."""
+        plan = self.plan
+        verify = getattr(plan, "verify", None)
+        if verify is None or self.hold_first or self._prepared is plan:
+            return
+        index = int(np.floor((t - plan.t0) / plan.dt + 1e-9))
+        if 1 <= index < plan.N:
+            verify(index)
+            self._prepared = plan
 
     def _set_state(self, t: float, state: str) -> None:
         if state != self.state:

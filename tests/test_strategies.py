@@ -6,7 +6,7 @@ from vicmpc.common.diagonalisation import ModeTracker, stiffness
 from vicmpc.common.dynamics import TaskSpace
 from vicmpc.common.ocp import Solution
 from vicmpc.common.safety import GainLimits, SafetySettings
-from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy
+from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan
 
 LAMBDA = np.diag([3.0, 2.0])
 K_REF = np.diag([300.0, 100.0])
@@ -104,3 +104,30 @@ def test_an_element_past_the_gain_bounds_drops_the_plan_and_is_counted():
     assert limits.exceeded(stiffness(modes.H, plan.v[first_held]), np.zeros((2, 2))) == "k_max"
     assert all(limits.exceeded(g.K, g.D) == "" for g in applied)  # nothing past was applied
     assert s.rejections == {"gains:k_max": 1} and s.plan is None
+
+
+def test_prepare_makes_a_plans_first_later_check_between_ticks():
+    calls = []
+
+    def verify(index):
+        calls.append(index)
+        return None
+
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    s.accept(Plan(t0=0.0, dt=0.1, v=_plan().v, xi=_plan().xi, verify=verify))
+    s.prepare(0.05)  # the next tick applies element 0: checked on arrival, nothing to do
+    assert calls == []
+    s.prepare(0.1)  # element 1 next: its check now, once for the plan
+    s.prepare(0.2)
+    assert calls == [1]
+    assert s.gains(0.1, _modes(), K_REF).source == "plan" and calls == [1, 1]
+
+
+def test_prepare_leaves_a_plan_that_fails_its_check_to_the_tick_to_drop():
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    s.accept(Plan(t0=0.0, dt=0.1, v=_plan().v, xi=_plan().xi,
+                  verify=lambda i: "v_bounds" if i >= 1 else None))
+    s.prepare(0.1)
+    assert s.plan is not None
+    assert s.gains(0.1, _modes(), K_REF).source == "hold"
+    assert s.rejections["gains:v_bounds"] == 1 and s.plan is None

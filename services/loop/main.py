@@ -362,6 +362,9 @@ class LoopService(Commands, Ticks):
                 deadline = time.perf_counter()
                 last_start = None
                 continue
+            prepare = getattr(self.strategy, "prepare", None)
+            if prepare is not None:
+                prepare(self.plant_state.t)
             if self.clock == "realtime":
                 deadline = self._wait_until(deadline, dt)
             start = time.perf_counter()
