@@ -16,8 +16,9 @@ loop's K_ref schedule over the plan's horizon.
 
 The box of the first element is the sample's own v_ref (what the tick sent: eq. 6 of the
 same Λ and K_ref(t_j)), checked on arrival at no cost. The boxes of the later elements take
-eq. 6 over the whole horizon: they are recomputed once per plan, in the tick where its second
-element is first to apply (:attr:`~vicmpc.common.strategies.Plan.verify`). While the optimiser
+eq. 6 over the whole horizon: they are recomputed once per plan, between ticks, before the
+tick where its second element is first to apply (:attr:`~vicmpc.common.strategies.Plan.verify`,
+called early by :meth:`~vicmpc.common.strategies.MpcStrategy.prepare`). While the optimiser
 keeps up, every plan is superseded within its first element and none is recomputed; checking
 every arriving plan's horizon on zenoh's thread held the interpreter for hundreds of plans a
 second and delayed the plans behind it by tens of milliseconds.
