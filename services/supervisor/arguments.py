@@ -24,6 +24,13 @@ from vicmpc.common.trace import check_trace
 from ..affinity import chosen_cpus
 
 
+def on_off(value: str) -> bool:
+    """An ``on``/``off`` flag's value."""
+    if value not in ("on", "off"):
+        raise argparse.ArgumentTypeError("use 'on' or 'off'")
+    return value == "on"
+
+
 def load_run(directory: Path) -> tuple[dict[str, np.ndarray], dict]:
     """A run directory's trace.npz, checked, and the ``info`` of its metrics.json ({} without
     one); VicmpcError if either is not what ``vicmpc sim`` writes."""

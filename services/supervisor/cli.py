@@ -32,16 +32,15 @@ from vicmpc.common.simulator import run
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver
 from vicmpc.common.trace import check_trace
 
-from ..plant_flags import add_plant_arguments, choose_clock
-from ..transport import add_zenoh_arguments, robot_id
-from .arguments import check_bench_arguments, check_placement, check_seconds, load_run
+from .arguments import (
+    check_bench_arguments,
+    check_placement,
+    check_seconds,
+    load_run,
+    on_off,
+)
+from .cli_live import add_live_parsers
 from .tracefile import write_trace
-
-
-def _on_off(value: str) -> bool:
-    if value not in ("on", "off"):
-        raise argparse.ArgumentTypeError("use 'on' or 'off'")
-    return value == "on"
 
 
 def _latency(value: str) -> float | str:
@@ -142,121 +141,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _zenoh(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    add_zenoh_arguments(parser)
-    parser.add_argument("--timeout", type=float, default=10.0,
-                        help="seconds to wait for the services")
-    return parser
-
-
-def _start_flags(parser: argparse.ArgumentParser) -> None:
-    when = parser.add_mutually_exclusive_group()
-    when.add_argument("--at", type=float, help="start time on the loop clock [s]")
-    when.add_argument("--in", dest="in_", type=float, default=0.0,
-                      help="start this many seconds after the loop's current time (default 0)")
-
-
-def _live_parsers(sub) -> None:
-    from . import live
-    from .fleet import cmd_fleet
-
-    up = _zenoh(sub.add_parser("up", help="spawn loop, MPC and supervisor, each its own process"))
-    up.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
-    up.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")
-    up.add_argument("--strategy", choices=STRATEGIES, default="mpc")
-    up.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
-    up.add_argument("--friction", choices=("on", "off"), default=None)
-    up.add_argument("--rt-priority", type=int, default=None,
-                    help="the loop's SCHED_FIFO priority, 0 = off (default: the loop's, 80)")
-    up.add_argument("--spin", type=float, default=None,
-                    help="the loop's --spin: seconds of each period it spins before its "
-                         "deadline (default: the loop's, 0.0002; 0.001 on a dedicated core)")
-    up.add_argument("--cpus", default=None,
-                    help="the loop's and the MPC's --cpus (default: theirs, auto)")
-    up.add_argument("--run-dir", help="pid file and logs (default runs/live/ROBOT)")
-    up.add_argument("--services", type=live.parse_services, default=live.SERVICES,
-                    help="which of loop,mpc,supervisor run on this host (default all)")
-    add_plant_arguments(up)
-    up.set_defaults(func=_up, timeout=60.0)
-
-    down = sub.add_parser("down", help="stop what 'vicmpc up' started")
-    down.add_argument("--run-dir", help="as given to 'up' (default runs/live/ROBOT)")
-    down.add_argument("--robot", default="fr3", type=robot_id,
-                      help="robot id (for the default --run-dir)")
-    down.set_defaults(func=live.cmd_down)
-
-    status = _zenoh(sub.add_parser("status", help="services, rates, latencies, rejections"))
-    status.add_argument("--json", action="store_true")
-    status.add_argument("--wait", type=float, default=1.2, help="seconds to listen")
-    status.set_defaults(func=live.cmd_status)
-
-    kref = sub.add_parser("kref", help="send a reference-stiffness schedule")
-    kref_sub = kref.add_subparsers(dest="kref_command", required=True)
-    for name in ("set", "load"):
-        k = _zenoh(kref_sub.add_parser(name))
-        if name == "set":
-            what = k.add_mutually_exclusive_group(required=True)
-            what.add_argument("--diag", type=float, nargs="+", help="constant diagonal K_ref")
-            what.add_argument("--matrix", help="constant full K_ref as JSON rows")
-            what.add_argument("--schedule", help="a schedule as JSON (see the README)")
-        else:
-            k.add_argument("file", help="a schedule as a JSON file")
-        _start_flags(k)
-        k.add_argument("--check-span", type=float, default=600.0,
-                       help="validate SPD over this many seconds from the start")
-        k.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact",
-                       help="for the task dimension")
-        k.set_defaults(func=live.cmd_kref, diag=None, matrix=None, schedule=None, file=None)
-
-    force = sub.add_parser("force", help="apply an external wrench on the emulator")
-    force_sub = force.add_subparsers(dest="force_command", required=True)
-    apply = _zenoh(force_sub.add_parser("apply"))
-    apply.add_argument("--wrench", type=float, nargs="+", required=True,
-                       metavar="F", help="fx fy fz tx ty tz [N, Nm], world frame")
-    apply.add_argument("--duration", type=float, required=True, help="seconds")
-    _start_flags(apply)
-    apply.set_defaults(func=live.cmd_force)
-
-    scenario = sub.add_parser("scenario", help="drive a paper scenario over zenoh")
-    scenario_sub = scenario.add_subparsers(dest="scenario_command", required=True)
-    srun = _zenoh(scenario_sub.add_parser("run"))
-    srun.add_argument("name", choices=SCENARIOS)
-    srun.add_argument("--duration", type=float, default=None)
-    srun.add_argument("--strategy", choices=STRATEGIES, default="mpc")
-    srun.add_argument("--friction", type=_on_off, default=None)
-    srun.add_argument("--record", help="directory for trace.npz, metrics.json, figures")
-    srun.add_argument("--no-plots", action="store_true")
-    srun.add_argument("--quiet", action="store_true")
-    srun.set_defaults(func=lambda a: live.cmd_scenario_run(_scenario_args(a)))
-
-    record = _zenoh(sub.add_parser("record", help="record state and gains to trace.npz"))
-    record.add_argument("--out", required=True)
-    record.add_argument("--duration", type=float, default=10.0, help="wall seconds")
-    record.add_argument("--no-plots", action="store_true")
-    record.add_argument("--format", choices=("npz", "mcap"), default="npz",
-                        help="mcap: also write trace.mcap from the trace (needs vicmpc[mcap])")
-    record.set_defaults(func=live.cmd_record)
-
-    recover = _zenoh(sub.add_parser("recover", help="clear the loop's fault and run again"))
-    recover.set_defaults(func=live.cmd_recover)
-
-    watch = _zenoh(sub.add_parser("watch", help="the supervisor's health watcher (see 'up')"))
-    watch.add_argument("--period", type=float, default=5.0)
-    watch.set_defaults(func=live.cmd_watch)
-
-    router = _zenoh(sub.add_parser("router", help="a zenoh router for multi-host setups"))
-    router.set_defaults(func=live.cmd_router)
-
-    fleet = _zenoh(sub.add_parser("fleet", help="every robot and service alive, as 'status'"))
-    fleet.add_argument("--json", action="store_true")
-    fleet.add_argument("--wait", type=float, default=1.2, help="seconds to listen")
-    fleet.set_defaults(func=cmd_fleet)
-
-    from .soak import add_parser as add_soak
-
-    add_soak(sub, _zenoh)
-
-
 def _bench(args: argparse.Namespace) -> int:
     check_bench_arguments(args)
     from .bench import cmd_bench  # CasADi codegen and the grid load only when asked
@@ -270,21 +154,6 @@ def _bench_loop(args: argparse.Namespace) -> int:
     return cmd_bench_loop(args)
 
 
-def _up(args: argparse.Namespace) -> int:
-    from . import live
-
-    try:  # the loop's own rule, checked before anything starts
-        choose_clock(args.plant, None if args.clock == "realtime" else args.clock, args.robot_ip)
-    except ValueError as exc:
-        raise VicmpcError(str(exc)) from None
-    return live.cmd_up(args)
-
-
-def _scenario_args(args: argparse.Namespace) -> argparse.Namespace:
-    args.scenario = args.name
-    return args
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vicmpc", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -294,7 +163,7 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--strategy", choices=STRATEGIES, default="mpc")
     sim.add_argument("--duration", type=float, help="seconds (default: the scenario's)")
     sim.add_argument("--out", required=True, help="directory for trace.npz, metrics.json, PNGs")
-    sim.add_argument("--friction", type=_on_off, default=None,
+    sim.add_argument("--friction", type=on_off, default=None,
                      help="joint damping and friction in the emulator: on|off "
                           "(default: off for paper-1dof/paper-fr3, on for paper-fr3-contact)")
     sim.add_argument("--solver", choices=SOLVER_NAMES, default=None)
@@ -341,7 +210,7 @@ def parser() -> argparse.ArgumentParser:
     loop.add_argument("--quick", action="store_true", help="3000 ticks, scenario C's sim only")
     loop.add_argument("--json", help="write the rows, floor and sim speeds as JSON")
     loop.set_defaults(func=_bench_loop)
-    _live_parsers(sub)
+    add_live_parsers(sub)
     return p
 
 
