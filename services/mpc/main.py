@@ -12,7 +12,8 @@ rather than solve for another K_ref.
   ``--period S`` spaces solve starts by at least S. With ``--cpus auto`` the optimiser runs
   on the CPUs the loop does not use.
 - ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
-  same trace on any machine.
+  same trace on any machine; the requests are picked out on zenoh's thread
+  (:mod:`.requests`), which wakes the optimiser when one arrives.
 
 Latency watchdog: each solve has a deadline (the solver's wall-time limit, ``--max-wall``); a
 late or failed solve is counted and not published as found; the warm start is dropped after
@@ -52,6 +53,7 @@ from ..verbs import check_arguments
 from .arguments import parse_arguments
 from .hang_guard import HangGuard
 from .loop_link import LoopSender, SettingsLink
+from .requests import SolveRequests
 
 
 class MpcService:
@@ -63,11 +65,12 @@ class MpcService:
         self.gains_pub = publisher(session, self.robot, "gains", blocking=args.clock == "sim")
         self.status_pub = publisher(session, self.robot, "status/mpc")
         ring = zenoh.handlers.RingChannel
-        # sim: every solve request matters (a deep ring); realtime: the newest state, and a
-        # wake-up when one arrives, so that an idle optimiser starts at once
+        # sim: every solve request, in order; realtime: the newest state; either wakes the
+        # optimiser when one arrives, so that an idle optimiser starts at once
         self._latest = None
         self._arrived = threading.Event()
-        handler = ring(100_000) if args.clock == "sim" else self._on_state
+        self.requests = SolveRequests()
+        handler = self.requests if args.clock == "sim" else self._on_state
         self.state_sub = session.declare_subscriber(P.key(self.robot, "state"), handler)
         self.loop_status_sub = session.declare_subscriber(P.key(self.robot, "status/loop"),
                                                           ring(4))
@@ -157,12 +160,12 @@ class MpcService:
             if msg["service"] == "loop":
                 self.loop_sender.announce(msg["sender"])
 
-    def _decode_state(self, sample) -> dict | None:
+    def _decode_state(self, payload: bytes) -> dict | None:
         """A valid state sample of the loop served (any m: the settings say which is the
         loop's, and a loop reset to another scenario changes it), or None (counted)."""
         self._read_loop_status()
         try:
-            msg = P.decode("state", sample.payload.to_bytes())
+            msg = P.decode("state", payload)
             if not self.loop_sender.accept(msg["sender"]):
                 raise P.ProtocolError("sender", f"state from {msg['sender']!r}, not from the "
                                                 f"loop {self.loop_sender.sender!r}")
@@ -236,7 +239,8 @@ class MpcService:
             "warm": controller is not None and controller.last_found is not None
             and controller.consecutive_failures < controller.settings.cold_after_failures,
             "last_status": self.last_status, "last_t0": self.last_t0,
-            "rejections": dict(self.rejections + self.link.rejections),
+            "rejections": dict(self.rejections + self.link.rejections
+                               + self.requests.rejections),
             "loop": settings.sender if settings else None,
             "kref_version": settings.version if settings else None,
             "kref_ids": settings.kref.ids() if settings else [],
@@ -262,25 +266,17 @@ class MpcService:
                 time.sleep(min(next_solve - now, 0.005))
                 continue
             sample = self._take_state(timeout=min(0.05, self.args.status_period))
-            state = self._decode_state(sample) if sample is not None else None
+            state = self._decode_state(sample.payload.to_bytes()) if sample is not None else None
             if state is None or state["strategy"] != "mpc":
                 continue
             next_solve = time.monotonic() + self.args.period
             self.solve(state)
 
     def _serve_sim_request(self) -> None:
-        """Sim clock: solve the next sample flagged ``solve`` (in order), skip the others."""
-        sample = self.state_sub.try_recv()
-        if sample is None:
-            time.sleep(0.0002)
-            return
-        try:  # only solve requests matter here: skip full validation of the others
-            if P.unpack(sample.payload.to_bytes()).get("solve") is not True:
-                return
-        except P.ProtocolError as exc:
-            self.rejections[f"state:{exc.reason}"] += 1
-            return
-        state = self._decode_state(sample)
+        """Sim clock: solve the next sample flagged ``solve`` (in order), waiting for one up
+        to the status period (50 ms at most)."""
+        payload = self.requests.take(timeout=min(0.05, self.args.status_period))
+        state = self._decode_state(payload) if payload is not None else None
         if state is not None and state["solve"]:
             self.solve(state)
 
