@@ -15,7 +15,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import to_dict
 
 from .link import Link
-from .recorder import Recorder, json_default, run_info, write_run
+from .recorder import BATCH, Recorder, json_default, run_info, write_run
 
 
 def cmd_scenario_run(args: argparse.Namespace) -> int:
@@ -43,8 +43,8 @@ def cmd_scenario_run(args: argparse.Namespace) -> int:
         t = previous = 0.0
         while t < duration - 1e-6:  # the loop's clock sums 1 ms steps: allow its round-off
             if recorder is not None:
-                if recorder.poll() == 0:
-                    time.sleep(0.002)
+                if recorder.poll() < BATCH:  # let the next batch gather
+                    time.sleep(0.01)
                 t = max(recorder.t, 0.0)
             else:
                 time.sleep(0.2)
@@ -59,8 +59,7 @@ def cmd_scenario_run(args: argparse.Namespace) -> int:
                 last_report = time.monotonic()
         link.loop_reply("stop")
         if recorder is not None:
-            time.sleep(0.3)
-            recorder.poll()
+            recorder.settle(0.3, plans=clock == "sim")
     finally:
         link.close()
     result = {"scenario": scenario.name, "clock": clock, "t_end": t}
