@@ -3,13 +3,16 @@
 ``--cpus auto`` (the default) pins the loop to the last CPU this process may use and the
 optimiser to all the others, when there are at least two; ``--cpus 2,3`` pins to those;
 ``--cpus none`` leaves the scheduler free. The two services then never compete for a core,
-which is what keeps a solve from delaying a tick.
+which is what keeps a solve from delaying a tick. A process's other threads (zenoh's, which
+wake at every sample sent or received) are placed with :func:`pin_other_threads`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import threading
 
 ROLES = ("loop", "mpc")
 
@@ -54,3 +57,17 @@ def apply_affinity(spec: str, role: str) -> str:
         return f"any of {sorted(available)}"
     os.sched_setaffinity(0, cpus)
     return f"pinned to {sorted(cpus)}"
+
+
+def pin_other_threads(cpus: set[int] | None) -> None:
+    """Pin every thread of this process but the calling one to ``cpus`` (None, or a system
+    without per-thread affinity: leave them). Threads started later inherit the CPUs of the
+    thread that starts them (zenoh's own, for its links)."""
+    if cpus is None or not cpus or not hasattr(os, "sched_setaffinity"):
+        return
+    caller = threading.get_native_id()
+    with contextlib.suppress(OSError):
+        for thread in os.listdir("/proc/self/task"):
+            if int(thread) != caller:
+                with contextlib.suppress(OSError):  # a thread that ended meanwhile
+                    os.sched_setaffinity(int(thread), cpus)

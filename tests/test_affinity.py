@@ -1,8 +1,11 @@
 """CPU choice of the loop and the MPC (services/affinity.py)."""
 
+import os
+import threading
+
 import pytest
 
-from vicmpc.services.affinity import chosen_cpus
+from vicmpc.services.affinity import chosen_cpus, pin_other_threads
 
 
 def test_auto_puts_the_loop_alone_on_the_last_cpu_and_the_mpc_on_the_others():
@@ -22,3 +25,31 @@ def test_an_explicit_list_must_name_available_cpus():
         chosen_cpus("5", "loop", {0, 1})
     with pytest.raises(ValueError, match="CPU numbers"):
         chosen_cpus("first", "loop", {0, 1})
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs per-thread affinity and two CPUs")
+def test_other_threads_are_pinned_and_the_caller_is_not():
+    before = os.sched_getaffinity(0)
+    target = {min(before)}
+    ready, done = threading.Event(), threading.Event()
+    ids = []
+
+    def worker():
+        ids.append(threading.get_native_id())
+        ready.set()
+        done.wait(5)
+
+    thread = threading.Thread(target=worker)
+    thread.start()
+    ready.wait(5)
+    try:
+        pin_other_threads(target)
+        assert os.sched_getaffinity(ids[0]) == target
+        assert os.sched_getaffinity(0) == before
+        pin_other_threads(None)  # leaves them
+        assert os.sched_getaffinity(ids[0]) == target
+    finally:
+        pin_other_threads(before)  # this process's other threads as they were
+        done.set()
+        thread.join()

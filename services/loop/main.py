@@ -33,7 +33,7 @@ from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySetting
 from vicmpc.common.scenarios import Scenario, make_scenario
 from vicmpc.common.strategies import Gains, MpcStrategy, Plan, Strategy
 
-from ..affinity import apply_affinity
+from ..affinity import apply_affinity, pin_other_threads
 from ..plant_flags import choose_clock
 from ..transport import (
     open_session,
@@ -326,7 +326,11 @@ class LoopService(Commands, Ticks):
 
     def run(self) -> None:
         dt = self.scenario.robot.dt
+        available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
         self.affinity = apply_affinity(self.args.cpus, "loop")
+        if self.clock == "sim" and self.affinity.startswith("pinned"):
+            # zenoh's threads wake at every state sent: on the loop's CPU each preempted it
+            pin_other_threads(available - os.sched_getaffinity(0))
         if self.clock in ("realtime", "robot"):
             self.scheduling = realtime_priority(self.args.rt_priority)
             self.memory = lock_memory()

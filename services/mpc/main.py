@@ -40,7 +40,7 @@ from vicmpc.common.errors import ProblemError, ScheduleError
 from vicmpc.common.loop_settings import LoopSettings
 from vicmpc.common.mpc import MpcController, build_problem
 
-from ..affinity import apply_affinity
+from ..affinity import apply_affinity, pin_other_threads
 from ..loop.realtime import RingStats
 from ..transport import (
     command_arguments,
@@ -251,6 +251,8 @@ class MpcService:
 
     def run(self) -> None:
         self.affinity = apply_affinity(self.args.cpus, "mpc")
+        if self.affinity.startswith("pinned"):  # zenoh's threads too: off the loop's CPU
+            pin_other_threads(os.sched_getaffinity(0))
         next_status = time.monotonic()
         next_solve = time.monotonic()
         while not self.shutdown:
