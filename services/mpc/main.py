@@ -251,8 +251,8 @@ class MpcService:
 
     def run(self) -> None:
         self.affinity = apply_affinity(self.args.cpus, "mpc")
-        if self.affinity.startswith("pinned"):  # zenoh's threads too: off the loop's CPU
-            pin_other_threads(os.sched_getaffinity(0))
+        if self.args.clock == "sim" and self.affinity.startswith("pinned"):
+            pin_other_threads(os.sched_getaffinity(0))  # zenoh's too: off the loop's CPU
         next_status = time.monotonic()
         next_solve = time.monotonic()
         while not self.shutdown:
