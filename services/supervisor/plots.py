@@ -60,7 +60,7 @@ def write_figures(trace: dict, info: dict, out_dir: Path) -> list[Path]:
             ax.plot(t, 100.0 * rel, label=f"slot {names[a]}")
         ax.set_ylabel("(v* − v_ref) / v_ref [%]")
         ax.set_xlabel("t [s]")
-        ax.legend(ncol=min(m, 6), fontsize=8)
+        ax.legend(loc="upper right", ncol=min(m, 6), fontsize=8)
         ax.set_title(title + ": transformed eigenvalues")
         written.append(_save(fig, out_dir / "eigenvalues.png"))
 
@@ -69,7 +69,7 @@ def write_figures(trace: dict, info: dict, out_dir: Path) -> list[Path]:
         ax.plot(t, trace["tau"][:, j], label=f"τ{j + 1}")
     ax.set_ylabel("τ_c [Nm]")
     ax.set_xlabel("t [s]")
-    ax.legend(ncol=7, fontsize=8)
+    ax.legend(loc="upper right", ncol=7, fontsize=8)
     ax.set_title(title + ": joint torques")
     written.append(_save(fig, out_dir / "torques.png"))
 
