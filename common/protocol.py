@@ -64,11 +64,13 @@ from .messages import (
 )
 
 __all__ = ["ARRAYS", "COMMANDS", "DEFAULT_ROBOT", "HEADER", "MAX_LIST", "MAX_PAYLOAD",
-           "MESSAGES", "PREFIX", "READ_ONLY", "SCHEMA", "VERBS", "Field", "ProtocolError",
-           "SequenceGuard", "check_schedule", "decode", "decode_kref", "encode", "key",
-           "layout", "unpack", "validate_body"]
+           "MESSAGES", "PREFIX", "READ_ONLY", "SCHEMA", "VERBS", "Encoder", "Field",
+           "ProtocolError", "SequenceGuard", "check_schedule", "decode", "decode_kref", "encode",
+           "key", "layout", "unpack", "validate_body"]
 
 _SCALARS = (str, bool, int, float, type(None))
+#: Types the packer takes as they are (a float64 scalar packs as a float).
+_PACKED_AS_IS = frozenset((*_SCALARS, np.float64))
 
 
 def key(robot: str, name: str) -> str:
@@ -88,21 +90,76 @@ def _plain(value: Any) -> Any:
     return value
 
 
+class Encoder:
+    """Packs payloads as :func:`encode` does, byte for byte, keeping one msgpack packer for its
+    calls (a sender at 1 kHz keeps one; one per thread: it is not shared).
+
+    A payload is the msgpack map header, then each key and value in order: the schema's keys
+    are packed once, an array is its bin header and its own memory (no copy where it is
+    C-ordered float64), a scalar goes through the packer.
+    """
+
+    def __init__(self):
+        self._packer = msgpack.Packer(use_bin_type=True)
+
+    def encode(self, kind: str, seq: int, t: float, sender: str, *groups: dict[str, Any]) -> bytes:
+        """A payload of ``kind`` with the header filled in and the fields of ``groups`` in
+        order (no validation)."""
+        if kind not in MESSAGES:
+            raise ProtocolError("kind", f"unknown message kind {kind!r}")
+        packer = self._packer
+        pack = packer.pack
+        parts = [packer.pack_map_header(4 + sum(map(len, groups))), _HEAD, pack(int(seq)),
+                 _T_KEY, pack(float(t)), _SENDER_KEY, pack(sender)]
+        append = parts.append
+        for fields in groups:
+            if any(map(fields.__contains__, HEADER)):
+                raise ProtocolError("kind", f"{sorted(set(HEADER) & set(fields))} are the "
+                                    "header's, set by encode, not fields")
+            for name, value in fields.items():  # this runs for every 1 kHz state sample
+                try:
+                    key = _KEYS[name]
+                except KeyError:  # not a field of the schema
+                    key = pack(name)
+                append(key)
+                kind = type(value)
+                if kind is np.ndarray:  # row-major bytes whatever the strides
+                    if value.dtype is not WIRE_FLOAT or not value.flags.c_contiguous:
+                        value = np.ascontiguousarray(value, dtype=WIRE_FLOAT)
+                    try:
+                        header = _BIN_HEADERS[value.nbytes]
+                    except KeyError:  # above 4 KiB
+                        header = _bin_header(value.nbytes)
+                    append(header)
+                    append(value)
+                elif kind in _PACKED_AS_IS:
+                    append(pack(value))
+                else:
+                    append(pack(_plain(value)))
+        return b"".join(parts)
+
+
+def _bin_header(size: int) -> bytes:
+    """msgpack's bin 8, 16 or 32 header of a ``size``-byte value."""
+    if size < 0x100:
+        return b"\xc4" + size.to_bytes(1, "big")
+    if size < 0x10000:
+        return b"\xc5" + size.to_bytes(2, "big")
+    return b"\xc6" + size.to_bytes(4, "big")
+
+
+#: the schema's keys packed
+_KEYS = {name: msgpack.packb(name) for name in
+         set(HEADER).union(*(set(fields) for fields in MESSAGES.values()))}
+_HEAD = _KEYS["schema"] + msgpack.packb(SCHEMA) + _KEYS["seq"]
+_T_KEY, _SENDER_KEY = _KEYS["t"], _KEYS["sender"]
+#: bin headers by size, those up to 4 KiB made once (every array of a state sample)
+_BIN_HEADERS = {size: _bin_header(size) for size in range(0, 4096 + 1, 8)}
+
+
 def encode(kind: str, *, seq: int, t: float, sender: str, **fields: Any) -> bytes:
     """A msgpack payload of ``kind`` with the header filled in (no validation)."""
-    if kind not in MESSAGES:
-        raise ProtocolError("kind", f"unknown message kind {kind!r}")
-    body = {"schema": SCHEMA, "seq": int(seq), "t": float(t), "sender": sender}
-    for name, value in fields.items():  # arrays first: this runs for every 1 kHz state sample
-        kind = type(value)
-        if kind is np.ndarray:  # tobytes() is row-major whatever the strides
-            body[name] = (value if value.dtype == WIRE_FLOAT
-                          else value.astype(WIRE_FLOAT)).tobytes()
-        elif kind in _SCALARS or kind is np.float64:  # a float64 scalar packs as a float
-            body[name] = value
-        else:
-            body[name] = _plain(value)
-    return msgpack.packb(body, use_bin_type=True)
+    return Encoder().encode(kind, seq, t, sender, fields)
 
 
 def decode(kind: str, payload: bytes, dims: dict[str, int] | None = None) -> dict[str, Any]:

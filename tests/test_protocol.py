@@ -81,6 +81,45 @@ def test_missing_and_unknown_fields():
         P.decode("gains", msgpack.packb(body), {"m": 2})
 
 
+@pytest.mark.parametrize("seq", [1, 127, 128, 255, 256, 65_536, 2**33])
+def test_a_payload_is_msgpack_of_the_plain_map_byte_for_byte(seq):
+    """The encoder packs arrays from their own memory and keys made once: the bytes must be
+    msgpack's of the plain map (arrays as float64 LE row-major bin, numpy scalars as Python's)
+    whatever the array's dtype, strides or size, the scalar's type or the field's name."""
+    rng = np.random.default_rng(seq)
+    matrix = rng.normal(size=(6, 6))
+    fields = {"m": 6, "Lambda": matrix, "H": matrix.T, "x_err": rng.normal(size=7)[::2],
+              "xd_err": np.arange(4, dtype=np.float32), "K_d": np.arange(36).reshape(6, 6),
+              "q": np.ones(3, dtype=">f8"), "big": np.zeros(600), "zero_d": np.array(2.5),
+              "gain_source": "plan", "solve": False, "fault": None, "storage": np.float64(0.5),
+              "kref_count": np.int64(300), "cost": -1.5, "neg": -2**40, "flag": np.bool_(True),
+              "lst": [1, 2.0, np.float32(3.0)], "schedule": {"a": np.arange(2.0)},
+              "µ" * 40: "long key, not in the schema"}
+    plain = {"schema": P.SCHEMA, "seq": seq, "t": 0.25, "sender": "loop-1"}
+    for name, value in fields.items():
+        if isinstance(value, np.ndarray):
+            plain[name] = np.asarray(value, dtype="<f8").tobytes(order="C")
+        elif isinstance(value, np.generic):
+            plain[name] = value.item()
+        elif name == "lst":
+            plain[name] = [1, 2.0, 3.0]
+        elif name == "schedule":
+            plain[name] = {"a": [0.0, 1.0]}
+        else:
+            plain[name] = value
+    expected = msgpack.packb(plain, use_bin_type=True)
+    assert P.encode("state", seq=seq, t=0.25, sender="loop-1", **fields) == expected
+    groups = ({k: fields[k] for k in list(fields)[:5]}, {k: fields[k] for k in list(fields)[5:]})
+    encoder = P.Encoder()
+    for _ in range(2):  # the packer kept between calls
+        assert encoder.encode("state", seq, 0.25, "loop-1", *groups) == expected
+
+
+def test_the_encoder_refuses_header_names_as_fields():
+    with pytest.raises(P.ProtocolError, match="header"):
+        P.Encoder().encode("state", 1, 0.0, "l", {"schema": 2})
+
+
 def test_state_lambda_must_be_spd():
     m, n = 2, 3
     fields = dict(m=m, n=n, q=np.zeros(n), qd=np.zeros(n), x_err=np.zeros(m),

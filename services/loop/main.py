@@ -74,6 +74,7 @@ class LoopService(Commands, Ticks):
         self.session = session
         self.clock = args.clock
         self.sender = f"loop-{os.getpid()}"
+        self.encoder = P.Encoder()  # the state samples' (on the loop's thread)
         self.state_pub = publisher(session, self.robot, "state", blocking=self.clock == "sim")
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
@@ -124,6 +125,7 @@ class LoopService(Commands, Ticks):
         self.safety.non_finite_ticks = self.scenario.safety.non_finite_ticks
         self.strategy = self._make_strategy(strategy)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
+        self._dims = (self.m, self.scenario.robot.n)  # a state sample's m and n
         self._non_finite_seen = 0  # the guard's non-finite count at the last tick
         self.plant_state = self.plant.state()
         self.k = 0
@@ -248,13 +250,15 @@ class LoopService(Commands, Ticks):
         source = fields.pop("gain_source", None)
         fields.pop("safety", None)  # the stop's reason goes instead
         del fields["t"]
-        return P.encode(
-            "state", seq=self.seq, t=self.plant_state.t, sender=self.sender,
-            m=self.m, n=self.scenario.robot.n, Lambda=core.state.Lambda, H=core.modes.H,
-            watchdog=getattr(self.strategy, "state", "n/a"), strategy=self.strategy_name,
-            solve=solve, kref_count=self.kref.count, plant=self.plant_name,
-            fault=self.fault or "", kref_version=self.kref.version, safety=self.safety.reason,
-            gain_source=SOURCES[source] if source is not None else "n/a", **fields)
+        m, n = self._dims
+        loop = {"m": m, "n": n, "Lambda": core.state.Lambda, "H": core.modes.H,
+                "watchdog": getattr(self.strategy, "state", "n/a"),
+                "strategy": self.strategy_name, "solve": solve, "kref_count": self.kref.count,
+                "plant": self.plant_name, "fault": self.fault or "",
+                "kref_version": self.kref.version, "safety": self.safety.reason,
+                "gain_source": SOURCES[source] if source is not None else "n/a"}
+        return self.encoder.encode("state", self.seq, self.plant_state.t, self.sender, loop,
+                                   fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         payload = self.encode_state(fields, solve)
