@@ -145,6 +145,46 @@ class TaskDynamics:
         placement = self.data.oMf[self.frame]
         return placement.translation.copy(), placement.rotation.copy()
 
+    def update(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """Run Pinocchio's algorithms at (q, q̇): its data then holds M, M⁻¹, C, g, the joint
+        Jacobians J, J̇, the joint velocities and the frame's placement (:meth:`arrays`)."""
+        model, data = self.model, self.data
+        # Pinocchio 3+ leaves the full symmetric M from crba and M⁻¹ from computeMinverse
+        pin.crba(model, data, q)
+        pin.computeMinverse(model, data, q)
+        # computeCoriolisMatrix's forward pass leaves the joint Jacobians J, J̇ and the joint
+        # placements and velocities that computeJointJacobiansTimeVariation would (the same
+        # operations, bit for bit): the frame's Jacobians are read from there
+        pin.computeCoriolisMatrix(model, data, q, qd)
+        pin.computeGeneralizedGravity(model, data, q)
+        pin.updateFramePlacements(model, data)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Pinocchio's own arrays that :meth:`update` fills (views of its data, overwritten by
+        the next update; the data outlives them only as long as this object):
+
+        ``M``, ``Minv``, ``C`` (n, n), ``g`` (n,), the joint Jacobians ``J`` and ``dJ`` (6, n),
+        ``ov``: the frame's parent joint velocity [v; ω] in the world frame (6,), and the
+        frame's ``position`` (3,) and ``rotation`` (3, 3).
+        """
+        data = self.data
+        joint = self.model.frames[self.frame].parentJoint
+        placement = data.oMf[self.frame]
+        n = self.n  # the bindings give a 1-DoF model's (6, 1) as (6,) and (1, 1) as (1, 1)
+        return {"M": data.M, "Minv": data.Minv, "C": data.C, "g": data.g,
+                "J": data.J.reshape(6, n), "dJ": data.dJ.reshape(6, n),
+                "ov": data.ov[joint].vector, "position": placement.translation,
+                "rotation": placement.rotation}
+
+    def support(self) -> np.ndarray:
+        """1 for each joint velocity that moves the frame, else 0 (n,): the columns its
+        Jacobian fills."""
+        mask = np.zeros(self.n)
+        for joint in list(self.model.supports[self.model.frames[self.frame].parentJoint])[1:]:
+            start = self.model.joints[joint].idx_v
+            mask[start:start + self.model.joints[joint].nv] = 1.0
+        return mask
+
     def terms(self, q: np.ndarray, qd: np.ndarray, copy: bool = True) -> JointTerms:
         """Pinocchio's joint-space terms and the frame's Jacobians and pose at (q, q̇).
 
@@ -153,21 +193,13 @@ class TaskDynamics:
         """
         model, data = self.model, self.data
         keep = np.copy if copy else _same
-        # Pinocchio 3+ returns the full symmetric M from crba and M⁻¹ from computeMinverse
-        M = keep(pin.crba(model, data, q))
-        M_inv = keep(pin.computeMinverse(model, data, q))
-        # computeCoriolisMatrix's forward pass leaves the joint Jacobians J, J̇ and the joint
-        # placements and velocities that computeJointJacobiansTimeVariation would (the same
-        # operations, bit for bit): the frame's Jacobians are read from there
-        C = keep(pin.computeCoriolisMatrix(model, data, q, qd))
-        gravity = keep(pin.computeGeneralizedGravity(model, data, q))
-        pin.updateFramePlacements(model, data)
+        self.update(q, qd)
         # reshape: for a 1-DoF model the bindings return (6,) instead of (6, 1)
         J6 = pin.getFrameJacobian(model, data, self.frame, _LWA).reshape(6, -1)
         dJ6 = pin.getFrameJacobianTimeVariation(model, data, self.frame, _LWA).reshape(6, -1)
         placement = data.oMf[self.frame]
-        return JointTerms(M, M_inv, C, gravity, J6, dJ6, keep(placement.translation),
-                          keep(placement.rotation))
+        return JointTerms(keep(data.M), keep(data.Minv), keep(data.C), keep(data.g), J6, dJ6,
+                          keep(placement.translation), keep(placement.rotation))
 
     def evaluate(self, q: np.ndarray, qd: np.ndarray, ref: PoseReference) -> TaskState:
         """Task-space quantities of eq. 2 and the error x̃, x̃̇ at (q, q̇) against ``ref``.

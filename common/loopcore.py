@@ -111,6 +111,7 @@ class LoopCore:
         k.rate_step[0] = guard.rate_max * guard.dt
         k.tau_last[:] = guard.last
         k.A[:] = np.eye(3)  # the orientation map without orientation coordinates
+        k.bind_terms(self.dynamics.arrays(), self.dynamics.support(), self.dynamics.data)
 
     def prepare(self, plant: PlantState):
         """Task state, K_ref(t) and modes at the plant's state; returns the task state.
@@ -224,13 +225,10 @@ class LoopCore:
 
     def _compiled_dynamics(self, plant: PlantState, ref) -> TaskState:
         k = self.kernel
-        terms = self.dynamics.terms(plant.q, plant.qd, copy=False)
-        k.q[:], k.qd[:] = plant.q, plant.qd
-        k.M[:], k.Minv[:], k.Cm[:], k.gravity[:] = terms.M, terms.M_inv, terms.C, terms.gravity
-        k.J6[:], k.dJ6[:] = terms.J6, terms.dJ6
-        k.position[:], k.rotation[:] = terms.position, terms.rotation
-        k.ref_position[:], k.ref_velocity[:] = ref.position, ref.velocity
-        k.ref_acceleration[:], k.ref_rotation[:] = ref.acceleration, ref.rotation
+        self.dynamics.update(plant.q, plant.qd)  # the kernel reads Pinocchio's data
+        k.q[...], k.qd[...] = plant.q, plant.qd
+        k.ref_position[...], k.ref_velocity[...] = ref.position, ref.velocity
+        k.ref_acceleration[...], k.ref_rotation[...] = ref.acceleration, ref.rotation
         if k.dynamics() != TICK["OK"]:
             raise GainError(_SINGULAR)
         return TaskState(

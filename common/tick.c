@@ -321,6 +321,44 @@ static void rotation_maps(vicmpc_tick *c) {
     for (int i = 0; i < 9; i++) c->dA[i] = (plus[i] - minus[i]) / (2.0 * h);
 }
 
+/* ---- Pinocchio's terms, from its own data ------------------------------------------------
+ * M, M⁻¹, C, g and the frame's pose as Pinocchio's algorithms left them, and the frame's
+ * local-world-aligned Jacobian and its time variation from the joint Jacobians by Pinocchio's
+ * formulas and order of operations (its frames.hxx: translateJointJacobian, then for J̇ the
+ * term of the frame's velocity), what getFrameJacobian and getFrameJacobianTimeVariation
+ * return, bit for bit: with p the frame's position, v, ω the parent joint's velocity,
+ *     J_v = J_v,joint − p × J_ω,    J̇_v = (J̇_v,joint − p × J̇_ω) − (v + ω × p) × J_ω */
+static void load_terms(vicmpc_tick *c) {
+    const int n = c->n;
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            c->M[i * n + j] = c->pin_Mt[j * n + i];
+            c->Cm[i * n + j] = c->pin_Ct[j * n + i];
+        }
+    memcpy(c->Minv, c->pin_Minv, sizeof(double) * n * n);
+    memcpy(c->gravity, c->pin_g, sizeof(double) * n);
+    memcpy(c->position, c->pin_position, sizeof(double) * 3);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) c->rotation[i * 3 + j] = c->pin_Rt[j * 3 + i];
+    const double *p = c->position, *ov = c->pin_ov;
+    double w[3], turn[3], a[3], b[3];
+    cross3(ov + 3, p, turn);
+    for (int i = 0; i < 3; i++) w[i] = ov[i] + turn[i];         /* v + ω × p */
+    for (int j = 0; j < n; j++) {
+        const double *Jj = c->pin_Jt + 6 * j, *dJj = c->pin_dJt + 6 * j;
+        const int in = c->support[j] > 0.5;
+        cross3(p, Jj + 3, a);
+        cross3(p, dJj + 3, b);
+        cross3(w, Jj + 3, turn);
+        for (int r = 0; r < 3; r++) {
+            c->J6[r * n + j] = in ? Jj[r] - a[r] : 0.0;
+            c->J6[(r + 3) * n + j] = in ? Jj[r + 3] : 0.0;
+            c->dJ6[r * n + j] = in ? (dJj[r] - b[r]) - turn[r] : 0.0;
+            c->dJ6[(r + 3) * n + j] = in ? dJj[r + 3] : 0.0;
+        }
+    }
+}
+
 /* ---- eq. 2 and the task error --------------------------------------------------------- */
 
 static void task_rows(vicmpc_tick *c, double *dJ) {
@@ -441,7 +479,11 @@ static int modes(vicmpc_tick *c) {
     return VICMPC_TICK_OK;
 }
 
-int vicmpc_tick_dynamics(vicmpc_tick *c) { return task_dynamics(c); }
+int vicmpc_tick_dynamics(vicmpc_tick *c) {
+    if (!c->pin_Mt) return VICMPC_TICK_UNBOUND;
+    load_terms(c);
+    return task_dynamics(c);
+}
 
 int vicmpc_tick_modes(vicmpc_tick *c) { return modes(c); }
 

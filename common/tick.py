@@ -39,13 +39,14 @@ SINGULAR_INERTIA = 1e4
 #: Values shared by C and Python: return codes of the entry points, the guard's bits.
 CONSTANTS = {
     "NMAX": NMAX, "MMAX": MMAX, "STEPS_MAX": STEPS_MAX, "SINGULAR_INERTIA": repr(SINGULAR_INERTIA),
-    "OK": 0, "SINGULAR": 1, "NOT_SPD": 2,
+    "OK": 0, "SINGULAR": 1, "NOT_SPD": 2, "UNBOUND": 3,
     "GUARD_SATURATED": SATURATED, "GUARD_RATE_LIMITED": RATE_LIMITED,
     "GUARD_NON_FINITE": NON_FINITE,
 }
 
 #: The context ``vicmpc_tick``: (name, type, shape). Scalars are ``int``; arrays ``double``
-#: with a shape in n (joints) and m (task dimension), row-major.
+#: with a shape in n (joints) and m (task dimension), row-major: ``double*`` ones the kernel
+#: allocates, ``bound`` ones are memory of another library's (set by a ``bind`` method).
 FIELDS: tuple[tuple[str, str, tuple], ...] = (
     # configuration
     ("n", "int", ()), ("m", "int", ()), ("translations", "int", ()),
@@ -55,8 +56,16 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("dt", "double", ()),
     ("q_nominal", "double*", ("n",)), ("tau_max", "double*", ("n",)),
     ("rate_step", "double*", (1,)), ("observer_gain", "double*", ("n",)),
-    # inputs of dynamics and modes: Pinocchio's terms at (q, q̇), the frame, the reference,
-    # K_ref
+    # Pinocchio's data, bound once (:meth:`TickKernel.bind_terms`): M, C and the joint
+    # Jacobians column-major as Pinocchio stores them (so each is its transpose row-major),
+    # M⁻¹ row-major, g, the frame's parent joint velocity [v; ω], the frame's pose; and the
+    # columns of the frame's Jacobian (1: in the frame's support)
+    ("pin_Mt", "bound", ("n", "n")), ("pin_Minv", "bound", ("n", "n")),
+    ("pin_Ct", "bound", ("n", "n")), ("pin_g", "bound", ("n",)),
+    ("pin_Jt", "bound", ("n", 6)), ("pin_dJt", "bound", ("n", 6)), ("pin_ov", "bound", (6,)),
+    ("pin_position", "bound", (3,)), ("pin_Rt", "bound", (3, 3)), ("support", "double*", ("n",)),
+    # inputs of dynamics and modes: the state, the reference, K_ref; Pinocchio's terms at
+    # (q, q̇) and the frame's Jacobians, copied from its data by the kernel
     ("q", "double*", ("n",)), ("qd", "double*", ("n",)),
     ("M", "double*", ("n", "n")), ("Minv", "double*", ("n", "n")),
     ("Cm", "double*", ("n", "n")), ("gravity", "double*", ("n",)),
@@ -94,7 +103,8 @@ ENTRY_POINTS = ("dynamics", "modes", "command", "observe", "task_wrench", "modes
 
 _C_TYPES = {"int": ("int", ctypes.c_int), "int3": ("int", ctypes.c_int * 3),
             "double": ("double", ctypes.c_double),
-            "double*": ("double *", ctypes.POINTER(ctypes.c_double))}
+            "double*": ("double *", ctypes.POINTER(ctypes.c_double)),
+            "bound": ("const double *", ctypes.POINTER(ctypes.c_double))}
 
 
 def header() -> str:
@@ -143,9 +153,10 @@ def available() -> bool:
 class TickKernel:
     """The compiled tick for n joints and task dimension m, on arrays it owns.
 
-    Every member of :data:`FIELDS` with an array type is an attribute here (a numpy array of
-    its shape, the memory C reads and writes): write the inputs in place, call the entry
-    points (:data:`ENTRY_POINTS`, in tick order), read the outputs (overwritten next call).
+    Every ``double*`` member of :data:`FIELDS` is an attribute here (a numpy array of its
+    shape, the memory C reads and writes); the ``bound`` ones are Pinocchio's
+    (:meth:`bind_terms`). Write the inputs in place, call the entry points
+    (:data:`ENTRY_POINTS`, in tick order), read the outputs (overwritten next call).
 
     Raises:
         ValueError: for dimensions above the kernel's limits.
@@ -161,7 +172,8 @@ class TickKernel:
             raise RuntimeError("the tick kernel could not be compiled (is gcc installed?)")
         self.n, self.m = n, m
         self._context = _Context()
-        dims = {"n": n, "m": m}
+        self._dims = dims = {"n": n, "m": m}
+        self._bound: tuple | None = None  # Pinocchio's arrays and their owner (bind_terms)
         for name, kind, shape in FIELDS:
             if kind != "double*":
                 continue
@@ -178,9 +190,44 @@ class TickKernel:
         """The C context (its scalar members: configuration and flags)."""
         return self._context
 
+    def bind_terms(self, arrays: dict[str, np.ndarray], support: np.ndarray, owner) -> None:
+        """Read Pinocchio's terms from its own data from now on (:meth:`.TaskDynamics.arrays`:
+        ``M``, ``Minv``, ``C``, ``g``, ``J``, ``dJ``, ``ov``, ``position``, ``rotation``), and
+        the frame's support (n,); ``owner`` (the data) is kept alive with them.
+
+        Raises:
+            ValueError: an array is not of its shape, or not stored as this Pinocchio stores
+                it (M, C, J, J̇ and the rotation column-major, M⁻¹ row-major).
+        """
+        views = {"pin_Mt": arrays["M"].T, "pin_Minv": arrays["Minv"], "pin_Ct": arrays["C"].T,
+                 "pin_g": arrays["g"], "pin_Jt": arrays["J"].T, "pin_dJt": arrays["dJ"].T,
+                 "pin_ov": arrays["ov"], "pin_position": arrays["position"],
+                 "pin_Rt": arrays["rotation"].T}
+        for name, kind, shape in FIELDS:
+            if kind != "bound":
+                continue
+            view = views[name]
+            expected = tuple(self._dims.get(d, d) for d in shape)
+            if view.shape != expected or view.dtype != np.float64 or \
+                    not view.flags.c_contiguous:
+                raise ValueError(f"Pinocchio's {name[4:]} is not a {expected} array stored as "
+                                 "the kernel reads it: this Pinocchio's layout is not the one "
+                                 "the tick kernel was written for")
+            setattr(self._context, name, view.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+        self.support[:] = support
+        self._bound = (views, owner)
+
     def dynamics(self) -> int:
-        """Eq. 2 and the task error from the inputs; returns OK or SINGULAR (CONSTANTS)."""
-        return self._dynamics(self._pointer)
+        """Eq. 2 and the task error from the inputs and the bound terms (:meth:`bind_terms`);
+        returns OK or SINGULAR (CONSTANTS).
+
+        Raises:
+            RuntimeError: no terms were bound.
+        """
+        status = self._dynamics(self._pointer)
+        if status == CONSTANTS["UNBOUND"]:
+            raise RuntimeError("the tick kernel reads Pinocchio's terms: bind them first")
+        return status
 
     def modes(self) -> int:
         """Eq. 6 for (Λ, K_ref), continuing the slots of ``H``; returns OK, SINGULAR or

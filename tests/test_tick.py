@@ -2,6 +2,7 @@
 boundary, and the per-tick outputs recorded before it existed (tests/data/tick_traces.npz)."""
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ RECORDED = Path(__file__).parent / "data" / "tick_traces.npz"
 
 
 def test_generated_header_declares_every_field_in_order():
-    declared = re.findall(r"^\s+(?:int|double \*|double) (\w+)", tick.header(), re.M)
+    declared = re.findall(r"^\s+(?:int|(?:const )?double \*|double) (\w+)", tick.header(), re.M)
     assert declared == [name for name, _, _ in tick.FIELDS]
     assert [name for name, _ in tick._Context._fields_] == declared
     for name, value in tick.CONSTANTS.items():
@@ -79,6 +80,31 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
     assert fast_core.guard.counters == numpy_core.guard.counters
     if np.isfinite(scenario.robot.tau_rate_max):  # random states hit the FR3's rate guard
         assert fast_core.guard.counters.rate_limited > 0
+
+
+@pytest.mark.parametrize("frame", ["ee", "fr3_link4"])
+def test_kernel_reads_pinocchio_s_terms_bit_for_bit(frame):
+    """The kernel copies M, M⁻¹, C, g and the pose from Pinocchio's data and makes the frame's
+    Jacobians from the joint ones: exactly what Pinocchio's functions return, also for a
+    frame that only the first four joints move (its other columns zero)."""
+    scenario = make_scenario("paper-fr3-contact")
+    robot = replace(scenario.robot, ee_frame=scenario.robot.pin_model.getFrameId(frame))
+    core = LoopCore(replace(scenario, robot=robot), make_strategy("naive", scenario))
+    k = core.kernel
+    for state in _random_states(scenario, 30, seed=5):
+        core.dynamics.update(state.q, state.qd)
+        k.dynamics()  # the terms are read first (a 6-D task at link 4 is singular)
+        terms = core.dynamics.terms(state.q, state.qd)
+        for got, want in ((k.M, terms.M), (k.Minv, terms.M_inv), (k.Cm, terms.C),
+                          (k.gravity, terms.gravity), (k.J6, terms.J6), (k.dJ6, terms.dJ6),
+                          (k.position, terms.position), (k.rotation, terms.rotation)):
+            np.testing.assert_array_equal(got, want)
+    assert (k.J6[:, 4:] == 0.0).all() == (frame == "fr3_link4")
+
+
+def test_an_unbound_kernel_refuses_to_run():
+    with pytest.raises(RuntimeError, match="bind"):
+        tick.TickKernel(7, 6).dynamics()
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1.8e-4, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-7])
