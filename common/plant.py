@@ -78,6 +78,7 @@ class MujocoPlant:
         self._site = self.model.site(EE_SITE).id
         self._jac = np.zeros((6, self.n))
         self._wrench = np.zeros(6)
+        self._wrench_bytes = self._wrench.tobytes()
         self._tau = np.zeros(self.n)
         self._pushed = False  # whether qfrc_applied holds a wrench
         self._pushing = False  # whether the wrench to apply is nonzero
@@ -100,12 +101,19 @@ class MujocoPlant:
         if wrench.shape != (6,) or not np.isfinite(wrench).all():
             raise ValueError(f"a wrench is 6 finite numbers [fx fy fz tx ty tz], got {wrench}")
         self._wrench = wrench.copy()
+        self._wrench_bytes = self._wrench.tobytes()
         self._pushing = bool(wrench.any())
+
+    def hold_wrench(self, wrench: np.ndarray) -> None:
+        """:meth:`set_wrench` unless ``wrench`` (6,) is the one applied: a test that costs a
+        fraction of a microsecond, for each period (it compares the float64 bytes)."""
+        if wrench.tobytes() != self._wrench_bytes:
+            self.set_wrench(wrench)
 
     def step(self, tau: np.ndarray) -> PlantState:
         m, d = self.model, self.data
-        self._tau = np.array(tau, dtype=float)
-        d.ctrl = self._tau
+        self._tau = tau = np.array(tau, dtype=float)
+        d.ctrl[:] = tau
         if self._pushing:
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
@@ -117,4 +125,4 @@ class MujocoPlant:
             self._pushed = False
         mujoco.mj_step(m, d)
         # τ is a new array each step (never changed in place), so the state may share it
-        return PlantState(t=float(d.time), q=d.qpos.copy(), qd=d.qvel.copy(), tau=self._tau)
+        return PlantState(float(d.time), d.qpos.copy(), d.qvel.copy(), tau)

@@ -95,8 +95,7 @@ def run(
             break
         wrench = scenario.wrench_at(state.t)
         trace.add_tick(tick_fields(core, state, tick, wrench))
-        if (wrench != plant.applied_wrench).any():  # set (and checked) only when it changes
-            plant.set_wrench(wrench)
+        plant.hold_wrench(wrench)  # set (and checked) only when it changes
         state = plant.step(tick.tau)
         if progress is not None and k % 1000 == 0:
             progress(state.t)

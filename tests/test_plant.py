@@ -45,3 +45,32 @@ def test_bad_wrench_is_refused(fr3):
         plant.set_wrench(np.array([1.0, np.nan, 0, 0, 0, 0]))
     with pytest.raises(ValueError):
         plant.set_wrench(np.zeros(3))
+
+
+def test_a_held_wrench_is_set_when_it_changes_and_refused_when_bad(fr3):
+    plant = MujocoPlant(fr3, FR3_HOME, friction=False)
+    plant.hold_wrench(np.zeros(6))
+    plant.step(np.zeros(7))
+    assert not plant.data.qfrc_applied.any()
+    wrench = np.array([10.0, -5.0, 3.0, 0.5, 0.2, -0.1])
+    for _ in range(2):  # the same values again: still applied
+        plant.hold_wrench(wrench.copy())
+        plant.step(np.zeros(7))
+        assert np.array_equal(plant.applied_wrench, wrench) and plant.data.qfrc_applied.any()
+    plant.hold_wrench(np.zeros(6))
+    plant.step(np.zeros(7))
+    assert not plant.applied_wrench.any() and not plant.data.qfrc_applied.any()
+    with pytest.raises(ValueError, match="6 finite numbers"):
+        plant.hold_wrench(np.full(6, np.inf))
+
+
+def test_a_step_returns_a_state_of_its_own(fr3):
+    plant = MujocoPlant(fr3, FR3_HOME)
+    tau = np.ones(7)
+    state = plant.step(tau)
+    tau[:] = 2.0
+    later = plant.step(tau)
+    assert np.array_equal(state.tau, np.ones(7)) and np.array_equal(later.tau, tau)
+    assert not np.shares_memory(state.q, later.q)
+    assert not np.shares_memory(state.qd, plant.data.qvel)
+    assert state.t == pytest.approx(plant.dt) and later.t == pytest.approx(2 * plant.dt)

@@ -322,8 +322,7 @@ class LoopService(Commands, Ticks):
     # -- the tick (:mod:`.ticks`) ------------------------------------------------------------
     def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
         """The tick's last step: the wrench (set only when it changes), one plant period."""
-        if (wrench != self.plant.applied_wrench).any():
-            self.plant.set_wrench(wrench)
+        self.plant.hold_wrench(wrench)
         self.plant_state = self.plant.step(tau)
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
         self.k += 1
