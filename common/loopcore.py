@@ -181,7 +181,7 @@ class LoopCore:
             if k is not None:
                 k.H[:] = modes.H
         else:
-            k.K_ref[:] = K_ref
+            k.K_ref[...] = K_ref
             status = k.modes()
             if status != TICK["OK"]:
                 raise GainError(_SINGULAR if status == TICK["SINGULAR"] else
@@ -199,7 +199,7 @@ class LoopCore:
                                  self.dynamics.reference_acceleration(self.ref),
                                  self.scenario.posture)
             return self.guard(tau)
-        k.K_d[:], k.D_d[:] = gains.K, gains.D
+        k.K_d[...], k.D_d[...] = gains.K, gains.D
         self.guard.account(k.command(), k.tau)
         return self.guard.last.copy()
 
@@ -242,7 +242,7 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
     """One tick's trace fields (:data:`vicmpc.common.trace.TICK_FIELDS`), as the in-process
     simulator records them and the loop service publishes them in its state samples."""
     task = core.state
-    F_ext = core.task_wrench(wrench) if wrench.any() else np.zeros(len(task.x_err))
+    F_ext = core.task_wrench(wrench) if np.count_nonzero(wrench) else np.zeros(len(task.x_err))
     return {
         "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
         "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,

@@ -133,14 +133,14 @@ def _library() -> ctypes.CDLL | None:
         path.write_text(source)
         return str(path)
 
-    library = build_library("vicmpc_tick", source, write_source, flags=("-O2", "-shared", "-fPIC"),
+    library = build_library("vicmpc_tick", source, write_source, flags=("-O3", "-shared", "-fPIC"),
                             then="the loop runs the numpy code")
     if library is None:
         return None
     lib = ctypes.CDLL(str(library))
-    for name in ENTRY_POINTS:
+    for name in ENTRY_POINTS:  # each takes the context's address (the fastest call ctypes makes)
         function = getattr(lib, f"vicmpc_tick_{name}")
-        function.argtypes = (ctypes.POINTER(_Context),)
+        function.argtypes = (ctypes.c_void_p,)
         function.restype = ctypes.c_int
     return lib
 
@@ -181,7 +181,7 @@ class TickKernel:
             setattr(self, name, array)
             setattr(self._context, name, array.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
         self._context.n, self._context.m = n, m
-        self._pointer = ctypes.byref(self._context)
+        self._address = ctypes.addressof(self._context)
         (self._dynamics, self._modes, self._command, self._observe, self._task_wrench,
          self._modes_stack) = (getattr(lib, f"vicmpc_tick_{name}") for name in ENTRY_POINTS)
 
@@ -224,7 +224,7 @@ class TickKernel:
         Raises:
             RuntimeError: no terms were bound.
         """
-        status = self._dynamics(self._pointer)
+        status = self._dynamics(self._address)
         if status == CONSTANTS["UNBOUND"]:
             raise RuntimeError("the tick kernel reads Pinocchio's terms: bind them first")
         return status
@@ -232,28 +232,28 @@ class TickKernel:
     def modes(self) -> int:
         """Eq. 6 for (Λ, K_ref), continuing the slots of ``H``; returns OK, SINGULAR or
         NOT_SPD (CONSTANTS)."""
-        return self._modes(self._pointer)
+        return self._modes(self._address)
 
     def modes_stack(self) -> int:
         """:meth:`modes` for ``K_stack[:steps]``, each step continuing the previous one's
         slots (from ``H``), into ``H_stack`` and ``v_stack``; returns OK, or SINGULAR or
         NOT_SPD with ``failed_step`` the step that was not positive definite."""
-        return self._modes_stack(self._pointer)
+        return self._modes_stack(self._address)
 
     def command(self) -> int:
         """Eq. 3 with ``K_d``, ``D_d`` into ``tau``, then the guards; returns the guard bits
         (GUARD_SATURATED | GUARD_RATE_LIMITED | GUARD_NON_FINITE)."""
-        return self._command(self._pointer)
+        return self._command(self._address)
 
     def observe(self) -> int:
         """The momentum observer over the period with ``tau``: ``residual``, ``F_ext_hat``."""
-        return self._observe(self._pointer)
+        return self._observe(self._address)
 
 
     def task_wrench(self) -> int:
         """``wrench`` (world frame, at the frame) in task coordinates into ``F_ext``, with this
         tick's orientation map; returns OK or SINGULAR."""
-        return self._task_wrench(self._pointer)
+        return self._task_wrench(self._address)
 
 
 def tick_kernel(n: int, m: int) -> TickKernel | None:
