@@ -44,6 +44,10 @@ class Modes:
     H: np.ndarray
     v: np.ndarray
 
+    def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """K(v) and D(ξ, v) in this basis (eq. 8, 9), new arrays (m, m)."""
+        return stiffness(self.H, v), damping(self.H, v, xi)
+
 
 def _inertia_factor(Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """L and L⁻¹ with Λ = LLᵀ."""

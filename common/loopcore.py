@@ -4,7 +4,7 @@ and the 1 kHz loop service: eq. 2, eq. 6/14 through the strategy, eq. 3, guards,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .plant import PlantState
 from .scenarios import Scenario
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
 from .tick import CONSTANTS as TICK
-from .tick import SINGULAR_INERTIA, tick_kernel
+from .tick import SINGULAR_INERTIA, TickKernel, tick_kernel
 
 STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
 SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety", *BASELINES)
@@ -41,6 +41,16 @@ def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -
     if name in BASELINES:
         return make_baseline(name, scenario, current)
     raise ScenarioError(f"unknown strategy {name!r}: choose one of {', '.join(STRATEGIES)}")
+
+
+@dataclass(frozen=True)
+class KernelModes(Modes):
+    """Modes whose gains (eq. 8, 9) the tick kernel computes (numpy's to round-off)."""
+
+    kernel: TickKernel | None = field(default=None, repr=False, compare=False)
+
+    def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.kernel.modal_gains(self.H, v, xi)
 
 
 @dataclass
@@ -187,7 +197,7 @@ class LoopCore:
                 raise GainError(_SINGULAR if status == TICK["SINGULAR"] else
                                 "K is not positive definite (its transformed eigenvalues are "
                                 "not all > 0)")
-            modes = Modes(H=k.H.copy(), v=k.v.copy())
+            modes = KernelModes(H=k.H.copy(), v=k.v.copy(), kernel=k)
         self.K_ref, self.modes = K_ref, modes
         return modes
 

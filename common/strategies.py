@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from .diagonalisation import Modes, damping, double_diagonalise, stiffness
+from .diagonalisation import Modes, double_diagonalise
 from .ocp import Solution
 
 if TYPE_CHECKING:
@@ -94,7 +94,7 @@ class DampingRule:
             modes = double_diagonalise(modes.H @ modes.H.T, K)
         ratio = self.ratio if self.ratio.shape == modes.v.shape else \
             np.broadcast_to(self.ratio, modes.v.shape)
-        return damping(modes.H, modes.v, ratio)
+        return modes.gains(modes.v, ratio)[1]
 
 
 class Strategy(Protocol):
@@ -220,7 +220,8 @@ class MpcStrategy:
             return None
         index = max(index, 0)
         v, xi = plan.v[index], plan.xi[index]
-        g = Gains(stiffness(modes.H, v), damping(modes.H, v, xi), v, xi, "plan")
+        K, D = modes.gains(v, xi)
+        g = Gains(K, D, v, xi, "plan")
         if self._checked[0] is not plan or self._checked[1] != index:
             verify = getattr(plan, "verify", None)  # a Solution has none: solved here
             reason = (verify(index) if verify is not None else None) or (
@@ -241,9 +242,7 @@ class MpcStrategy:
                 return g
         if self._held is None:
             xi = np.broadcast_to(self.xi_ref, modes.v.shape)
-            self._held = Gains(
-                stiffness(modes.H, modes.v), damping(modes.H, modes.v, xi), modes.v, xi, "hold"
-            )
+            self._held = Gains(*modes.gains(modes.v, xi), modes.v, xi, "hold")
         if self._accepted:
             self._set_state(t, "hold")
         h = self._held

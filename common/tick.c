@@ -499,6 +499,21 @@ int vicmpc_tick_modes_stack(vicmpc_tick *c) {
     return VICMPC_TICK_OK;
 }
 
+/* ---- eq. 8 and 9: K(v) = H diag(v) Hᵀ, D(ξ, v) = 2 H diag(ξ ⊙ √v) Hᵀ (diagonalisation.py) -- */
+
+int vicmpc_tick_modal_gains(vicmpc_tick *c) {
+    const int m = c->m;
+    double Hv[MMAX * MMAX], Hw[MMAX * MMAX];
+    for (int i = 0; i < m; i++)
+        for (int k = 0; k < m; k++) {
+            Hv[i * m + k] = c->gain_H[i * m + k] * c->gain_v[k];
+            Hw[i * m + k] = c->gain_H[i * m + k] * (2.0 * c->gain_xi[k] * sqrt(c->gain_v[k]));
+        }
+    matmul_nt(Hv, c->gain_H, c->gain_K, m, m, m);
+    matmul_nt(Hw, c->gain_H, c->gain_D, m, m, m);
+    return VICMPC_TICK_OK;
+}
+
 /* ---- eq. 3, the guards, the observer --------------------------------------------------- */
 
 static void control_torque(vicmpc_tick *c) {

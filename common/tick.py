@@ -83,6 +83,10 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("Lambda", "double*", ("m", "m")), ("mu", "double*", ("m", "m")),
     ("J_pinv_dyn", "double*", ("n", "m")), ("coriolis", "double*", ("n",)),
     ("H", "double*", ("m", "m")), ("v", "double*", ("m",)),
+    # modal_gains: eq. 8 and 9 for a basis and (v, ξ)
+    ("gain_H", "double*", ("m", "m")), ("gain_v", "double*", ("m",)),
+    ("gain_xi", "double*", ("m",)), ("gain_K", "double*", ("m", "m")),
+    ("gain_D", "double*", ("m", "m")),
     # inputs of command: the gains
     ("K_d", "double*", ("m", "m")), ("D_d", "double*", ("m", "m")),
     # outputs of command and observe, and the guard's and the observer's state
@@ -99,7 +103,8 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
 
 #: The kernel's functions, each ``int vicmpc_tick_<name>(vicmpc_tick *)``: a tick's, in tick
 #: order, then the horizon's (the optimiser's eq. 6 and the loop's check of a plan).
-ENTRY_POINTS = ("dynamics", "modes", "command", "observe", "task_wrench", "modes_stack")
+ENTRY_POINTS = ("dynamics", "modes", "modal_gains", "command", "observe", "task_wrench",
+                "modes_stack")
 
 _C_TYPES = {"int": ("int", ctypes.c_int), "int3": ("int", ctypes.c_int * 3),
             "double": ("double", ctypes.c_double),
@@ -182,8 +187,9 @@ class TickKernel:
             setattr(self._context, name, array.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
         self._context.n, self._context.m = n, m
         self._address = ctypes.addressof(self._context)
-        (self._dynamics, self._modes, self._command, self._observe, self._task_wrench,
-         self._modes_stack) = (getattr(lib, f"vicmpc_tick_{name}") for name in ENTRY_POINTS)
+        (self._dynamics, self._modes, self._modal_gains, self._command, self._observe,
+         self._task_wrench, self._modes_stack) = (getattr(lib, f"vicmpc_tick_{name}")
+                                                  for name in ENTRY_POINTS)
 
     @property
     def context(self) -> _Context:
@@ -239,6 +245,15 @@ class TickKernel:
         slots (from ``H``), into ``H_stack`` and ``v_stack``; returns OK, or SINGULAR or
         NOT_SPD with ``failed_step`` the step that was not positive definite."""
         return self._modes_stack(self._address)
+
+    def modal_gains(self, H: np.ndarray, v: np.ndarray,
+                    xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """K(v) = H diag(v) Hᵀ and D(ξ, v) = 2 H diag(ξ ⊙ √v) Hᵀ (eq. 8, 9), new arrays (m, m)
+        (:func:`.diagonalisation.stiffness` and :func:`.diagonalisation.damping` to
+        round-off)."""
+        self.gain_H[...], self.gain_v[...], self.gain_xi[...] = H, v, xi
+        self._modal_gains(self._address)
+        return self.gain_K.copy(), self.gain_D.copy()
 
     def command(self) -> int:
         """Eq. 3 with ``K_d``, ``D_d`` into ``tau``, then the guards; returns the guard bits

@@ -10,6 +10,7 @@ import pinocchio as pin
 import pytest
 
 from vicmpc.common import tick
+from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
@@ -127,6 +128,19 @@ def test_kernel_rotation_maps_are_pinocchio_s(angle):
                           (k.J_body, expected.J_body), (k.omega_body, expected.omega_body)):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
         np.testing.assert_allclose(k.dA, expected.dA, rtol=1e-8, atol=1e-9)
+
+
+def test_kernel_gains_are_eq_8_and_9_to_round_off():
+    kernel = tick.TickKernel(7, 6)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        H, v, xi = rng.normal(size=(6, 6)), rng.uniform(1.0, 900.0, 6), rng.uniform(0.1, 2.0, 6)
+        K, D = kernel.modal_gains(H, v, xi)
+        np.testing.assert_allclose(K, stiffness(H, v), rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(D, damping(H, v, xi), rtol=1e-13, atol=1e-12)
+        again = kernel.modal_gains(H, v, 2 * xi)
+        assert not np.shares_memory(again[1], D)  # new arrays: gains are held across ticks
+        np.testing.assert_array_equal(again[0], K)
 
 
 def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
