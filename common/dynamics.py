@@ -170,7 +170,7 @@ class TaskDynamics:
         data = self.data
         joint = self.model.frames[self.frame].parentJoint
         placement = data.oMf[self.frame]
-        n = self.n  # the bindings give a 1-DoF model's (6, 1) as (6,) and (1, 1) as (1, 1)
+        n = self.n  # the bindings give a 1-DoF model's J (6, 1) as (6,)
         return {"M": data.M, "Minv": data.Minv, "C": data.C, "g": data.g,
                 "J": data.J.reshape(6, n), "dJ": data.dJ.reshape(6, n),
                 "ov": data.ov[joint].vector, "position": placement.translation,

@@ -47,7 +47,7 @@ def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -
 class KernelModes(Modes):
     """Modes whose gains (eq. 8, 9) the tick kernel computes (numpy's to round-off)."""
 
-    kernel: TickKernel | None = field(default=None, repr=False, compare=False)
+    kernel: TickKernel = field(repr=False, compare=False)
 
     def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.kernel.modal_gains(self.H, v, xi)

@@ -122,8 +122,8 @@ class Encoder:
                 except KeyError:  # not a field of the schema
                     key = pack(name)
                 append(key)
-                kind = type(value)
-                if kind is np.ndarray:  # row-major bytes whatever the strides
+                of = type(value)
+                if of is np.ndarray:  # row-major bytes whatever the strides
                     if value.dtype is not WIRE_FLOAT or not value.flags.c_contiguous:
                         value = np.ascontiguousarray(value, dtype=WIRE_FLOAT)
                     try:
@@ -132,7 +132,7 @@ class Encoder:
                         header = _bin_header(value.nbytes)
                     append(header)
                     append(value)
-                elif kind in _PACKED_AS_IS:
+                elif of in _PACKED_AS_IS:
                     append(pack(value))
                 else:
                     append(pack(_plain(value)))
