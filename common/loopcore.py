@@ -4,7 +4,7 @@ and the 1 kHz loop service: eq. 2, eq. 6/14 through the strategy, eq. 3, guards,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from .plant import PlantState
 from .scenarios import Scenario
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
 from .tick import CONSTANTS as TICK
-from .tick import SINGULAR_INERTIA, tick_kernel
+from .tick import SINGULAR_INERTIA, TickKernel, tick_kernel
 
 STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
 SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety", *BASELINES)
@@ -41,6 +41,16 @@ def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -
     if name in BASELINES:
         return make_baseline(name, scenario, current)
     raise ScenarioError(f"unknown strategy {name!r}: choose one of {', '.join(STRATEGIES)}")
+
+
+@dataclass(frozen=True)
+class KernelModes(Modes):
+    """Modes whose gains (eq. 8, 9) the tick kernel computes (numpy's to round-off)."""
+
+    kernel: TickKernel = field(repr=False, compare=False)
+
+    def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.kernel.modal_gains(self.H, v, xi)
 
 
 @dataclass
@@ -111,6 +121,7 @@ class LoopCore:
         k.rate_step[0] = guard.rate_max * guard.dt
         k.tau_last[:] = guard.last
         k.A[:] = np.eye(3)  # the orientation map without orientation coordinates
+        k.bind_terms(self.dynamics.arrays(), self.dynamics.support(), self.dynamics.data)
 
     def prepare(self, plant: PlantState):
         """Task state, K_ref(t) and modes at the plant's state; returns the task state.
@@ -180,13 +191,13 @@ class LoopCore:
             if k is not None:
                 k.H[:] = modes.H
         else:
-            k.K_ref[:] = K_ref
+            k.K_ref[...] = K_ref
             status = k.modes()
             if status != TICK["OK"]:
                 raise GainError(_SINGULAR if status == TICK["SINGULAR"] else
                                 "K is not positive definite (its transformed eigenvalues are "
                                 "not all > 0)")
-            modes = Modes(H=k.H.copy(), v=k.v.copy())
+            modes = KernelModes(H=k.H.copy(), v=k.v.copy(), kernel=k)
         self.K_ref, self.modes = K_ref, modes
         return modes
 
@@ -198,7 +209,7 @@ class LoopCore:
                                  self.dynamics.reference_acceleration(self.ref),
                                  self.scenario.posture)
             return self.guard(tau)
-        k.K_d[:], k.D_d[:] = gains.K, gains.D
+        k.K_d[...], k.D_d[...] = gains.K, gains.D
         self.guard.account(k.command(), k.tau)
         return self.guard.last.copy()
 
@@ -224,13 +235,10 @@ class LoopCore:
 
     def _compiled_dynamics(self, plant: PlantState, ref) -> TaskState:
         k = self.kernel
-        terms = self.dynamics.terms(plant.q, plant.qd, copy=False)
-        k.q[:], k.qd[:] = plant.q, plant.qd
-        k.M[:], k.Minv[:], k.Cm[:], k.gravity[:] = terms.M, terms.M_inv, terms.C, terms.gravity
-        k.J6[:], k.dJ6[:] = terms.J6, terms.dJ6
-        k.position[:], k.rotation[:] = terms.position, terms.rotation
-        k.ref_position[:], k.ref_velocity[:] = ref.position, ref.velocity
-        k.ref_acceleration[:], k.ref_rotation[:] = ref.acceleration, ref.rotation
+        self.dynamics.update(plant.q, plant.qd)  # the kernel reads Pinocchio's data
+        k.q[...], k.qd[...] = plant.q, plant.qd
+        k.ref_position[...], k.ref_velocity[...] = ref.position, ref.velocity
+        k.ref_acceleration[...], k.ref_rotation[...] = ref.acceleration, ref.rotation
         if k.dynamics() != TICK["OK"]:
             raise GainError(_SINGULAR)
         return TaskState(
@@ -244,7 +252,7 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
     """One tick's trace fields (:data:`vicmpc.common.trace.TICK_FIELDS`), as the in-process
     simulator records them and the loop service publishes them in its state samples."""
     task = core.state
-    F_ext = core.task_wrench(wrench) if wrench.any() else np.zeros(len(task.x_err))
+    F_ext = core.task_wrench(wrench) if np.count_nonzero(wrench) else np.zeros(len(task.x_err))
     return {
         "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
         "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,

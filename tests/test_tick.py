@@ -2,6 +2,7 @@
 boundary, and the per-tick outputs recorded before it existed (tests/data/tick_traces.npz)."""
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pinocchio as pin
 import pytest
 
 from vicmpc.common import tick
+from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
@@ -24,7 +26,7 @@ RECORDED = Path(__file__).parent / "data" / "tick_traces.npz"
 
 
 def test_generated_header_declares_every_field_in_order():
-    declared = re.findall(r"^\s+(?:int|double \*|double) (\w+)", tick.header(), re.M)
+    declared = re.findall(r"^\s+(?:int|(?:const )?double \*|double) (\w+)", tick.header(), re.M)
     assert declared == [name for name, _, _ in tick.FIELDS]
     assert [name for name, _ in tick._Context._fields_] == declared
     for name, value in tick.CONSTANTS.items():
@@ -81,6 +83,31 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
         assert fast_core.guard.counters.rate_limited > 0
 
 
+@pytest.mark.parametrize("frame", ["ee", "fr3_link4"])
+def test_kernel_reads_pinocchio_s_terms_bit_for_bit(frame):
+    """The kernel copies M, M⁻¹, C, g and the pose from Pinocchio's data and makes the frame's
+    Jacobians from the joint ones: exactly what Pinocchio's functions return, also for a
+    frame that only the first four joints move (its other columns zero)."""
+    scenario = make_scenario("paper-fr3-contact")
+    robot = replace(scenario.robot, ee_frame=scenario.robot.pin_model.getFrameId(frame))
+    core = LoopCore(replace(scenario, robot=robot), make_strategy("naive", scenario))
+    k = core.kernel
+    for state in _random_states(scenario, 30, seed=5):
+        core.dynamics.update(state.q, state.qd)
+        k.dynamics()  # the terms are read first (a 6-D task at link 4 is singular)
+        terms = core.dynamics.terms(state.q, state.qd)
+        for got, want in ((k.M, terms.M), (k.Minv, terms.M_inv), (k.Cm, terms.C),
+                          (k.gravity, terms.gravity), (k.J6, terms.J6), (k.dJ6, terms.dJ6),
+                          (k.position, terms.position), (k.rotation, terms.rotation)):
+            np.testing.assert_array_equal(got, want)
+    assert (k.J6[:, 4:] == 0.0).all() == (frame == "fr3_link4")
+
+
+def test_an_unbound_kernel_refuses_to_run():
+    with pytest.raises(RuntimeError, match="bind"):
+        tick.TickKernel(7, 6).dynamics()
+
+
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1.8e-4, 0.3, 2.0, np.pi - 1e-3, np.pi - 1e-7])
 def test_kernel_rotation_maps_are_pinocchio_s(angle):
     """log₃, Jlog₃ and the central-difference Ȧ in C against dynamics.rotation_maps (Pinocchio's
@@ -101,6 +128,19 @@ def test_kernel_rotation_maps_are_pinocchio_s(angle):
                           (k.J_body, expected.J_body), (k.omega_body, expected.omega_body)):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14)
         np.testing.assert_allclose(k.dA, expected.dA, rtol=1e-8, atol=1e-9)
+
+
+def test_kernel_gains_are_eq_8_and_9_to_round_off():
+    kernel = tick.TickKernel(7, 6)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        H, v, xi = rng.normal(size=(6, 6)), rng.uniform(1.0, 900.0, 6), rng.uniform(0.1, 2.0, 6)
+        K, D = kernel.modal_gains(H, v, xi)
+        np.testing.assert_allclose(K, stiffness(H, v), rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(D, damping(H, v, xi), rtol=1e-13, atol=1e-12)
+        again = kernel.modal_gains(H, v, 2 * xi)
+        assert not np.shares_memory(again[1], D)  # new arrays: gains are held across ticks
+        np.testing.assert_array_equal(again[0], K)
 
 
 def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
