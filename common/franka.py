@@ -20,8 +20,9 @@ built from: :meth:`FrankaPlant.robot_gravity` compares the two.
 Guard. ``writeOnce`` does not rate-limit. Every command passes a
 :class:`~vicmpc.common.guards.TorqueGuard` on τ_cmd (the signal the robot checks as
 ``tau_J_d``): saturated to the FR3 joint torque limits and rate-limited to libfranka's target
-1000 − 10⁻³ Nm/s, seeded with the robot's own ``tau_J_d`` whenever torque control starts, so
-the first command continues the robot's last one.
+1000 − 10⁻³ Nm/s from the ``tau_J_d`` of the state it answers (the torque the robot applied,
+which is not our last command when that one came late), so the first command continues the
+robot's last one and no late answer makes the next one a step.
 
 Faults. A reflex (``ControlException``) or a lost connection (``NetworkException``) becomes a
 :class:`FrankaFault` naming libfranka's errors; the plant stops commanding and ``step`` only
@@ -193,7 +194,10 @@ class FrankaPlant:
         when this state was answered already)."""
         if self._control is None or self._answered:
             return
-        previous = self.guard.last
+        # the step is limited from the torque the robot applied for this state, which is not
+        # our last command when that one came late (franka_hardware's limitRate does so)
+        previous = self._state.tau_J_d
+        self.guard.last = previous.copy()
         command = self.guard(np.asarray(tau, dtype=float) - self._g)
         self.peak_rate = max(self.peak_rate, float(np.abs(command - previous).max()) / self.dt)
         if self.first_command is None:

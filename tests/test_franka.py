@@ -268,6 +268,34 @@ def test_a_stall_is_a_reflex_fault_and_recovery_runs_again(plant, fr3):
 
 @pytest.mark.integration
 @pytest.mark.robot_timing
+def test_late_answers_in_a_ramp_are_no_discontinuity(plant, fr3):
+    """A torque ramp whose answers come late now and then: the robot applies its own
+    reference for the cycles it missed, so the next command is limited against the tau_J_d it
+    reports, not against our last command."""
+    s = plant.state()
+    law = CartesianHold(fr3, s.q, s.t)
+    start, late, rates = s.t, 0, []
+    while s.t - start < 0.4 and s.fault is None:
+        age = s.t - start
+        # ±8 Nm on joint 4 swapped every 20 ms: the guard ramps 16 ms of every 20
+        square = 8.0 if round(age * 1e3) // 20 % 2 else -8.0
+        tau = law.torque(s) + np.eye(7)[3] * (square if 0.05 <= age < 0.35 else 0.0)
+        if 0.05 <= age < 0.35 and round(age * 1e3) % 20 == 7:  # mid-ramp, a late answer
+            time.sleep(0.0025)
+            late += 1
+        reference = s.tau_J_d
+        s = plant.step(tau)
+        if s.fault is None:
+            rates.append(np.abs(plant.guard.last - reference).max() / plant.dt)
+    print(f"late answers {late}: fault {s.fault and s.fault.describe()}, largest step from "
+          f"tau_J_d {max(rates):.1f} Nm/s, rate-limited {plant.guard.counters.rate_limited}")
+    assert late >= 10 and plant.guard.counters.rate_limited > 0
+    assert s.fault is None, s.fault.describe()
+    assert max(rates) <= FR3_RATE_LIMIT
+
+
+@pytest.mark.integration
+@pytest.mark.robot_timing
 def test_a_torque_step_never_reaches_the_robot_as_a_step(plant, fr3):
     s0 = plant.state()
     law = CartesianHold(fr3, s0.q, s0.t)

@@ -178,8 +178,8 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
     finally:
         stop.set()
         pusher.join()
-    assert run.returncode == 0, (f"{stderr}\nother realtime processes: "
-                                 f"{realtime_neighbours()}\n{franka_up.logs()}")
+    assert run.returncode == 0, (f"{stderr}\nloop {_why(franka_up.loop())}\nother realtime "
+                                 f"processes: {realtime_neighbours()}\n{franka_up.logs()}")
     result = json.loads(stdout)
     loop = franka_up.loop()
     with np.load(out / "trace.npz") as data:
@@ -215,7 +215,15 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
 
 def _start(system) -> None:
     answer = system.command("start")
-    assert answer["ok"] and answer["running"], answer
+    assert answer["ok"] and answer["running"], (
+        f"start: {answer.get('message')!r}; loop {_why(system.loop())}")
+
+
+def _why(loop: dict) -> dict:
+    """What a failure message needs of the loop's status: whether and why it stopped."""
+    return {key: loop.get(key) for key in ("t", "running", "fault", "safety", "safety_t",
+                                           "safety_stops", "safety_errors", "watchdog",
+                                           "robot_cycles", "robot_late", "rejections")}
 
 
 @pytest.mark.integration
