@@ -9,7 +9,7 @@ structure is generated from the same table, and every array is allocated from it
 shape, so C and Python cannot disagree about a layout (``tests/test_tick.py`` checks the
 generated header against the table and the kernel against the numpy modules it mirrors).
 
-Built once per machine (``-O2``, about a second, cached like the solver's kernels) when a
+Built once per machine (``-O3``, about a second, cached like the solver's kernels) when a
 :class:`TickKernel` is made — before the loop starts, never inside a tick. Without a compiler
 :func:`tick_kernel` returns None and the loop runs the numpy statement of the same method
 (:mod:`.dynamics`, :mod:`.diagonalisation`, :mod:`.impedance`, :mod:`.guards`,
