@@ -304,10 +304,14 @@ def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, fra
             unbound_K = max(r[3] for r in states.since(0.0))
             # 4x the latest state's v_ref: inside the optimiser's box (up to 100x) and the
             # loop's K_max (5000 N/m, scenario C's K_ref 600 N/m), so followed, its step guarded
-            last = states.last
-            session.put(P.key("fr3", "gains"),
-                        bad_plan(2, last["seq"], last["t"], 4.0 * last["v_ref"]))
-            time.sleep(0.4)
+            for attempt in range(2, 7):  # a plan solved for a later state may be held
+                last = states.last
+                session.put(P.key("fr3", "gains"),
+                            bad_plan(attempt, last["seq"], last["t"], 4.0 * last["v_ref"]))
+                time.sleep(0.1)
+                if states.rows[-1][3] > 2 * unbound_K:
+                    break
+            time.sleep(0.3)
         finally:
             os.kill(mpc_pid, signal.SIGCONT)
             franka_sim.push((0.0, 0.0, 0.0))
@@ -318,7 +322,9 @@ def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, fra
     unknown = (after["rejections"].get("gains:unknown_state", 0)
                - before["rejections"].get("gains:unknown_state", 0))
     print(f"\nbad gain: unbound plan refused {unknown}x (K_d up to {unbound_K:.0f} meanwhile); "
-          f"bound: K_d up to {peak_K:.0f}; the loop's guard rate-limited {limited} ticks, "
+          f"bound, sent {attempt - 1}x: K_d up to {peak_K:.0f}; accepted "
+          f"{ {k: n - before['accepted'].get(k, 0) for k, n in after['accepted'].items()} }; "
+          f"the loop's guard rate-limited {limited} ticks, "
           f"the plant's {after['plant_guard']['rate_limited']} in all; peak rate sent "
           f"{after['plant_peak_rate']:.0f} Nm/s; fault {after['fault']}; rejections "
           f"{ {k: n - before['rejections'].get(k, 0) for k, n in after['rejections'].items()} }")
