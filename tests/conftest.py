@@ -297,6 +297,15 @@ def peer_sessions():
             session.close()
 
 
+def wait_reachable(session, key: str, timeout: float = 5.0) -> None:
+    """Wait until a query on ``key`` from ``session`` is answered: a queryable declared by
+    another session reaches this one only after a while."""
+    deadline = time.monotonic() + timeout
+    while not any(r.ok is not None for r in session.get(key, timeout=0.2)):
+        assert time.monotonic() < deadline, f"nothing answered {key} within {timeout} s"
+        time.sleep(0.02)
+
+
 # -- the attack tests' read-back of what the loop applied ------------------------------------
 
 

@@ -1,7 +1,6 @@
 """The MPC's link to its loop (services/mpc/loop_link.py): fetched settings, held by (sender,
 version); answers from another loop or unreadable ones are refused and counted."""
 
-import time
 
 import msgpack
 import pytest
@@ -11,6 +10,8 @@ from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 from vicmpc.services.mpc.loop_link import LoopSender, SettingsLink
+
+from .conftest import wait_reachable
 
 KEY = P.key("fr3", "cmd/settings")
 
@@ -24,10 +25,7 @@ def loop_side(peer_sessions):
     server = SettingsServer("loop-1")
     server.offer(Snapshot(store.version, 0.0, scenario.name, 6, scenario.mpc, store.entries()))
     queryable = loop.declare_queryable(KEY, server)
-    deadline = time.monotonic() + 5.0  # the declaration reaches the other session first
-    while not any(r.ok is not None for r in mpc.get(KEY, timeout=0.2)):
-        assert time.monotonic() < deadline, "the queryable never became reachable"
-        time.sleep(0.02)
+    wait_reachable(mpc, KEY)
     yield loop, mpc
     queryable.undeclare()
 

@@ -10,6 +10,8 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import from_dict
 from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 
+from .conftest import wait_reachable
+
 KEY = P.key("fr3", "cmd/settings")
 
 
@@ -27,6 +29,10 @@ def test_answers_the_snapshot_offered_last_and_nothing_before(peer_sessions):
     loop_side, mpc_side = peer_sessions
     server = SettingsServer("loop-42")
     queryable = loop_side.declare_queryable(KEY, server)
+    # declared after the server's on the same session, so it reaches the other one after it
+    probe = loop_side.declare_queryable(f"{KEY}/probe", lambda query: query.reply(query.key_expr,
+                                                                                  b""))
+    wait_reachable(mpc_side, f"{KEY}/probe")
     scenario = make_scenario("paper-fr3-contact")
     store = TimedSchedule(scenario.schedule)
     try:
@@ -45,4 +51,5 @@ def test_answers_the_snapshot_offered_last_and_nothing_before(peer_sessions):
         assert _ask(mpc_side) == [payload]  # encoded once per version
         assert server.replies == 4
     finally:
+        probe.undeclare()
         queryable.undeclare()
