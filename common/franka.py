@@ -19,10 +19,11 @@ built from: :meth:`FrankaPlant.robot_gravity` compares the two.
 
 Guard. ``writeOnce`` does not rate-limit. Every command passes a
 :class:`~vicmpc.common.guards.TorqueGuard` on τ_cmd (the signal the robot checks as
-``tau_J_d``): saturated to the FR3 joint torque limits and rate-limited to libfranka's target
-1000 − 10⁻³ Nm/s from the ``tau_J_d`` of the state it answers (the torque the robot applied,
-which is not our last command when that one came late), so the first command continues the
-robot's last one and no late answer makes the next one a step.
+``tau_J_d``): saturated to the FR3 joint torque limits and rate-limited to half of libfranka's
+target 1000 − 10⁻³ Nm/s (:data:`~.franka_types.GUARD_TORQUE_RATE`) from the ``tau_J_d`` of the
+state it answers (the torque the robot applied, which is not our last command when that one
+came late), so the first command continues the robot's last one and no late answer makes the
+next one a step.
 
 Faults. A reflex (``ControlException``) or a lost connection (``NetworkException``) becomes a
 :class:`FrankaFault` naming libfranka's errors; the plant stops commanding and ``step`` only
@@ -50,7 +51,7 @@ import pinocchio as pin
 
 from .franka_types import (
     FRANKA_DT,
-    FRANKA_TORQUE_RATE,
+    GUARD_TORQUE_RATE,
     CollisionThresholds,
     CycleCount,
     FrankaError,
@@ -153,7 +154,7 @@ class FrankaPlant:
         rs, _ = self._control.readOnce()
         self.received_at = time.perf_counter()
         self.start_tau_J_d = np.array(rs.tau_J_d)
-        self.guard = TorqueGuard(self.tau_max, FRANKA_TORQUE_RATE, self.dt,
+        self.guard = TorqueGuard(self.tau_max, GUARD_TORQUE_RATE, self.dt,
                                  last=self.start_tau_J_d.copy())
         self.first_command = None
         self.fault = None
@@ -282,7 +283,7 @@ class FrankaPlant:
         if self._control is not None:
             return
         state = self._convert(self._last_raw)
-        guard = TorqueGuard(self.tau_max, FRANKA_TORQUE_RATE, self.dt, last=state.tau_J_d.copy())
+        guard = TorqueGuard(self.tau_max, GUARD_TORQUE_RATE, self.dt, last=state.tau_J_d.copy())
         self._pf.Torques(guard(state.tau - self._g).tolist())
 
     def restart_clock(self) -> FrankaState:

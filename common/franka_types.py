@@ -20,6 +20,12 @@ from .robot import FR3_TORQUE_RATE_LIMIT
 #: epsilon inside the robot's own check, so a command at the limit cannot trip it by rounding.
 FRANKA_TORQUE_RATE = FR3_TORQUE_RATE_LIMIT - 1e-3
 
+#: The rate [Nm/s] our guard lets a command move from the ``tau_J_d`` of the state it answers:
+#: half of libfranka's. After a late answer the robot's rate check may difference the next
+#: command against another reference than that ``tau_J_d`` (the simulator's was 0.09 Nm off,
+#: so a 1 Nm step counted as 1090 Nm/s); the half left over is room for that.
+GUARD_TORQUE_RATE = 0.5 * FRANKA_TORQUE_RATE
+
 #: The FCI's control period in [s].
 FRANKA_DT = 1e-3
 

@@ -22,7 +22,7 @@ import pytest
 from vicmpc.common.diagonalisation import damping, double_diagonalise
 from vicmpc.common.dynamics import PoseReference, TaskDynamics
 from vicmpc.common.franka import FrankaPlant
-from vicmpc.common.franka_types import FRANKA_TORQUE_RATE, FrankaError
+from vicmpc.common.franka_types import FRANKA_TORQUE_RATE, GUARD_TORQUE_RATE, FrankaError
 from vicmpc.common.impedance import NullSpacePosture, control_torque
 from vicmpc.common.observer import MomentumObserver
 from vicmpc.common.robot import FR3_TORQUE_RATE_LIMIT as FR3_RATE_LIMIT
@@ -291,7 +291,7 @@ def test_late_answers_in_a_ramp_are_no_discontinuity(plant, fr3):
           f"tau_J_d {max(rates):.1f} Nm/s, rate-limited {plant.guard.counters.rate_limited}")
     assert late >= 10 and plant.guard.counters.rate_limited > 0
     assert s.fault is None, s.fault.describe()
-    assert max(rates) <= FR3_RATE_LIMIT
+    assert max(rates) <= GUARD_TORQUE_RATE + 1e-6
 
 
 @pytest.mark.integration
