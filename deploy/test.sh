@@ -9,8 +9,8 @@ cd "$root"
 .venv/bin/ruff check .
 # The plant and the whole system against franka-sim with its reflexes enforced, first and
 # alone (nothing else may load the machine meanwhile): reported, not yet gating. A 1 kHz loop
-# on a shared 2-core VM is soft real time: a run of late answers still trips the simulator's
-# communication or torque-discontinuity reflex now and then (see README, Real robot).
+# on a shared 2-core VM is soft real time: a run of late answers can still trip the simulator's
+# reflexes, and too few runs have passed since the last fixes (see README, Real robot).
 if [ $# -eq 0 ]; then
   timeout 400 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
     tests/test_franka_loop.py || echo "franka-sim tests failed (reported, not gating)" >&2
