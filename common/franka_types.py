@@ -22,8 +22,8 @@ FRANKA_TORQUE_RATE = FR3_TORQUE_RATE_LIMIT - 1e-3
 
 #: The rate [Nm/s] our guard lets a command move from the ``tau_J_d`` of the state it answers:
 #: half of libfranka's. After a late answer the robot's rate check may difference the next
-#: command against another reference than that ``tau_J_d`` (the simulator's was 0.09 Nm off,
-#: so a 1 Nm step counted as 1090 Nm/s); the half left over is room for that.
+#: command against another reference than that ``tau_J_d`` (see the README's Real robot); the
+#: half left over is room for that.
 GUARD_TORQUE_RATE = 0.5 * FRANKA_TORQUE_RATE
 
 #: The FCI's control period in [s].
