@@ -15,6 +15,7 @@ from .messages import (
     HEADER,
     MAX_LIST,
     MAX_PAYLOAD,
+    MAX_STRING,
     MESSAGES,
     SCHEMA,
     WIRE_FLOAT,
@@ -39,8 +40,9 @@ def _check_field(name: str, spec: Field, value: Any, dims: dict[str, int]) -> An
             raise ProtocolError("type", f"{name} must be an integer")
         return int(value)
     if spec.kind == "str":
-        if not isinstance(value, str) or len(value) > 256:
-            raise ProtocolError("type", f"{name} must be a string of at most 256 characters")
+        if not isinstance(value, str) or len(value) > MAX_STRING:
+            raise ProtocolError("type", f"{name} must be a string of at most {MAX_STRING} "
+                                        "characters")
         return value
     if spec.kind == "bool":
         if not isinstance(value, bool):
@@ -55,18 +57,26 @@ def _check_field(name: str, spec: Field, value: Any, dims: dict[str, int]) -> An
             raise ProtocolError("type", f"{name} must be a list of at most {MAX_LIST} items")
         return value
     arr = _array(name, spec, value, dims)
+    check_values(name, spec, arr)
+    return arr
+
+
+def check_values(name: str, spec: Field, arr: np.ndarray) -> None:
+    """Raise unless the values of array field ``name`` are what ``spec`` asks: finite (NaN
+    where allowed), positive, symmetric positive definite. ``arr`` is the field (its shape)
+    or a stack of it (…, its shape), checked at once."""
     if np.isinf(arr).any() if spec.nan_ok else not np.isfinite(arr).all():
         raise ProtocolError("non_finite", f"{name} has non-finite entries")
     if spec.positive and not (arr > 0).all():
         raise ProtocolError("invalid", f"{name} must be positive")
     if spec.spd:
-        if not (np.abs(arr - arr.T) <= 1e-12 + 1e-9 * np.abs(arr.T)).all():
+        transposed = arr.swapaxes(-1, -2)
+        if not (np.abs(arr - transposed) <= 1e-12 + 1e-9 * np.abs(transposed)).all():
             raise ProtocolError("not_spd", f"{name} is not symmetric")
         try:
             np.linalg.cholesky(arr)
         except np.linalg.LinAlgError:
             raise ProtocolError("not_spd", f"{name} is not positive definite") from None
-    return arr
 
 
 def _array(name: str, spec: Field, value: Any, dims: dict[str, int]) -> np.ndarray:

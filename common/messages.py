@@ -23,6 +23,8 @@ READ_ONLY = ("settings",)
 VERBS = COMMANDS + READ_ONLY
 #: Most items a ``list`` field may hold.
 MAX_LIST = 64
+#: Longest string a str field may hold (characters).
+MAX_STRING = 256
 #: How an array field travels (see :mod:`vicmpc.common.protocol`).
 ARRAYS = "msgpack bin of float64 little-endian row-major, or nested lists of numbers"
 #: The dtype of an array field on the wire.

@@ -23,14 +23,13 @@ from typing import Any
 import numpy as np
 
 from vicmpc.common import protocol as P
-from vicmpc.common.messages import HEADER, MESSAGES, SCHEMA, WIRE_FLOAT, Field
+from vicmpc.common.checks import check_values
+from vicmpc.common.messages import HEADER, MAX_STRING, MESSAGES, SCHEMA, WIRE_FLOAT, Field
 
 _SPEC: dict[str, Field] = {**HEADER, **MESSAGES["state"]}
 #: The value types checked in batches, per field kind (NoneType: an optional field's nil).
 _BATCHED = {"float": (float,), "int": (int,), "str": (str,), "bool": (bool,),
             "array": (bytes,)}
-#: Longest string a field may hold (as validate_body).
-_MAX_STR = 256
 #: Most layouts remembered: samples of others are checked one by one (forged layouts cannot
 #: grow what is kept).
 MAX_LAYOUTS = 16
@@ -79,7 +78,7 @@ class Layout:
                 or columns[self.m_index].count(self.m) != count
                 or columns[self.n_index].count(self.n) != count):
             return False
-        if any(max(map(len, columns[i])) > _MAX_STR for i in self.strings):
+        if any(max(map(len, columns[i])) > MAX_STRING for i in self.strings):
             return False
         if self.floats and not np.isfinite(
                 np.array([columns[i] for i in self.floats], dtype=float)).all():
@@ -93,18 +92,10 @@ class Layout:
         if min(map(len, column)) != size or max(map(len, column)) != size:
             return False
         arr = np.frombuffer(b"".join(column), dtype=WIRE_FLOAT).reshape(len(column), *shape)
-        if np.isinf(arr).any() if spec.nan_ok else not np.isfinite(arr).all():
+        try:
+            check_values(spec.kind, spec, arr)  # validate_body's own value checks, stacked
+        except P.ProtocolError:
             return False
-        if spec.positive and not (arr > 0).all():
-            return False
-        if spec.spd:
-            transposed = arr.swapaxes(-1, -2)
-            if not (np.abs(arr - transposed) <= 1e-12 + 1e-9 * np.abs(transposed)).all():
-                return False
-            try:
-                np.linalg.cholesky(arr)
-            except np.linalg.LinAlgError:
-                return False
         return True
 
 
