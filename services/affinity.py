@@ -59,15 +59,19 @@ def apply_affinity(spec: str, role: str) -> str:
     return f"pinned to {sorted(cpus)}"
 
 
+def other_threads() -> list[int]:
+    """The native ids of this process's threads but the calling one (zenoh's, say)."""
+    caller = threading.get_native_id()
+    return [tid for tid in map(int, os.listdir("/proc/self/task")) if tid != caller]
+
+
 def pin_other_threads(cpus: set[int] | None) -> None:
     """Pin every thread of this process but the calling one to ``cpus`` (None, or a system
     without per-thread affinity: leave them). Threads started later inherit the CPUs of the
     thread that starts them (zenoh's own, for its links)."""
     if cpus is None or not cpus or not hasattr(os, "sched_setaffinity"):
         return
-    caller = threading.get_native_id()
     with contextlib.suppress(OSError):
-        for thread in os.listdir("/proc/self/task"):
-            if int(thread) != caller:
-                with contextlib.suppress(OSError):  # a thread that ended meanwhile
-                    os.sched_setaffinity(int(thread), cpus)
+        for thread in other_threads():
+            with contextlib.suppress(OSError):  # a thread that ended meanwhile
+                os.sched_setaffinity(thread, cpus)

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import threading
 import time
 from dataclasses import replace
 
@@ -45,7 +44,7 @@ from vicmpc.common.franka_types import FrankaError, FrankaFault, FrankaState
 from vicmpc.common.impedance import NullSpacePosture
 from vicmpc.common.scenarios import Scenario, make_scenario
 
-from ..affinity import chosen_cpus
+from ..affinity import chosen_cpus, other_threads
 from .approach import Approach
 from .main import LoopService
 from .robot_start import CachedStats, rehearse, restart_core
@@ -61,11 +60,9 @@ def _helpers_realtime(priority: int, cpus: set[int] | None) -> str:
     for it; on the loop's own CPU it runs whenever the loop waits."""
     if priority <= 0:
         return "normal scheduler"
-    me, count = threading.get_native_id(), 0
+    count = 0
     try:
-        for tid in map(int, os.listdir("/proc/self/task")):
-            if tid == me:
-                continue
+        for tid in other_threads():
             try:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
                 if cpus is not None:
