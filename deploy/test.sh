@@ -8,11 +8,15 @@ bash "$root/deploy/franka-sim-setup.sh" || echo "franka-sim could not be install
 cd "$root"
 .venv/bin/ruff check .
 # The plant and the whole system against franka-sim with its reflexes enforced, first and
-# alone (nothing else may load the machine meanwhile): reported, not yet gating. A 1 kHz loop
-# on a shared 2-core VM is soft real time: a run of late answers can still trip the simulator's
-# reflexes, and too few runs have passed since the last fixes (see README, Real robot).
+# alone (nothing else may load the machine meanwhile), gating. A 1 kHz loop on a shared 2-core
+# VM is soft real time: a stall of the VM can still trip a reflex or starve a subscriber, so a
+# test that fails is run once more, alone, and must pass then (see README, Real robot).
 if [ $# -eq 0 ]; then
-  timeout 400 .venv/bin/python -m pytest -q -m robot_timing tests/test_franka.py \
-    tests/test_franka_loop.py || echo "franka-sim tests failed (reported, not gating)" >&2
+  robot=(-m robot_timing tests/test_franka.py tests/test_franka_loop.py)
+  if ! timeout 400 .venv/bin/python -m pytest -q "${robot[@]}"; then
+    echo "franka-sim tests: running the failed ones once more" >&2
+    timeout 400 .venv/bin/python -m pytest -q --last-failed --last-failed-no-failures none \
+      "${robot[@]}"
+  fi
 fi
 exec .venv/bin/python -m pytest -q -m "not robot_timing" "$@"

@@ -306,6 +306,16 @@ def wait_reachable(session, key: str, timeout: float = 5.0) -> None:
         time.sleep(0.02)
 
 
+def wait_matching(publisher, timeout: float = 5.0) -> None:
+    """Wait until ``publisher`` has a subscriber: a put before another session's subscriber
+    is known reaches no one."""
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        assert time.monotonic() < deadline, f"no subscriber of {publisher.key_expr} within " \
+                                            f"{timeout} s"
+        time.sleep(0.02)
+
+
 # -- the attack tests' read-back of what the loop applied ------------------------------------
 
 

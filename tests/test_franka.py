@@ -280,8 +280,8 @@ def test_late_answers_in_a_ramp_are_no_discontinuity(plant, fr3):
         # ±8 Nm on joint 4 swapped every 20 ms: the guard ramps 16 ms of every 20
         square = 8.0 if round(age * 1e3) // 20 % 2 else -8.0
         tau = law.torque(s) + np.eye(7)[3] * (square if 0.05 <= age < 0.35 else 0.0)
-        if 0.05 <= age < 0.35 and round(age * 1e3) % 20 == 7:  # mid-ramp, a late answer
-            time.sleep(0.0025)
+        if 0.05 <= age < 0.35 and round(age * 1e3) % 20 == 7:  # mid-ramp, a late answer:
+            time.sleep(0.0015)  # one packet missed (20 in a row are a reflex)
             late += 1
         reference = s.tau_J_d
         s = plant.step(tau)

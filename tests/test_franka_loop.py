@@ -25,7 +25,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.franka_types import FRANKA_TORQUE_RATE
 from vicmpc.services.plant_flags import choose_clock
 
-from .conftest import System, realtime_neighbours
+from .conftest import System, realtime_neighbours, wait_matching
 
 #: The most one command may differ from the robot's last at libfranka's rate target [Nm].
 STEP_MAX = FRANKA_TORQUE_RATE * 1e-3
@@ -202,6 +202,7 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
           f"{loop['rejections']}")
     assert loop["fault"] is None, f"other realtime processes: {realtime_neighbours()}"
     assert result["t_end"] >= 30.0 - 1e-6
+    assert trace["t"][0] < 0.05, "the plant's time restarts at the first start after a reset"
     assert trace["t"][-1] - trace["t"][0] >= 29.0
     assert loop["robot_late"] < 0.05 * loop["robot_cycles"] and late_in_trace < 0.05 * len(gaps)
     assert loop["plant_peak_rate"] <= FRANKA_TORQUE_RATE + 1e-6
@@ -259,10 +260,12 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
         time.sleep(1.0)
         running = [r for r in states.since(started + recovered_in) if not r[2]]
         status = franka_up.loop()
+    span = running[-1][1] - running[0][1] if running else 0.0  # of the loop's time [s]
     print(f"\nstall 100 ms: '{faults[0][2]}' named {named_after * 1e3:.0f} ms after SIGCONT; "
           f"{len(after)} states after it; vicmpc recover took {recovered_in:.2f} s "
           f"(the loop's recovery {answer['recovery_s']:.2f} s), then {len(running)} states "
-          f"in 1 s; a start before it refused in {refused_in * 1e3:.0f} ms")
+          f"over {span:.2f} s of loop time in 1 s; a start before it refused in "
+          f"{refused_in * 1e3:.0f} ms")
     assert "communication_constraints_violation" in faults[0][2]
     assert named_after < 0.5
     assert not after  # no tick, hence no command, after the fault
@@ -271,7 +274,7 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
     assert "communication_constraints_violation" in refused["message"]
     assert "vicmpc recover" in refused["message"]
     assert "communication_constraints_violation" in answer["recovered"]
-    assert len(running) > 500 and running[-1][1] > running[0][1]
+    assert span >= 0.5, f"the loop's time after the recovery: {span} s; loop {_why(status)}"
     assert status["running"] and status["fault"] is None
 
 
@@ -284,6 +287,7 @@ def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, fra
     mpc_pid = franka_up.pids()["mpc"]
     with franka_up.session() as session:
         states = States(session)
+        gains = session.declare_publisher(P.key("fr3", "gains"))
         franka_sim.push((20.0, 0.0, 0.0))  # an error for a stiffer gain to act on (~3 cm)
         time.sleep(1.0)
         os.kill(mpc_pid, signal.SIGSTOP)  # its plans would replace ours at once
@@ -299,15 +303,15 @@ def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, fra
                     wall_s=0.0, iterations=0, cost=0.0, state_seq=state_seq)
             # solved for no state the loop sent: refused on arrival
             v = np.array([8e3, 8e3, 8e3, 400.0, 400.0, 400.0])  # ~13x scenario C's K
-            session.put(P.key("fr3", "gains"), bad_plan(1, 0, states.since(0.0)[-1][1], v))
+            wait_matching(gains)
+            gains.put(bad_plan(1, 0, states.since(0.0)[-1][1], v))
             time.sleep(0.2)
             unbound_K = max(r[3] for r in states.since(0.0))
             # 4x the latest state's v_ref: inside the optimiser's box (up to 100x) and the
             # loop's K_max (5000 N/m, scenario C's K_ref 600 N/m), so followed, its step guarded
             for attempt in range(2, 7):  # a plan solved for a later state may be held
                 last = states.last
-                session.put(P.key("fr3", "gains"),
-                            bad_plan(attempt, last["seq"], last["t"], 4.0 * last["v_ref"]))
+                gains.put(bad_plan(attempt, last["seq"], last["t"], 4.0 * last["v_ref"]))
                 time.sleep(0.1)
                 if states.rows[-1][3] > 2 * unbound_K:
                     break
@@ -328,7 +332,7 @@ def test_a_bad_gains_torque_step_reaches_the_robot_only_as_a_ramp(franka_up, fra
           f"the plant's {after['plant_guard']['rate_limited']} in all; peak rate sent "
           f"{after['plant_peak_rate']:.0f} Nm/s; fault {after['fault']}; rejections "
           f"{ {k: n - before['rejections'].get(k, 0) for k, n in after['rejections'].items()} }")
-    assert unknown >= 1 and unbound_K < 2e3  # a plan for no state sent never applies
+    assert unknown >= 1 and unbound_K < 2e3, after["rejections"]  # never applied
     assert peak_K > 2 * unbound_K  # the bad plan was followed
     assert limited > 0  # it asked for a step, the guard ramped it
     assert after["fault"] is None and after["running"]  # no controller_torque_discontinuity

@@ -16,10 +16,10 @@ The tick is :class:`~.main.LoopService`'s; what changes with a robot:
 - **Start without a jump.** Whenever torque control starts (connection, ``cmd/start``,
   ``cmd/recover``) the reference starts at the measured flange pose and blends into the
   scenario's reference (:class:`~.approach.Approach`); at a reset the null-space posture
-  becomes the measured q and the plant's time restarts at 0 (the scenario's schedules run
-  from there); the loop's torque guard is seeded with the torque the robot holds
-  (``tau_J_d`` + g(q)) and the observer restarts, so the first command continues the robot's
-  last one.
+  becomes the measured q, and the plant's time restarts at 0 when the first start after it
+  begins (the scenario's schedules run from there, as on the emulator's clock); the loop's
+  torque guard is seeded with the torque the robot holds (``tau_J_d`` + g(q)) and the
+  observer restarts, so the first command continues the robot's last one.
 - **Reflexes are faults.** A libfranka ``ControlException`` or ``NetworkException`` ends the
   motion: ``fault`` names it in ``state`` (one last sample) and ``status/loop``, nothing more
   is commanded, and ``cmd/recover`` runs libfranka's automatic error recovery and starts again
@@ -104,6 +104,7 @@ class FrankaLoopService(LoopService):
         self._held: tuple[dict, bool] | None = None  # this tick's sample, sent after the command
         self._start_pending = False  # a start asked for before the loop runs
         self._rehearsed: tuple[str, str] | None = None  # (scenario, strategy) rehearsed
+        self._clock_at_start = False  # a reset's time 0 is its first start's
         self.recoveries: list[dict] = []
         self.compute = CachedStats()  # from the robot's state to our command [s]
         self.threads = "n/a"
@@ -138,6 +139,8 @@ class FrankaLoopService(LoopService):
             rehearse(self)  # first-call costs before the robot's 1 ms counts
             self._rehearsed = (self.scenario.name, self.strategy_name)
         state = self.franka.resume()
+        if self._clock_at_start:  # not the reset's: a first start may take seconds to come
+            state, self._clock_at_start = self.franka.restart_clock(), False
         self._from_here(state)
 
     def _from_here(self, state: FrankaState) -> None:
@@ -149,11 +152,12 @@ class FrankaLoopService(LoopService):
     # -- the plant --------------------------------------------------------------------------
     def start_plant(self, scenario: Scenario) -> tuple[Scenario, FrankaPlant]:
         """The scenario from the robot's measured state: the posture its q, the reference an
-        approach from its pose; the plant's time restarts at 0."""
+        approach from its pose; the plant's time restarts at 0 (again at the first start)."""
         if scenario.robot.n != 7:
             raise FrankaError(f"scenario {scenario.name!r} is not an FR3 scenario")
         self.running = False  # nothing may be late while the loop is rebuilt
         state = self.franka.restart_clock()
+        self._clock_at_start = True
         self.approach = Approach(scenario.reference)
         self.approach.anchor(0.0, *TaskDynamics(scenario.robot, scenario.task).pose(state.q))
         posture = replace(scenario.posture or NullSpacePosture(q_nominal=state.q),
