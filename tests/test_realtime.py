@@ -1,9 +1,16 @@
-"""services/loop/realtime.py: the garbage collector between ticks, the hypervisor's steal."""
+"""services/loop/realtime.py: the garbage collector between ticks, the hypervisor's steal, the
+helper threads' scheduling."""
 
 import gc
+import json
 import os
+import re
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
+import pytest
 
 from vicmpc.services.loop.realtime import RingStats, SlackCollector, StealMeter
 
@@ -64,3 +71,30 @@ def test_ring_percentiles_are_numpys_linear_ones_over_the_last_values():
         assert summary["count"] == count
         assert [summary["p50"], summary["p99"], summary["p999"]] == list(expected), (size, count)
         assert summary["max"] == kept.max() * 1e6
+
+
+def test_helpers_realtime_raises_the_other_threads_and_pins_them_not_the_caller():
+    """In a process of its own: it changes every thread of the process it runs in."""
+    script = textwrap.dedent("""
+        import json, os, threading
+        from vicmpc.services.loop.realtime import helpers_realtime
+        stop = threading.Event()
+        helper = threading.Thread(target=stop.wait)
+        helper.start()
+        cpu = max(os.sched_getaffinity(0))
+        done = helpers_realtime(7, {cpu})
+        tid = helper.native_id
+        print(json.dumps({"done": done, "cpu": cpu,
+                          "helper": [os.sched_getscheduler(tid), sorted(os.sched_getaffinity(tid))],
+                          "caller": [os.sched_getscheduler(0), len(os.sched_getaffinity(0))],
+                          "off": helpers_realtime(0, None)}))
+        stop.set()
+    """)
+    out = json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True,
+                                    text=True, check=True).stdout)
+    assert out["off"] == "normal scheduler"
+    if out["done"].startswith("normal scheduler"):
+        pytest.skip(f"SCHED_FIFO not permitted here: {out['done']}")
+    assert re.fullmatch(rf"\d+ at SCHED_FIFO 7 on CPUs \[{out['cpu']}\]", out["done"])
+    assert out["helper"] == [os.SCHED_FIFO, [out["cpu"]]]
+    assert out["caller"] == [os.SCHED_OTHER, len(os.sched_getaffinity(0))]

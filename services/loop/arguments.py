@@ -13,8 +13,24 @@ from ..transport import add_zenoh_arguments
 
 #: Seconds before a deadline the loop stops sleeping and spins (default of --spin).
 SPIN = 2e-4
+#: Longest --spin [s]: on the realtime and robot clocks the loop's other threads (zenoh's) run
+#: on its CPU, below its priority, in the time it sleeps.
+MAX_SPIN = 5e-4
 #: The loop clocks: deadlines on the host's clock, simulated time, the robot's packets.
 CLOCKS = ("realtime", "sim", "robot")
+
+
+def spin_seconds(text: str) -> float:
+    """``--spin``'s type: seconds from 0 to :data:`MAX_SPIN`."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value <= MAX_SPIN:
+        raise argparse.ArgumentTypeError(
+            f"give seconds from 0 to {MAX_SPIN:g}, got {text!r}: zenoh's threads run on the "
+            "loop's CPU while it sleeps, so it may not spin most of a period")
+    return value
 
 
 def parser() -> argparse.ArgumentParser:
@@ -33,10 +49,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--status-period", type=float, default=0.5, help="seconds between status")
     p.add_argument("--duration", type=float, default=None, help="exit at this loop time [s]")
     p.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority, 0 = off")
-    p.add_argument("--spin", type=float, default=SPIN,
+    p.add_argument("--spin", type=spin_seconds, default=SPIN,
                    help="realtime clock: seconds before each deadline spent spinning instead "
-                        "of sleeping (default 0.0002; on a core of the loop's own, 0.001 keeps "
-                        "the core busy and its caches warm: ticks take about half as long)")
+                        f"of sleeping (default {SPIN:g}, at most {MAX_SPIN:g}: the longer, the "
+                        "warmer the caches, the less time zenoh's threads have)")
     add_cpus_argument(p)
     start = p.add_mutually_exclusive_group()
     start.add_argument("--autostart", dest="autostart", action="store_true", default=None,

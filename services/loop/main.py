@@ -47,6 +47,7 @@ from .realtime import (
     RingStats,
     SlackCollector,
     StealMeter,
+    helpers_realtime,
     lock_memory,
     realtime_priority,
 )
@@ -99,7 +100,7 @@ class LoopService(Commands, Ticks):
         self.accepted: collections.Counter = collections.Counter()
         self.seq = 0
         self.status_seq = 0
-        self.scheduling = "n/a"
+        self.scheduling = self.threads = "n/a"
         self.memory = "n/a"
         self.affinity = "n/a"
         self.steal: StealMeter | None = None
@@ -298,7 +299,7 @@ class LoopService(Commands, Ticks):
         data = {
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
-            "memory": self.memory, "affinity": self.affinity,
+            "threads": self.threads, "memory": self.memory, "affinity": self.affinity,
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
@@ -336,6 +337,8 @@ class LoopService(Commands, Ticks):
             pin_other_threads(available - os.sched_getaffinity(0))
         if self.clock in ("realtime", "robot"):
             self.scheduling = realtime_priority(self.args.rt_priority)
+            pinned = os.sched_getaffinity(0) if self.affinity.startswith("pinned") else None
+            self.threads = helpers_realtime(self.args.rt_priority - 1, pinned)
             self.memory = lock_memory()
             self.steal = StealMeter(os.sched_getaffinity(0))
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop

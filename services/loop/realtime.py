@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from ..affinity import other_threads
+
 
 class RingStats:
     """The last ``size`` values of a quantity, for percentiles in status samples."""
@@ -66,6 +68,32 @@ def realtime_priority(priority: int) -> str:
         print(f"vicmpc-loop: warning: SCHED_FIFO {priority} not permitted ({exc}); "
               "running with the normal scheduler", file=sys.stderr)
         return "normal scheduler (SCHED_FIFO refused)"
+
+
+def helpers_realtime(priority: int, cpus: set[int] | None) -> str:
+    """The process's other threads (zenoh's) at SCHED_FIFO ``priority`` on the loop's CPUs
+    (``cpus``, None: anywhere): what happened, for status/loop.
+
+    One of them holding the GIL can then be preempted neither by ordinary processes (the
+    optimiser, on the other CPU) nor by a realtime process on another CPU (a robot simulator)
+    while the loop waits for it; on the loop's own CPU it runs whenever the loop waits.
+    """
+    if priority <= 0:
+        return "normal scheduler"
+    count = 0
+    try:
+        for tid in other_threads():
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                if cpus is not None:
+                    os.sched_setaffinity(tid, cpus)
+            except ProcessLookupError:  # a thread that has ended since
+                continue
+            count += 1
+    except (PermissionError, OSError) as exc:
+        return f"normal scheduler ({exc})"
+    where = f" on CPUs {sorted(cpus)}" if cpus is not None else ""
+    return f"{count} at SCHED_FIFO {priority}{where}"
 
 
 class StealMeter:

@@ -31,7 +31,6 @@ The tick is :class:`~.main.LoopService`'s; what changes with a robot:
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import replace
 
@@ -44,36 +43,12 @@ from vicmpc.common.franka_types import FrankaError, FrankaFault, FrankaState
 from vicmpc.common.impedance import NullSpacePosture
 from vicmpc.common.scenarios import Scenario, make_scenario
 
-from ..affinity import chosen_cpus, other_threads
 from .approach import Approach
 from .main import LoopService
 from .robot_start import CachedStats, rehearse, restart_core
 
 #: Ticks between two refreshes of status/loop's percentiles (one ring at a time).
 REFRESH_EVERY = 50
-
-
-def _helpers_realtime(priority: int, cpus: set[int] | None) -> str:
-    """The process's other threads (zenoh's) at SCHED_FIFO ``priority`` on the loop's CPUs
-    (``cpus``, None: anywhere). One holding the GIL can then be preempted neither by ordinary
-    processes nor by a realtime process on another CPU (the simulator) while the loop waits
-    for it; on the loop's own CPU it runs whenever the loop waits."""
-    if priority <= 0:
-        return "normal scheduler"
-    count = 0
-    try:
-        for tid in other_threads():
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-                if cpus is not None:
-                    os.sched_setaffinity(tid, cpus)
-            except ProcessLookupError:  # a thread that has ended since
-                continue
-            count += 1
-    except (PermissionError, OSError) as exc:
-        return f"normal scheduler ({exc})"
-    where = f" on CPUs {sorted(cpus)}" if cpus is not None else ""
-    return f"{count} at SCHED_FIFO {priority}{where}"
 
 
 def connect_franka(args: argparse.Namespace) -> FrankaPlant:
@@ -107,7 +82,6 @@ class FrankaLoopService(LoopService):
         self._clock_at_start = False  # a reset's time 0 is its first start's
         self.recoveries: list[dict] = []
         self.compute = CachedStats()  # from the robot's state to our command [s]
-        self.threads = "n/a"
         super().__init__(args, session)
         self.latency = self.inbox.latency = CachedStats()
 
@@ -187,7 +161,6 @@ class FrankaLoopService(LoopService):
                            if first is not None else None),
             "approach_s": self.approach.duration if self.approach is not None else None,
             "recoveries": self.recoveries[-8:], "compute_us": self.compute.summary(),
-            "threads": self.threads,
         }
 
     def _read_wrench(self, sample) -> None:
@@ -256,8 +229,6 @@ class FrankaLoopService(LoopService):
                 **self._config()}
 
     def run(self) -> None:
-        cpus = chosen_cpus(self.args.cpus, "loop", os.sched_getaffinity(0))
-        self.threads = _helpers_realtime(self.args.rt_priority - 1, cpus)
         try:
             super().run()
         finally:

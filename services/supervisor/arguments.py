@@ -60,7 +60,7 @@ def _load_trace(path: Path) -> dict[str, np.ndarray]:
 SECONDS: dict[str, tuple[float | None, bool]] = {
     "timeout": (0.0, False), "wait": (0.0, True), "duration": (0.0, False),
     "period": (0.0, False), "mpc_period": (0.0, False), "max_wall": (0.0, False),
-    "check_span": (0.0, True), "at": (None, True), "in_": (None, True), "spin": (0.0, True),
+    "check_span": (0.0, True), "at": (None, True), "in_": (None, True),
 }
 
 

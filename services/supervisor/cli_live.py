@@ -14,6 +14,7 @@ from vicmpc.common.loopcore import STRATEGIES
 from vicmpc.common.scenarios import SCENARIOS
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES
 
+from ..loop.arguments import MAX_SPIN, SPIN, spin_seconds
 from ..plant_flags import add_plant_arguments, choose_clock
 from ..transport import add_zenoh_arguments, robot_id
 from .arguments import on_off
@@ -55,9 +56,9 @@ def _lifecycle_parsers(sub) -> None:
     up.add_argument("--friction", choices=("on", "off"), default=None)
     up.add_argument("--rt-priority", type=int, default=None,
                     help="the loop's SCHED_FIFO priority, 0 = off (default: the loop's, 80)")
-    up.add_argument("--spin", type=float, default=None,
-                    help="the loop's --spin: seconds of each period it spins before its "
-                         "deadline (default: the loop's, 0.0002; 0.001 on a dedicated core)")
+    up.add_argument("--spin", type=spin_seconds, default=None,
+                    help=f"the loop's --spin: seconds of each period it spins before its "
+                         f"deadline (default: the loop's, {SPIN:g}; at most {MAX_SPIN:g})")
     up.add_argument("--cpus", default=None,
                     help="the loop's and the MPC's --cpus (default: theirs, auto)")
     up.add_argument("--run-dir", help="pid file and logs (default runs/live/ROBOT)")
