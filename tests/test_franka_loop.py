@@ -121,17 +121,18 @@ class States:
 
 @pytest.fixture(scope="module")
 def franka_up(franka_sim, tmp_path_factory):
-    """The system up and running on the simulator; this process (and the CLI it runs) kept
-    off the loop's CPU from then on.
+    """The system up and running on the simulator.
+
+    This process and the CLI it runs stay free to use the loop's CPU: at the normal scheduler
+    they only take the time the loop (and its zenoh threads, SCHED_FIFO) leaves. Kept off it,
+    the recorder shared one CPU with the simulator and the optimiser, and any other load made
+    it drop a third of the state samples.
 
     A reflex before the loop's first command cannot be the loop's doing (nothing was sent):
     that one is recovered, once, and reported. Any reflex after a command fails the test.
     """
     system = FrankaSystem(tmp_path_factory.mktemp("franka-up"), franka_sim.host)
     system.up()
-    cpus = os.sched_getaffinity(0)
-    if len(cpus) > 1:
-        os.sched_setaffinity(0, cpus - {max(cpus)})  # --cpus auto: the loop's is the last
     try:
         loop = system.wait_for(lambda s: s["status"].get("loop", {}).get("running")
                                or s["status"].get("loop", {}).get("fault"), 60,
@@ -145,7 +146,6 @@ def franka_up(franka_sim, tmp_path_factory):
                                        f"processes: {realtime_neighbours()}\n{system.logs()}")
         yield system
     finally:
-        os.sched_setaffinity(0, cpus)
         system.down()
 
 
