@@ -260,12 +260,12 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
         time.sleep(1.0)
         running = [r for r in states.since(started + recovered_in) if not r[2]]
         status = franka_up.loop()
-    span = running[-1][1] - running[0][1] if running else 0.0  # of the loop's time [s]
+    ran = status["t"] - answer["t"]  # the loop's time [s] since it recovered: robot cycles
     print(f"\nstall 100 ms: '{faults[0][2]}' named {named_after * 1e3:.0f} ms after SIGCONT; "
           f"{len(after)} states after it; vicmpc recover took {recovered_in:.2f} s "
-          f"(the loop's recovery {answer['recovery_s']:.2f} s), then {len(running)} states "
-          f"over {span:.2f} s of loop time in 1 s; a start before it refused in "
-          f"{refused_in * 1e3:.0f} ms")
+          f"(the loop's recovery {answer['recovery_s']:.2f} s), then {ran:.2f} s of loop "
+          f"time and {len(running)} state samples heard in the next 1 s; a start before it "
+          f"refused in {refused_in * 1e3:.0f} ms")
     assert "communication_constraints_violation" in faults[0][2]
     assert named_after < 0.5
     assert not after  # no tick, hence no command, after the fault
@@ -274,7 +274,8 @@ def test_a_stall_is_a_named_fault_and_recover_runs_again(franka_up):
     assert "communication_constraints_violation" in refused["message"]
     assert "vicmpc recover" in refused["message"]
     assert "communication_constraints_violation" in answer["recovered"]
-    assert span >= 0.5, f"the loop's time after the recovery: {span} s; loop {_why(status)}"
+    assert ran >= 0.9, f"the loop's time after the recovery: {ran} s; loop {_why(status)}"
+    assert running and running[-1][1] > running[0][1]
     assert status["running"] and status["fault"] is None
 
 
