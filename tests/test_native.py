@@ -194,7 +194,7 @@ def _own_loop(loop_in_c: bool, m: int, N: int, count: int):
     from vicmpc.services.supervisor.bench import closed_loop
 
     # every start runs, however long the slower Python loop takes
-    settings = InteriorSettings(more_starts_within_s=np.inf)
+    settings = InteriorSettings(improve_within=1.0)
     solver = InteriorPointSolver(max_wall_s=60.0, settings=settings, loop_in_c=loop_in_c)
     return [solution for _, solution in closed_loop(solver, m, N, count)]
 

@@ -58,19 +58,57 @@ def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference():
     assert no_worse >= 0.95 * len(problems)
 
 
-@pytest.mark.parametrize("m, N, count, warm", [(1, 10, 21, False), (6, 30, 8, False),
-                                                (6, 30, 8, True)],
-                         ids=["m1-N10-cold", "m6-N30-transient-cold", "m6-N30-transient-warm"])
+def _as_robust_as_fatrop(ours: list[tuple], fatrop: list[tuple]) -> float:
+    """The share of problems where ours is no worse than FATROP's (cost ≤ 1.01 × FATROP's,
+    ``bench._cost_ratio``'s 1e-9), after asserting it found wherever FATROP found (records
+    of ``bench._record``)."""
+    pairs = list(zip(ours, fatrop, strict=True))
+    assert all(mine[3] or not theirs[3] for mine, theirs in pairs)
+    return float(np.mean([mine[3] and mine[2] + 1e-9 <= 1.01 * (theirs[2] + 1e-9)
+                          for mine, theirs in pairs]))
+
+
+@pytest.mark.parametrize("m, N, count, warm", [(1, 10, 21, False), (1, 10, 21, True),
+                                                (6, 30, 8, False), (6, 30, 8, True)],
+                         ids=["m1-N10-cold", "m1-N10-warm", "m6-N30-transient-cold",
+                              "m6-N30-transient-warm"])
 def test_fast_multistart_is_as_robust_as_fatrop_on_closed_loop_sequences(m, N, count, warm):
     """The bench's closed-loop families (the reference's sequence from the scenario's start):
     found wherever FATROP finds, and cost ≤ 1.01 × FATROP's on ≥ 95 % (a subset of the
-    problems of ``vicmpc bench mpc``)."""
-    from vicmpc.services.supervisor.bench import _solve_all, closed_loop_problems
+    problems of ``vicmpc bench mpc``; warm: after the first, as the bench counts them)."""
+    from vicmpc.services.supervisor.bench import _solve_all, _warm_part, closed_loop_problems
 
     problems = closed_loop_problems(m, N, count)
-    fatrop, fast = (_solve_all(make_solver(name, max_wall_s=30.0), problems, warm)
-                    for name in ("fatrop", "fast-multistart"))
-    assert all(ours[3] or not theirs[3] for ours, theirs in zip(fast, fatrop, strict=True))
-    no_worse = [ours[3] and ours[2] + 1e-9 <= 1.01 * (theirs[2] + 1e-9)
-                for ours, theirs in zip(fast, fatrop, strict=True)]
-    assert np.mean(no_worse) >= 0.95
+    fatrop, fast = (_warm_part(_solve_all(make_solver(name, max_wall_s=30.0), problems, warm),
+                               warm) for name in ("fatrop", "fast-multistart"))
+    assert _as_robust_as_fatrop(fast, fatrop) >= 0.95
+
+
+def test_fast_multistart_in_its_own_closed_loop_is_as_robust_as_fatrop():
+    """As in the MPC: each plan moves the state and warm-starts the next solve (m = 1,
+    N = 10, where plain ``fast``'s warm starts stay in worse basins); FATROP solves the same
+    problems warm."""
+    from vicmpc.services.supervisor.bench import _record, _solve_all, _warm_part, closed_loop
+
+    loop = closed_loop(make_solver("fast-multistart", max_wall_s=30.0), 1, 10, 21)
+    ours = _warm_part([_record(problem, solution) for problem, solution in loop], True)
+    fatrop = _warm_part(_solve_all(make_solver("fatrop", max_wall_s=30.0),
+                                   [problem for problem, _ in loop], True), True)
+    assert _as_robust_as_fatrop(ours, fatrop) >= 0.95
+
+
+def test_fast_multistart_matches_fatrop_on_instants_where_one_start_does_not():
+    """Cold instants where the default start's central path ends at 2–5 × FATROP's cost:
+    the recorded N = 26 problem 4 (scenario B's transient) and the bench's m = 1, N = 10
+    problem 14 and m = 6, N = 30 problem 5."""
+    from vicmpc.services.supervisor.bench import closed_loop_problems, load_recorded
+
+    recorded = [p for p in load_recorded(RECORDED) if p.N == 26]
+    problems = [recorded[4], closed_loop_problems(1, 10, 15)[14],
+                closed_loop_problems(6, 30, 6)[5]]
+    fatrop, fast = (make_solver(name, max_wall_s=30.0) for name in ("fatrop", "fast-multistart"))
+    for problem in problems:
+        horizon = prepare(problem)
+        theirs, ours = fatrop.solve(horizon), fast.solve(horizon)
+        assert theirs.found and ours.found, ours.status
+        assert ours.cost <= 1.01 * theirs.cost

@@ -1,10 +1,12 @@
 """The interior-point backend against the reference, and on the 1-DoF scenario A."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from vicmpc.common.ocp import OcpProblem, predict, prepare, terminal_excess
-from vicmpc.common.solvers.interior import InteriorPointSolver, InteriorSettings
+from vicmpc.common.solvers.interior import MULTISTART, InteriorPointSolver, InteriorSettings
 from vicmpc.common.solvers.reference import ReferenceSolver
 
 from .conftest import fr3_like_problem
@@ -85,8 +87,46 @@ def test_every_cold_start_runs_and_the_lowest_cost_found_is_kept():
     alone = [InteriorPointSolver(max_wall_s=30.0, settings=InteriorSettings(cold_starts=(start,)))
              .solve(horizon) for start in starts]
     assert all(s.found for s in alone)
-    every = InteriorSettings(cold_starts=starts, more_starts_within_s=np.inf)
+    every = InteriorSettings(cold_starts=starts)
     together = InteriorPointSolver(max_wall_s=30.0, settings=every).solve(horizon)
     assert together.found
     assert together.cost == min(s.cost for s in alone)
     assert together.iterations == sum(s.iterations for s in alone)
+
+
+@pytest.mark.parametrize("j", [4, 10])
+def test_a_recentred_warm_start_follows_the_warm_start_and_the_lower_cost_is_kept(j):
+    """Instants of the bench's m = 1, N = 10 sequence where the warm start stays in the
+    previous plan's basin and the same plan re-centred (μ_0 = 0.1, multipliers μ /
+    distance: what a solver without the previous multipliers starts from) ends lower."""
+    from vicmpc.services.supervisor.bench import closed_loop_problems
+
+    problems = closed_loop_problems(1, 10, j + 1)
+    first, second = prepare(problems[j - 1]), prepare(problems[j])
+    plain = InteriorSettings(cold_starts=((0.1, 10.0),), max_iter_warm=200)
+
+    def warm_solve(settings: InteriorSettings):
+        solver = InteriorPointSolver(max_wall_s=30.0, settings=settings)
+        previous = solver.solve(first)
+        return solver.solve(second, previous), previous
+
+    warm, previous = warm_solve(plain)
+    recentred = InteriorPointSolver(max_wall_s=30.0, settings=plain).solve(second, previous)
+    both, _ = warm_solve(replace(plain, recentred_warm=(0.1, 10.0)))
+    assert warm.found and recentred.found and both.found
+    assert recentred.cost < warm.cost / 1.01
+    assert both.cost == recentred.cost
+    assert both.iterations == warm.iterations + recentred.iterations
+
+
+def test_no_start_for_a_lower_cost_begins_past_its_share_of_the_wall_limit():
+    """With ``improve_within = 0`` only the first start runs once it has found a plan."""
+    horizon = prepare(_scenario_a(14.0, [-0.00968, 0.00946], N=10))
+    first = InteriorSettings(cold_starts=MULTISTART.cold_starts[:1])
+    alone = InteriorPointSolver(max_wall_s=30.0, settings=first).solve(horizon)
+    every = InteriorPointSolver(max_wall_s=30.0, settings=MULTISTART).solve(horizon)
+    cut = InteriorPointSolver(max_wall_s=30.0,
+                              settings=replace(MULTISTART, improve_within=0.0)).solve(horizon)
+    assert alone.found and cut.found
+    assert (cut.iterations, cut.cost) == (alone.iterations, alone.cost)
+    assert every.iterations > alone.iterations and every.cost <= alone.cost

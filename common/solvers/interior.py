@@ -20,14 +20,15 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 - **Filter line search** (Wächter & Biegler 2006) with second-order corrections against the
   Maratos effect, and a fraction τ to the boundary.
 - **Warm start** from the previous plan shifted to t_j, its multipliers and a small μ.
-- **Several starts.** The problem is not convex: in the transient the central path from the
-  references may end in a worse local optimum than FATROP's (:mod:`.fatrop`, the yardstick)
-  or Ipopt's. A cold solve therefore also starts from the references with a larger μ_0 and
-  with a stiffer objective scaling (their central paths end elsewhere), a warm solve runs
-  the first cold start after its warm start, and the lowest cost found is kept
-  (:attr:`InteriorSettings.cold_starts`); all within the wall-time limit, and a third start
-  only if the solve is still young (``more_starts_within_s``: the MPC's CPU is shared with
-  the 1 kHz loop).
+- **Several starts** (:data:`MULTISTART`). The problem is not convex: in the transient the
+  central path from the references may end in a worse local optimum than FATROP's
+  (:mod:`.fatrop`, the yardstick) or Ipopt's, and a warm start stays in the basin of the
+  previous plan after another one has become better. Other starts reach other optima: from
+  the references with other first barriers μ_0 and objective scalings, and from the
+  shifted plan re-centred (a larger μ_0, multipliers μ / distance instead of the previous
+  ones); the lowest cost found is kept (:class:`InteriorSettings`). The starts that only
+  look for a lower cost end within a share of the wall-time limit (``improve_within``), so
+  they never make a found plan late.
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
@@ -70,8 +71,13 @@ class InteriorSettings:
             warm start is not found), and the lowest cost found is kept. The first start
             also sets the warm start's scaling.
         cold_starts_when_warm: how many cold starts a warm solve runs after its warm start.
-        more_starts_within_s: a further start begins only this soon in [s] after the solve
-            began (the first two, e.g. warm and cold, always run).
+        recentred_warm: (μ_0, objective curvature) of a second start from the shifted
+            previous plan, right after the warm start, without the previous multipliers
+            (they start at μ_0 / distance to the bounds); None: no such start. A larger μ_0
+            lets the iterate leave the previous plan's basin.
+        improve_within: once a plan is found, a further start begins, and runs, only until
+            this share of ``max_wall_s`` has passed since the solve began (a start cut
+            there is dropped); the starts before a plan is found have all of it.
         mu_warm: initial barrier parameter from a shifted previous plan.
         bound_push: how far a starting point is moved inside its bounds (relative).
         max_corrections: second-order corrections per iteration.
@@ -84,23 +90,25 @@ class InteriorSettings:
     max_iter_warm: int = 50
     cold_starts: tuple[tuple[float, float], ...] = ((1e-1, 10.0),)
     cold_starts_when_warm: int = 0
-    more_starts_within_s: float = 0.02
+    recentred_warm: tuple[float, float] | None = None
+    improve_within: float = 0.5
     mu_warm: float = 1e-6
     bound_push: float = 1e-2
     max_corrections: int = 4
     warm_duals: bool = True
 
 
-#: The ``fast-multistart`` backend: five cold starts (barrier 0.1, 1 and 10; curvature 1, 10
-#: and 100), all of them also after a warm start. The transient's problems are not convex:
-#: a large first barrier and a flat scaling each reach optima the default start misses
-#: (against FATROP's, m = 6 and the recorded N = 26 problems). More work per solve, and how
-#: many starts run depends on the wall clock (``more_starts_within_s``), so a run is not
-#: reproducible across machines — ``fast`` (one start, a cold one only when the warm start
-#: fails) stays the deterministic default.
+#: The ``fast-multistart`` backend: a cold solve runs three starts from the references
+#: (μ_0, curvature) = (10⁻³, 10), (10⁻², 1) and (10⁻¹, 100); a warm solve its warm start,
+#: the same plan re-centred with μ_0 = 0.1, and the first cold start. The set was chosen on
+#: the closed-loop sequences of ``vicmpc bench mpc``, where no start alone is as robust as
+#: FATROP on every family and these three together are (README). Several times the
+#: iterations of ``fast`` (one start; a cold one only when the warm start fails) on a
+#: problem the references do not solve; the same plans on every machine unless a start is
+#: cut at ``improve_within`` of the wall-time limit.
 MULTISTART = InteriorSettings(
-    cold_starts=((1e-1, 10.0), (1.0, 10.0), (1e-1, 100.0), (10.0, 10.0), (1e-1, 1.0)),
-    cold_starts_when_warm=5)
+    cold_starts=((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0)), cold_starts_when_warm=1,
+    recentred_warm=(1e-1, 10.0))
 
 
 @dataclass
@@ -226,16 +234,12 @@ class InteriorPointSolver:
         problems: dict[float, _Problem] = {}
         attempts: list[tuple[Solution, _Iterate, float]] = []  # and the objective's scale
         iterations = 0
-        cold = settings.cold_starts
-        fallback = warm is not None and settings.cold_starts_when_warm == 0
-        if warm is not None:  # (with none, the first only if the warm start is not found)
-            cold = cold[: max(1, settings.cold_starts_when_warm)]
-        runs = [(warm, *cold[0], settings.max_iter_warm)] if warm is not None else []
-        runs += [(None, mu, curvature, settings.max_iter) for mu, curvature in cold]
-        for guess, mu, curvature, cap in runs:
-            elapsed = time.perf_counter() - start
-            if attempts and (elapsed > self.max_wall_s or (fallback and attempts[0][0].found)
-                             or (len(attempts) >= 2 and elapsed > settings.more_starts_within_s)):
+        runs, fallback = self._runs(warm)
+        for guess, duals, mu, curvature, cap in runs:
+            found = any(attempt[0].found for attempt in attempts)
+            wall = settings.improve_within * self.max_wall_s if found else self.max_wall_s
+            if attempts and (time.perf_counter() - start > wall
+                             or (guess is None and fallback and found)):
                 break
             if curvature not in problems:
                 problems[curvature] = _Problem(horizon, self.compiled, curvature)
@@ -243,33 +247,52 @@ class InteriorPointSolver:
             problem.load()
             it, converged, status, more = self._iterate(
                 problem, self._starting_point(horizon, problem, guess,
-                                              previous if guess is not None else None, mu),
-                start, cap)
+                                              previous if duals else None, mu),
+                start, cap, wall)
             iterations += more
+            if found and status == "Maximum_WallTime_Exceeded":
+                break  # a start for a lower cost cut at its share of the limit: dropped
             attempts.append((finish(horizon, problem.plan(it.w) * problem.scale,
                                     solver=self.name, converged=converged, status=status,
                                     iterations=iterations, start=start,
                                     max_wall_s=self.max_wall_s, compiled=self.compiled),
                              it, problem.objective_scale))
-        found = [attempt for attempt in attempts if attempt[0].found]
-        best, it, scale = min(found, key=lambda a: a[0].cost) if found else attempts[0]
+        plans = [attempt for attempt in attempts if attempt[0].found]
+        best, it, scale = min(plans, key=lambda a: a[0].cost) if plans else attempts[0]
         ratio = problems[settings.cold_starts[0][1]].objective_scale / scale \
             if settings.cold_starts[0][1] in problems else 1.0
         iterate = _Iterate(w=it.w, y=it.y * ratio, zl=it.zl * ratio, zu=it.zu * ratio)
         return self._result(horizon, np.hstack([best.v, best.xi]), best.found,
                             best.status, iterations, start, iterate)
 
+    def _runs(self, warm: Solution | None) -> tuple[list[tuple], bool]:
+        """The starts of one solve, in order, each (plan to start from or None for the
+        references, with the previous solve's multipliers, μ_0, objective curvature,
+        iteration cap), and whether the cold starts of a warm solve are only a fall-back
+        (they run only if no warm start was found)."""
+        settings = self.settings
+        cold = settings.cold_starts
+        runs = []
+        if warm is not None:
+            runs.append((warm, True, *cold[0], settings.max_iter_warm))
+            if settings.recentred_warm is not None:
+                runs.append((warm, False, *settings.recentred_warm, settings.max_iter))
+            cold = cold[: max(1, settings.cold_starts_when_warm)]
+        runs += [(None, False, mu, curvature, settings.max_iter) for mu, curvature in cold]
+        return runs, warm is not None and settings.cold_starts_when_warm == 0
+
     def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float,
-                 max_iter: int):
-        """At most ``max_iter`` interior-point iterations from an iterate and its μ; returns
-        (last iterate, converged, status, iterations). The iterate lives in the kernel's
-        arrays (``w``, ``y``, ``zl``, ``zu``) while it runs."""
+                 max_iter: int, wall_s: float):
+        """At most ``max_iter`` interior-point iterations from an iterate and its μ, until
+        ``wall_s`` in [s] after ``start``; returns (last iterate, converged, status,
+        iterations). The iterate lives in the kernel's arrays (``w``, ``y``, ``zl``,
+        ``zu``) while it runs."""
         first, mu = begin
         kernel, tol = problem.kernel, self.settings.tol
         kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = first.w, first.y, first.zl, first.zu
         if self.loop_in_c and kernel.native:
             status, iterations, _ = kernel.solve(
-                mu, max_iter, self.max_wall_s - (time.perf_counter() - start), tol,
+                mu, max_iter, wall_s - (time.perf_counter() - start), tol,
                 self.settings.max_corrections)
             return self._snapshot(kernel), status == "Solve_Succeeded", status, iterations
         status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
@@ -278,7 +301,7 @@ class InteriorPointSolver:
         delta = 0.0
         parts: tuple[float, float] | None = None  # the iterate's objective and barrier
         for iterations in range(1, max_iter + 1):
-            if time.perf_counter() - start > self.max_wall_s:
+            if time.perf_counter() - start > wall_s:
                 status = "Maximum_WallTime_Exceeded"
                 break
             kernel.evaluate()
