@@ -130,3 +130,23 @@ def test_no_start_for_a_lower_cost_begins_past_its_share_of_the_wall_limit():
     assert alone.found and cut.found
     assert (cut.iterations, cut.cost) == (alone.iterations, alone.cost)
     assert every.iterations > alone.iterations and every.cost <= alone.cost
+
+
+def test_rescue_starts_run_only_when_no_start_found_a_plan():
+    """The bench's m = 1, N = 10 sequence: its first instant caps the references' start at
+    200 iterations, a rescue start finds it; the next instant is found by the first start,
+    which the rescue starts leave as it is."""
+    from vicmpc.services.supervisor.bench import closed_loop_problems
+
+    first, second = (prepare(p) for p in closed_loop_problems(1, 10, 2))
+    without = InteriorSettings(rescue_starts=())
+
+    def solve(horizon, settings=None):
+        return InteriorPointSolver(max_wall_s=30.0, settings=settings).solve(horizon)
+
+    capped, rescued = solve(first, without), solve(first)
+    assert not capped.found and capped.status == "Maximum_Iterations_Exceeded"
+    assert rescued.found and rescued.iterations > capped.iterations
+    plain, same = solve(second, without), solve(second)
+    assert plain.found and (same.cost, same.iterations) == (plain.cost, plain.iterations)
+    assert np.array_equal(same.v, plain.v)

@@ -75,6 +75,9 @@ class InteriorSettings:
             previous plan, right after the warm start, without the previous multipliers
             (they start at μ_0 / distance to the bounds); None: no such start. A larger μ_0
             lets the iterate leave the previous plan's basin.
+        rescue_starts: starts from the references, each (μ_0, objective curvature), that
+            run only while no start of the solve has found a plan: they change no plan that
+            is found without them.
         improve_within: once a plan is found, a further start begins, and runs, only until
             this share of ``max_wall_s`` has passed since the solve began (a start cut
             there is dropped); the starts before a plan is found have all of it.
@@ -91,6 +94,7 @@ class InteriorSettings:
     cold_starts: tuple[tuple[float, float], ...] = ((1e-1, 10.0),)
     cold_starts_when_warm: int = 0
     recentred_warm: tuple[float, float] | None = None
+    rescue_starts: tuple[tuple[float, float], ...] = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
     improve_within: float = 0.5
     mu_warm: float = 1e-6
     bound_push: float = 1e-2
@@ -234,12 +238,10 @@ class InteriorPointSolver:
         problems: dict[float, _Problem] = {}
         attempts: list[tuple[Solution, _Iterate, float]] = []  # and the objective's scale
         iterations = 0
-        runs, fallback = self._runs(warm)
-        for guess, duals, mu, curvature, cap in runs:
+        for guess, duals, mu, curvature, cap, rescue in self._runs(warm):
             found = any(attempt[0].found for attempt in attempts)
             wall = settings.improve_within * self.max_wall_s if found else self.max_wall_s
-            if attempts and (time.perf_counter() - start > wall
-                             or (guess is None and fallback and found)):
+            if attempts and (time.perf_counter() - start > wall or (rescue and found)):
                 break
             if curvature not in problems:
                 problems[curvature] = _Problem(horizon, self.compiled, curvature)
@@ -265,21 +267,27 @@ class InteriorPointSolver:
         return self._result(horizon, np.hstack([best.v, best.xi]), best.found,
                             best.status, iterations, start, iterate)
 
-    def _runs(self, warm: Solution | None) -> tuple[list[tuple], bool]:
+    def _runs(self, warm: Solution | None) -> list[tuple]:
         """The starts of one solve, in order, each (plan to start from or None for the
         references, with the previous solve's multipliers, μ_0, objective curvature,
-        iteration cap), and whether the cold starts of a warm solve are only a fall-back
-        (they run only if no warm start was found)."""
+        iteration cap, whether it runs only while no plan is found). The rescue starts are
+        last: a plan found stops the solve before them."""
         settings = self.settings
         cold = settings.cold_starts
         runs = []
+        rescue_cold = False  # a warm solve's cold starts are a rescue unless asked for
         if warm is not None:
-            runs.append((warm, True, *cold[0], settings.max_iter_warm))
+            runs.append((warm, True, *cold[0], settings.max_iter_warm, False))
             if settings.recentred_warm is not None:
-                runs.append((warm, False, *settings.recentred_warm, settings.max_iter))
+                runs.append((warm, False, *settings.recentred_warm, settings.max_iter, False))
             cold = cold[: max(1, settings.cold_starts_when_warm)]
-        runs += [(None, False, mu, curvature, settings.max_iter) for mu, curvature in cold]
-        return runs, warm is not None and settings.cold_starts_when_warm == 0
+            rescue_cold = settings.cold_starts_when_warm == 0
+        runs += [(None, False, mu, curvature, settings.max_iter, rescue_cold)
+                 for mu, curvature in cold]
+        tried = {(run[2], run[3]) for run in runs if run[0] is None}
+        runs += [(None, False, mu, curvature, settings.max_iter, True)
+                 for mu, curvature in settings.rescue_starts if (mu, curvature) not in tried]
+        return runs
 
     def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float,
                  max_iter: int, wall_s: float):
