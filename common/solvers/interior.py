@@ -53,6 +53,11 @@ from .condensed import finish, references_meet_box, scaled_plan
 from .iteration import iteration_kernel
 from .kernels import rollout_kernel
 
+#: Starts from the references, each (μ_0, objective curvature), that together reach FATROP's
+#: optima on every family of ``vicmpc bench mpc`` where no start alone does (README): the
+#: ``fast-multistart`` backend's cold starts and ``fast``'s rescue starts.
+REFERENCE_STARTS = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
+
 
 @dataclass(frozen=True)
 class InteriorSettings:
@@ -94,7 +99,7 @@ class InteriorSettings:
     cold_starts: tuple[tuple[float, float], ...] = ((1e-1, 10.0),)
     cold_starts_when_warm: int = 0
     recentred_warm: tuple[float, float] | None = None
-    rescue_starts: tuple[tuple[float, float], ...] = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
+    rescue_starts: tuple[tuple[float, float], ...] = REFERENCE_STARTS
     improve_within: float = 0.5
     mu_warm: float = 1e-6
     bound_push: float = 1e-2
@@ -102,17 +107,13 @@ class InteriorSettings:
     warm_duals: bool = True
 
 
-#: The ``fast-multistart`` backend: a cold solve runs three starts from the references
-#: (μ_0, curvature) = (10⁻³, 10), (10⁻², 1) and (10⁻¹, 100); a warm solve its warm start,
-#: the same plan re-centred with μ_0 = 0.1, and the first cold start. The set was chosen on
-#: the closed-loop sequences of ``vicmpc bench mpc``, where no start alone is as robust as
-#: FATROP on every family and these three together are (README). Several times the
-#: iterations of ``fast`` (one start; a cold one only when the warm start fails) on a
-#: problem the references do not solve; the same plans on every machine unless a start is
-#: cut at ``improve_within`` of the wall-time limit.
+#: The ``fast-multistart`` backend: a cold solve runs the three :data:`REFERENCE_STARTS`; a
+#: warm solve its warm start, the same plan re-centred with μ_0 = 0.1, and the first cold
+#: start. Several times the iterations of ``fast`` (one start; a cold one only when the
+#: warm start fails) on a problem the references do not solve; the same plans on every
+#: machine unless a start is cut at ``improve_within`` of the wall-time limit.
 MULTISTART = InteriorSettings(
-    cold_starts=((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0)), cold_starts_when_warm=1,
-    recentred_warm=(1e-1, 10.0))
+    cold_starts=REFERENCE_STARTS, cold_starts_when_warm=1, recentred_warm=(1e-1, 10.0))
 
 
 @dataclass
