@@ -26,12 +26,12 @@ import zenoh
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
-from vicmpc.common.kref import StartTooLate, TimedSchedule, TooManySchedules
+from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy
 from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySettings, SafetyStop
 from vicmpc.common.scenarios import Scenario, make_scenario
-from vicmpc.common.strategies import Gains, MpcStrategy, Plan, Strategy
+from vicmpc.common.strategies import Gains, MpcStrategy, Strategy
 
 from ..affinity import apply_affinity, pin_other_threads
 from ..plant_flags import choose_clock
@@ -43,6 +43,7 @@ from ..transport import (
 from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
+from .inputs import INPUT_EVERY, Inputs
 from .realtime import (
     RingStats,
     SlackCollector,
@@ -51,20 +52,16 @@ from .realtime import (
     lock_memory,
     realtime_priority,
 )
-from .settings_server import SettingsServer, Snapshot
+from .settings_server import SettingsServer
 from .ticks import Ticks
 from .wrenches import WrenchBoard
 
-#: Samples read per channel per tick (bounded work).
-READS_PER_TICK = 4
-#: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
-INPUT_EVERY = 10
 #: Seconds between the young generation's collections (in the slack; the fewer objects each
 #: finds, the shorter it holds the loop).
 COLLECT_PERIOD = 0.1
 
 
-class LoopService(Commands, Ticks):
+class LoopService(Commands, Inputs, Ticks):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
@@ -170,78 +167,6 @@ class LoopService(Commands, Ticks):
         with self.kref_lock:
             return self.kref.at_many(times)
 
-    # -- inputs ---------------------------------------------------------------------------
-    def _reject(self, name: str, reason: str) -> None:
-        self.rejections[f"{name}:{reason}"] += 1
-
-    def _timely(self, plan: Plan | None) -> Plan | None:
-        """The plan if it is neither for the future nor older than the plan age allows."""
-        if plan is None:
-            return None
-        try:
-            self.inbox.check_age(plan.t0, self.plant_state.t)
-        except P.ProtocolError as exc:
-            self._reject("gains", exc.reason)
-            return None
-        return plan
-
-    def _apply_plan(self, plan: Plan | None) -> None:
-        if plan is not None and isinstance(self.strategy, MpcStrategy):
-            if self.strategy.accept(plan):
-                self.accepted["gains"] += 1
-
-    def _read_inputs(self, plans: bool = True) -> None:
-        """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks
-        schedules and wrenches."""
-        self.inbox.now, self.inbox.max_age = self.plant_state.t, self.max_age
-        if plans:
-            self._apply_plan(self._timely(self.inbox.take()))
-        if self.k % INPUT_EVERY:
-            return
-        self.kref.prune(self.plant_state.t)
-        for _ in range(READS_PER_TICK):
-            sample = self.kref_sub.try_recv()
-            if sample is None:
-                break
-            self._read_kref(sample)
-        for _ in range(READS_PER_TICK):
-            sample = self.wrench_sub.try_recv()
-            if sample is None:
-                break
-            self._read_wrench(sample)
-
-    def _read_kref(self, sample) -> None:
-        try:
-            start, schedule = P.decode_kref(sample.payload.to_bytes(), self.m, self.kref_guard)
-        except P.ProtocolError as exc:
-            self._reject("kref", exc.reason)
-            return
-        try:
-            with self.kref_lock:
-                self.kref.add(start, schedule, now=self.plant_state.t)
-        except TooManySchedules:
-            self._reject("kref", "too_many")
-            return
-        except StartTooLate:
-            self._reject("kref", "start_too_late")
-            return
-        self.accepted["kref"] += 1
-
-    def _offer_settings(self) -> None:
-        """Hand cmd/settings the store at its current version (before a sample states it)."""
-        if self.settings.version != self.kref.version:
-            self.settings.offer(Snapshot(self.kref.version, self.plant_state.t,
-                                         self.scenario.name, self.m, self.scenario.mpc,
-                                         self.kref.entries()))
-
-    def _read_wrench(self, sample) -> None:
-        try:
-            self.wrench_board.read(sample.payload.to_bytes(), self.plant_state.t)
-        except P.ProtocolError as exc:
-            self._reject("wrench", exc.reason)
-            return
-        self.accepted["wrench"] += 1
-
     # -- outputs --------------------------------------------------------------------------
     def encode_state(self, fields: dict, solve: bool) -> bytes:
         """The next state sample: this tick's fields (:func:`tick_fields`) and the loop's."""
@@ -328,8 +253,9 @@ class LoopService(Commands, Ticks):
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
         self.k += 1
 
-    def run(self) -> None:
-        dt = self.scenario.robot.dt
+    def _take_the_host(self) -> None:
+        """CPUs for the loop and its zenoh threads; on the realtime and robot clocks the
+        realtime scheduler, locked memory and the steal meter (what happened goes to status)."""
         available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
         self.affinity = apply_affinity(self.args.cpus, "loop")
         if self.clock == "sim" and self.affinity.startswith("pinned"):
@@ -344,6 +270,10 @@ class LoopService(Commands, Ticks):
             # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
             # within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
+
+    def run(self) -> None:
+        dt = self.scenario.robot.dt
+        self._take_the_host()
         collector = SlackCollector()
         self.collector = collector
         next_status = next_collect = time.monotonic()

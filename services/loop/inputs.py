@@ -1,0 +1,92 @@
+"""What the loop reads from zenoh: the newest plan every tick (decoded and checked by
+:class:`~.inbox.PlanInbox` on zenoh's thread), schedules and wrenches every
+:data:`INPUT_EVERY` ticks, never blocking; a bad sample is counted by key and reason, never
+applied. A mixin of :class:`~.main.LoopService`."""
+
+from __future__ import annotations
+
+from vicmpc.common import protocol as P
+from vicmpc.common.kref import StartTooLate, TooManySchedules
+from vicmpc.common.strategies import MpcStrategy, Plan
+
+from .settings_server import Snapshot
+
+#: Samples read per channel per tick (bounded work).
+READS_PER_TICK = 4
+#: Schedules, wrenches and commands are looked at every this many ticks (plans every tick).
+INPUT_EVERY = 10
+
+
+class Inputs:
+    """Plans, schedules and wrenches into the loop (for :class:`~.main.LoopService`)."""
+
+    def _reject(self, name: str, reason: str) -> None:
+        self.rejections[f"{name}:{reason}"] += 1
+
+    def _timely(self, plan: Plan | None) -> Plan | None:
+        """The plan if it is neither for the future nor older than the plan age allows."""
+        if plan is None:
+            return None
+        try:
+            self.inbox.check_age(plan.t0, self.plant_state.t)
+        except P.ProtocolError as exc:
+            self._reject("gains", exc.reason)
+            return None
+        return plan
+
+    def _apply_plan(self, plan: Plan | None) -> None:
+        if plan is not None and isinstance(self.strategy, MpcStrategy):
+            if self.strategy.accept(plan):
+                self.accepted["gains"] += 1
+
+    def _read_inputs(self, plans: bool = True) -> None:
+        """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks
+        schedules and wrenches."""
+        self.inbox.now, self.inbox.max_age = self.plant_state.t, self.max_age
+        if plans:
+            self._apply_plan(self._timely(self.inbox.take()))
+        if self.k % INPUT_EVERY:
+            return
+        self.kref.prune(self.plant_state.t)
+        for _ in range(READS_PER_TICK):
+            sample = self.kref_sub.try_recv()
+            if sample is None:
+                break
+            self._read_kref(sample)
+        for _ in range(READS_PER_TICK):
+            sample = self.wrench_sub.try_recv()
+            if sample is None:
+                break
+            self._read_wrench(sample)
+
+    def _read_kref(self, sample) -> None:
+        try:
+            start, schedule = P.decode_kref(sample.payload.to_bytes(), self.m, self.kref_guard)
+        except P.ProtocolError as exc:
+            self._reject("kref", exc.reason)
+            return
+        try:
+            with self.kref_lock:
+                self.kref.add(start, schedule, now=self.plant_state.t)
+        except TooManySchedules:
+            self._reject("kref", "too_many")
+            return
+        except StartTooLate:
+            self._reject("kref", "start_too_late")
+            return
+        self.accepted["kref"] += 1
+
+    def _offer_settings(self) -> None:
+        """Hand cmd/settings the store at its current version (before a sample states it)."""
+        if self.settings.version != self.kref.version:
+            self.settings.offer(Snapshot(self.kref.version, self.plant_state.t,
+                                         self.scenario.name, self.m, self.scenario.mpc,
+                                         self.kref.entries()))
+
+    def _read_wrench(self, sample) -> None:
+        try:
+            self.wrench_board.read(sample.payload.to_bytes(), self.plant_state.t)
+        except P.ProtocolError as exc:
+            self._reject("wrench", exc.reason)
+            return
+        self.accepted["wrench"] += 1
