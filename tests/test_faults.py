@@ -156,23 +156,29 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
         os.kill(mpc, signal.SIGCONT)
     continued = time.monotonic()
     resumed = faults.following(continued)
-    time.sleep(1.0)  # the late plans have arrived and the counters are published
+    time.sleep(1.0)  # the late plans have arrived
+    late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
     after = _status(system)["loop"]
+    while late and after["t"] < late[-1][3] + 0.1 and time.monotonic() < continued + 10.0:
+        after = _status(system)["loop"]  # one published after the last late plan came
     heard = faults.watch.arrays(SCENARIO.task.m, SCENARIO.robot.n, since=stopped_at)
     stopped = heard["wall"] <= continued
-    late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
     stale = after["rejections"].get("gains:stale", 0) - before.get("gains:stale", 0)
+    refused = {k: n - before.get(k, 0) for k, n in after["rejections"].items()
+               if k.startswith("gains:") and n > before.get(k, 0)}
     t0 = faults.last_t0(f"mpc-{mpc}", continued)  # its newest plan, solved before the stop
     followed = heard["t"][stopped & (heard["watchdog"] == "plan")]
     print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall after the stop, "
           f"{hold[2] - t0:.3f} s loop time after the newest plan's t_j; plans again "
           f"{resumed[0] - continued:.2f} s after SIGCONT; late plans heard {len(late)}, "
-          f"gains:stale +{stale}")
-    assert hold[2] <= t0 + T + 0.002  # once the newest plan, solved before the stop, ran out
+          f"gains refused {refused}")
+    ran_out = t0 + T + 0.002 + 1e-9  # the loop's clock sums 1 ms steps: allow their round-off
+    assert hold[2] <= ran_out  # once the newest plan, solved before the stop, ran out
     # while stopped, only plans solved before the stop, within their age (a busy machine
     # delivers some late), and then the hold
-    assert (followed <= t0 + T + 0.002).all() and heard["watchdog"][stopped][-1] == "hold"
-    assert stale >= len(late)
+    assert (followed <= ran_out).all() and heard["watchdog"][stopped][-1] == "hold"
+    # each late plan refused and counted: as stale, or under the first check it failed
+    assert stale > 0 and sum(refused.values()) >= len(late), refused
     assert after["running"] and after["fault"] is None
 
 
@@ -217,7 +223,7 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
           f"kill ({hold[2] - t0:.3f} s loop time after the newest plan's t_j); restarted MPC's "
           f"token → plans followed "
           f"{resumed[0] - up:.2f} s; median v/v_ref {ratio:.3f}; the loop's K_ref {K_ref}")
-    assert hold[2] <= t0 + T + 0.002
+    assert hold[2] <= t0 + T + 0.002 + 1e-9
     assert np.allclose(K_ref, K)  # the schedule set before the kill is the loop's
     assert resumed[0] - up <= 3.0
     assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # solved for the loop's K_ref
