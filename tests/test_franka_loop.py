@@ -144,6 +144,11 @@ def franka_up(franka_sim, tmp_path_factory):
                                    "the loop running after one recovery")["status"]["loop"]
         assert loop["fault"] is None, (f"a reflex at start-up: {loop}\nother realtime "
                                        f"processes: {realtime_neighbours()}\n{system.logs()}")
+        # under a cold build cache the optimiser compiles its kernels first, gcc on both CPUs
+        # for tens of seconds: the tests time the robot's cycles once it solves
+        system.wait_for(lambda s: s["status"].get("mpc", {}).get("counts", {}).get("solves"),
+                        300, "the MPC solving")
+        _clear(system, "while the MPC built its kernels")
         yield system
     finally:
         system.down()
@@ -163,6 +168,7 @@ def _pushes(franka_sim, stop: threading.Event, started: float) -> None:
 @pytest.mark.integration
 @pytest.mark.robot_timing
 def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_path):
+    _clear(franka_up, "left by an earlier test")
     out = tmp_path / "rec"
     duration = 31.0
     stop = threading.Event()
@@ -214,7 +220,16 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
     assert yielded > 0.005 and 5.0 < estimate < 25.0  # the simulator's push, seen by us
 
 
+def _clear(system, when: str) -> None:
+    """Recover, once and reported, a reflex the loop holds from before the test (``when``)."""
+    loop = system.loop()
+    if loop.get("fault"):
+        print(f"\nreflex {when}, recovered before the test: {loop['fault']}")
+        system.recover()
+
+
 def _start(system) -> None:
+    _clear(system, "left by an earlier test")
     answer = system.command("start")
     assert answer["ok"] and answer["running"], (
         f"start: {answer.get('message')!r}; loop {_why(system.loop())}")
