@@ -166,6 +166,7 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     stale = after["rejections"].get("gains:stale", 0) - before.get("gains:stale", 0)
     refused = {k: n - before.get(k, 0) for k, n in after["rejections"].items()
                if k.startswith("gains:") and n > before.get(k, 0)}
+    replay = refused.get("gains:replay", 0)
     t0 = faults.last_t0(f"mpc-{mpc}", continued)  # its newest plan, solved before the stop
     followed = heard["t"][stopped & (heard["watchdog"] == "plan")]
     print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall after the stop, "
@@ -177,8 +178,9 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     # while stopped, only plans solved before the stop, within their age (a busy machine
     # delivers some late), and then the hold
     assert (followed <= ran_out).all() and heard["watchdog"][stopped][-1] == "hold"
-    # each late plan refused and counted: as stale, or under the first check it failed
-    assert stale > 0 and sum(refused.values()) >= len(late), refused
+    # each late plan refused and counted: as stale, or as a replay (the sender's sequence is
+    # checked before the age)
+    assert stale > 0 and stale + replay >= len(late), refused
     assert after["running"] and after["fault"] is None
 
 

@@ -48,16 +48,13 @@ class Inputs:
         if self.k % INPUT_EVERY:
             return
         self.kref.prune(self.plant_state.t)
-        for _ in range(READS_PER_TICK):
-            sample = self.kref_sub.try_recv()
-            if sample is None:
-                break
-            self._read_kref(sample)
-        for _ in range(READS_PER_TICK):
-            sample = self.wrench_sub.try_recv()
-            if sample is None:
-                break
-            self._read_wrench(sample)
+        for channel, read in ((self.kref_sub, self._read_kref),
+                              (self.wrench_sub, self._read_wrench)):
+            for _ in range(READS_PER_TICK):
+                sample = channel.try_recv()
+                if sample is None:
+                    break
+                read(sample)
 
     def _read_kref(self, sample) -> None:
         try:
