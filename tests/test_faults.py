@@ -157,7 +157,11 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     continued = time.monotonic()
     resumed = faults.following(continued)
     time.sleep(1.0)  # the late plans have arrived
-    late = [p for p in faults.plans if p[0] > continued and p[3] - p[1] > T + 0.2]
+    # The loop held once its newest plan ran out, at hold[2] = its t_j + T: plans the test heard
+    # late but up to that t_j reached the loop in time (each link flushes on its own).
+    held_t0 = hold[2] - T
+    late = [p for p in faults.plans
+            if p[0] > continued and p[1] > held_t0 + 5e-4 and p[3] - p[1] > T + 0.2]
     after = _status(system)["loop"]
     while late and after["t"] < late[-1][3] + 0.1 and time.monotonic() < continued + 10.0:
         after = _status(system)["loop"]  # one published after the last late plan came
