@@ -10,7 +10,7 @@ from vicmpc.common.ocp import OcpBounds, prepare
 from vicmpc.common.safety import PlanLimits, sampled_v_max
 from vicmpc.common.schedules import Sinusoid, as_matrix
 from vicmpc.common.strategies import MpcStrategy
-from vicmpc.services.loop.inbox import PlanInbox
+from vicmpc.services.loop.inbox import QUEUE, PlanInbox
 from vicmpc.services.loop.realtime import RingStats
 
 LAMBDA = np.diag([3.0, 2.0])
@@ -40,6 +40,12 @@ def _inbox(latency=None, now=10.0):
     inbox.configure(2, SETTINGS, limits, KREF.at_many)
     inbox.now = now  # the loop's time: the plans below are from its past
     return inbox
+
+
+def _put(inbox, sample):
+    """zenoh's callback with ``sample``, then the loop's check of what is queued."""
+    inbox(sample)
+    assert inbox.drain() == 1
 
 
 def _modes(t0):
@@ -74,8 +80,8 @@ def test_keeps_the_newest_valid_plan_and_counts_the_superseded_one():
     inbox = _inbox()
     _send(inbox, 3, 1.0)
     _send(inbox, 4, 1.1)
-    inbox(_gains(1, t0=1.0))
-    inbox(_gains(2, t0=1.1, state_seq=4))
+    _put(inbox, _gains(1, t0=1.0))
+    _put(inbox, _gains(2, t0=1.1, state_seq=4))
     plan = inbox.take()
     assert plan.t0 == 1.1 and plan.v.shape == (3, 2)
     assert inbox.take() is None
@@ -85,12 +91,12 @@ def test_keeps_the_newest_valid_plan_and_counts_the_superseded_one():
 def test_refuses_replays_other_dimensions_and_not_found_plans():
     inbox = _inbox()
     _send(inbox, 3, 1.0)
-    inbox(_gains(5))
+    _put(inbox, _gains(5))
     inbox.take()
-    inbox(_gains(5))  # replayed
-    inbox(_gains(7, m=3, v=np.ones(3)))  # another task dimension
-    inbox(_gains(8, found=False))
-    inbox(_Sample(b"\x93\x01\x02"))  # not a map
+    _put(inbox, _gains(5))  # replayed
+    _put(inbox, _gains(7, m=3, v=np.ones(3)))  # another task dimension
+    _put(inbox, _gains(8, found=False))
+    _put(inbox, _Sample(b"\x93\x01\x02"))  # not a map
     assert inbox.take() is None
     assert inbox.rejections == {"gains:replay": 1, "gains:shape": 1, "gains:malformed": 1}
     assert inbox.counts["gains_not_found"] == 1
@@ -100,9 +106,9 @@ def test_refuses_plans_from_the_future_or_older_than_the_plan_age():
     inbox = _inbox(now=2.0)
     inbox.max_age = 1.0
     _send(inbox, 3, 1.5)
-    inbox(_gains(1, t0=2.5))
-    inbox(_gains(2, t0=0.5))
-    inbox(_gains(3, t0=1.5))
+    _put(inbox, _gains(1, t0=2.5))
+    _put(inbox, _gains(2, t0=0.5))
+    _put(inbox, _gains(3, t0=1.5))
     assert inbox.rejections == {"gains:future": 1, "gains:stale": 1}
     assert inbox.take().t0 == 1.5
 
@@ -111,10 +117,10 @@ def test_a_plan_must_be_solved_for_a_state_sample_this_loop_sent():
     latency = RingStats()
     inbox = _inbox(latency)
     _send(inbox, 41, 1.0)
-    inbox(_gains(1, state_seq=40))  # a sample it did not send
-    inbox(_gains(2, state_seq=41, t0=0.9))  # the sample's seq, another time
+    _put(inbox, _gains(1, state_seq=40))  # a sample it did not send
+    _put(inbox, _gains(2, state_seq=41, t0=0.9))  # the sample's seq, another time
     assert inbox.rejections == {"gains:unknown_state": 2} and latency.count == 0
-    inbox(_gains(3, state_seq=41))
+    _put(inbox, _gains(3, state_seq=41))
     assert inbox.take() is not None
     assert latency.count == 1 and 0.0 <= latency.values[0] < 1.0
 
@@ -123,14 +129,14 @@ def test_each_bound_of_the_settings_is_a_reason_of_its_own():
     inbox = _inbox()
     _send(inbox, 3, 1.0)
     v_ref = _v_ref(1.0).v_ref
-    inbox(_gains(1, N=4, v=v_ref[0]))  # another horizon
-    inbox(_gains(2, dt=1e6))  # not T/N
-    inbox(_gains(3, xi=10.0))  # over ξ_max = 3
-    inbox(_gains(4, xi=0.0))  # under ξ_min = 0.01
-    inbox(_gains(5, v=1e9))  # unstable at 1 kHz
-    inbox(_gains(6, v=v_ref * 101.0))  # stable, over v_max_ratio
-    inbox(_gains(7, v=v_ref * 0.009))  # under v_min_ratio
-    inbox(_gains(8, v=1e9, xi=10.0, dt=1e6))  # everything at once: the first reason
+    _put(inbox, _gains(1, N=4, v=v_ref[0]))  # another horizon
+    _put(inbox, _gains(2, dt=1e6))  # not T/N
+    _put(inbox, _gains(3, xi=10.0))  # over ξ_max = 3
+    _put(inbox, _gains(4, xi=0.0))  # under ξ_min = 0.01
+    _put(inbox, _gains(5, v=1e9))  # unstable at 1 kHz
+    _put(inbox, _gains(6, v=v_ref * 101.0))  # stable, over v_max_ratio
+    _put(inbox, _gains(7, v=v_ref * 0.009))  # under v_min_ratio
+    _put(inbox, _gains(8, v=1e9, xi=10.0, dt=1e6))  # everything at once: the first reason
     assert inbox.take() is None
     assert inbox.rejections == {"gains:horizon": 1, "gains:dt": 2, "gains:xi_bounds": 2,
                                 "gains:unstable": 1, "gains:v_bounds": 2}
@@ -145,14 +151,14 @@ def test_the_box_is_the_optimisers_own_along_the_horizon():
     horizon = _v_ref(1.0)
     assert np.ptp(horizon.v_ref[:, 0]) > 1.0  # the steps differ
     for seq, v in ((1, horizon.v_upper), (2, horizon.v_lower)):
-        inbox(_gains(seq, v=v))
+        _put(inbox, _gains(seq, v=v))
         plan = inbox.take()
         assert np.array_equal(plan.v, v) and [plan.verify(i) for i in range(3)] == [None] * 3
     assert not inbox.rejections and inbox.check_cost()["count"] == 2
-    inbox(_gains(3, v=horizon.v_upper * (1 + 1e-4)))  # its first element is out: on arrival
+    _put(inbox, _gains(3, v=horizon.v_upper * (1 + 1e-4)))  # its first element is out: on arrival
     assert inbox.rejections == {"gains:v_bounds": 1} and inbox.take() is None
     assert horizon.v_upper[0, 0] > horizon.v_upper[-1, 0]  # K_ref falls over this horizon
-    inbox(_gains(4, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))  # the first step's bound
+    _put(inbox, _gains(4, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))  # the first step's bound
     plan = inbox.take()
     assert plan.verify(0) is None and plan.verify(2) == "v_bounds"
     assert plan.verify(1) == "v_bounds" and inbox.check_cost()["count"] == 3
@@ -164,7 +170,7 @@ def test_a_later_element_out_of_its_box_is_refused_by_the_strategy_before_it_app
     inbox = _inbox()
     _send(inbox, 3, 1.0)
     horizon = _v_ref(1.0)
-    inbox(_gains(1, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))
+    _put(inbox, _gains(1, v=np.repeat(horizon.v_upper[:1], 3, axis=0)))
     strategy = MpcStrategy(SETTINGS.xi_ref)
     assert strategy.accept(inbox.take())
     modes = _modes(1.0)
@@ -177,11 +183,33 @@ def test_a_later_element_out_of_its_box_is_refused_by_the_strategy_before_it_app
 def test_reset_forgets_the_plan_the_samples_and_the_senders():
     inbox = _inbox()
     _send(inbox, 3, 1.0)
-    inbox(_gains(9))
+    _put(inbox, _gains(9))
     inbox.reset()
     assert inbox.take() is None
-    inbox(_gains(1))  # seq 1 again is fine from a fresh start, the sample is forgotten
+    _put(inbox, _gains(1))  # seq 1 again is fine from a fresh start, the sample is forgotten
     assert inbox.rejections == {"gains:unknown_state": 1}
     _send(inbox, 3, 1.0)
-    inbox(_gains(2))
+    _put(inbox, _gains(2))
     assert inbox.take() is not None and inbox.wait(0.0) is False
+
+
+def test_the_callback_only_queues_and_the_loop_checks_within_its_slack():
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    inbox(_gains(1))
+    inbox(_gains(1))  # a replay: refused only once checked
+    assert inbox.take() is None and not inbox.rejections and inbox.pending()
+    assert inbox.wait(0.0)  # an arrival wakes a waiting loop
+    assert inbox.drain(until=0.0) == 0 and inbox.pending()  # no slack left: stays queued
+    assert inbox.drain() == 2 and not inbox.pending()
+    assert inbox.take().t0 == 1.0 and inbox.refused() == {"gains:replay": 1}
+
+
+def test_a_flood_is_dropped_at_a_full_queue_and_counted():
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    for seq in range(1, QUEUE + 11):
+        inbox(_gains(seq))
+    assert inbox.refused() == {"gains:queue_full": 10}
+    assert inbox.drain() == QUEUE and inbox.counts["gains_superseded"] == QUEUE - 1
+    assert inbox.take().t0 == 1.0

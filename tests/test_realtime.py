@@ -1,5 +1,5 @@
 """services/loop/realtime.py: the garbage collector between ticks, the hypervisor's steal, the
-helper threads' scheduling."""
+helper threads' scheduling, the CPUs' wake-up latency."""
 
 import gc
 import json
@@ -12,7 +12,13 @@ import textwrap
 import numpy as np
 import pytest
 
-from vicmpc.services.loop.realtime import RingStats, SlackCollector, StealMeter
+from vicmpc.services.loop.realtime import (
+    CPU_LATENCY_DEVICE,
+    RingStats,
+    SlackCollector,
+    StealMeter,
+    hold_cpu_latency,
+)
 
 
 def test_slack_collector_turns_automatic_collection_off_until_closed():
@@ -98,3 +104,31 @@ def test_helpers_realtime_raises_the_other_threads_and_pins_them_not_the_caller(
     assert re.fullmatch(rf"\d+ at SCHED_FIFO 7 on CPUs \[{out['cpu']}\]", out["done"])
     assert out["helper"] == [os.SCHED_FIFO, [out["cpu"]]]
     assert out["caller"] == [os.SCHED_OTHER, len(os.sched_getaffinity(0))]
+
+
+def test_cpu_latency_writes_the_request_as_the_kernel_reads_it_and_says_what_happened(tmp_path):
+    device = tmp_path / "cpu_dma_latency"
+    device.write_bytes(b"")
+    fd, said = hold_cpu_latency(25, str(device))
+    try:
+        assert said == "at most 25 µs"
+        assert device.read_bytes() == (25).to_bytes(4, sys.byteorder, signed=True)
+    finally:
+        os.close(fd)
+    assert hold_cpu_latency(-1, str(device)) == (None, "the host's (--cpu-latency -1)")
+    fd, said = hold_cpu_latency(0, str(tmp_path / "absent"))
+    assert fd is None and "absent" in said and "No such file" in said
+
+
+@pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.W_OK),
+                    reason=f"{CPU_LATENCY_DEVICE} is not writable here")
+def test_the_kernel_holds_the_cpu_latency_while_the_descriptor_is_open():
+    def current() -> int:
+        with open(CPU_LATENCY_DEVICE, "rb") as device:
+            return int.from_bytes(device.read(4), sys.byteorder, signed=True)
+
+    fd, said = hold_cpu_latency(0)
+    try:
+        assert said == "at most 0 µs" and current() == 0
+    finally:
+        os.close(fd)

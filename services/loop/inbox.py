@@ -1,11 +1,13 @@
-"""Plans received by the loop, decoded and checked on zenoh's thread rather than in a tick.
+"""Plans received by the loop: queued on zenoh's thread, checked by the loop between ticks.
 
-The optimiser may publish a plan every millisecond; decoding and validating one costs tens of
-microseconds. :class:`PlanInbox` is the ``gains`` subscriber's callback: it runs on zenoh's
-thread, which holds the interpreter while the loop sleeps towards its next deadline, checks
-everything that does not depend on the loop's clock and keeps the newest valid plan. A tick
-only takes it (one reference) and checks its age again. Rejections are counted by reason
-here; the loop merges them into its own.
+The optimiser may publish a plan every millisecond; decoding and validating one costs about a
+hundred microseconds of interpreter time. Done in zenoh's callback, that time fell inside the
+ticks it overlapped (the tick waited for the interpreter). :class:`PlanInbox` is the ``gains``
+subscriber's callback but only queues the payload and its arrival time; the loop checks what
+is queued (:meth:`PlanInbox.drain`) in its slack — while it waits for its next deadline, or for
+the robot's next packet, or (sim clock) before it takes a plan — and keeps the newest valid
+plan. A tick only takes it (one reference) and checks its age again. Rejections are counted by
+reason here; the loop merges them into its own.
 
 What a plan must be (:class:`vicmpc.common.safety.PlanLimits`): the layout, shapes and
 finiteness of the protocol, a strictly increasing sequence per sender, an age within the plan
@@ -19,9 +21,7 @@ same Λ and K_ref(t_j)), checked on arrival at no cost. The boxes of the later e
 eq. 6 over the whole horizon: they are recomputed once per plan, between ticks, before the
 tick where its second element is first to apply (:attr:`~vicmpc.common.strategies.Plan.verify`,
 called early by :meth:`~vicmpc.common.strategies.MpcStrategy.prepare`). While the optimiser
-keeps up, every plan is superseded within its first element and none is recomputed; checking
-every arriving plan's horizon on zenoh's thread held the interpreter for hundreds of plans a
-second and delayed the plans behind it by tens of milliseconds.
+keeps up, every plan is superseded within its first element and none is recomputed.
 """
 
 from __future__ import annotations
@@ -42,6 +42,9 @@ from vicmpc.common.strategies import Plan
 
 #: State samples remembered for the state→gains latency and the plan checks.
 SENT_SLOTS = 4096
+#: Plans queued for checking at most; one arriving at a full queue is counted
+#: (``gains:queue_full``) and dropped (a flood costs the loop no memory, and no tick).
+QUEUE = 64
 
 
 class PlanInbox:
@@ -63,6 +66,8 @@ class PlanInbox:
         self._sent: list[tuple | None] = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._plan: Plan | None = None
+        self._queue: collections.deque[tuple[bytes, float]] = collections.deque()
+        self._dropped = 0  # written by zenoh's thread only
         self._arrived = threading.Event()
         # plans whose v box was recomputed: how many, their total and longest time [s]
         self._checks, self._check_total, self._check_max = 0, 0.0, 0.0
@@ -85,14 +90,39 @@ class PlanInbox:
     def reset(self) -> None:
         """Forget the held plan, the samples sent and the senders' sequences."""
         self._plan = None
+        self._queue.clear()
         self._sent = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
         self._arrived.clear()
 
     def __call__(self, sample) -> None:
-        """zenoh's callback for a ``gains`` sample."""
+        """zenoh's callback for a ``gains`` sample: queue it (checked by :meth:`drain`)."""
+        if len(self._queue) >= QUEUE:
+            self._dropped += 1
+        else:
+            self._queue.append((sample.payload.to_bytes(), time.perf_counter()))
+        self._arrived.set()
+
+    def drain(self, until: float = float("inf")) -> int:
+        """Check the queued plans, oldest first, while ``time.perf_counter()`` is before
+        ``until`` [s]; returns how many were checked."""
+        self._arrived.clear()
+        checked = 0
+        while self._queue and time.perf_counter() < until:
+            self._receive(*self._queue.popleft())
+            checked += 1
+        return checked
+
+    def refused(self) -> collections.Counter:
+        """The rejections so far, by ``gains:<reason>`` (status/loop)."""
+        if self._dropped:
+            return self.rejections + collections.Counter({"gains:queue_full": self._dropped})
+        return collections.Counter(self.rejections)
+
+    def _receive(self, payload: bytes, arrived: float) -> None:
+        """Check one plan that arrived at ``arrived`` (perf_counter [s]); keep it if valid."""
         try:
-            msg = P.decode("gains", sample.payload.to_bytes(), {"m": self.m})
+            msg = P.decode("gains", payload, {"m": self.m})
             self._guard.check(msg)
             self.check_age(msg["t0"], self.now)
             if not msg["found"]:
@@ -102,12 +132,11 @@ class PlanInbox:
         except P.ProtocolError as exc:
             self.rejections[f"gains:{exc.reason}"] += 1
             return
-        self.latency.add(time.perf_counter() - sent[2])
+        self.latency.add(arrived - sent[2])
         if self._plan is not None:
             self.counts["gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],
                           verify=self._later_elements(msg, sent))
-        self._arrived.set()
 
     def _check(self, msg: dict) -> tuple:
         """The sent sample a found plan was solved for, once the plan is one the optimiser
@@ -171,12 +200,14 @@ class PlanInbox:
             raise P.ProtocolError("stale", f"plan from t0 = {t0} at t = {now}")
 
     def take(self) -> Plan | None:
-        """The newest plan not taken yet, or None."""
+        """The newest checked plan not taken yet, or None (what is queued stays queued)."""
         plan, self._plan = self._plan, None
-        if plan is not None:
-            self._arrived.clear()
         return plan
 
+    def pending(self) -> bool:
+        """Whether plans are queued unchecked."""
+        return bool(self._queue)
+
     def wait(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` seconds for a plan; whether one is there."""
-        return self._arrived.wait(timeout)
+        """Wait up to ``timeout`` seconds for a plan to arrive; whether one is queued."""
+        return self._arrived.wait(timeout) or bool(self._queue)

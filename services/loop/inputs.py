@@ -1,5 +1,5 @@
-"""What the loop reads from zenoh: the newest plan every tick (decoded and checked by
-:class:`~.inbox.PlanInbox` on zenoh's thread), schedules and wrenches every
+"""What the loop reads from zenoh: the newest plan every tick (checked by
+:class:`~.inbox.PlanInbox` in the loop's slack), schedules and wrenches every
 :data:`INPUT_EVERY` ticks, never blocking; a bad sample is counted by key and reason, never
 applied. A mixin of :class:`~.main.LoopService`."""
 
@@ -44,6 +44,8 @@ class Inputs:
         schedules and wrenches."""
         self.inbox.now, self.inbox.max_age = self.plant_state.t, self.max_age
         if plans:
+            if self.clock == "sim":  # no deadline: check what came (else the slack did)
+                self.inbox.drain()
             self._apply_plan(self._timely(self.inbox.take()))
         if self.k % INPUT_EVERY:
             return

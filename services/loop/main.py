@@ -49,6 +49,7 @@ from .realtime import (
     SlackCollector,
     StealMeter,
     helpers_realtime,
+    hold_cpu_latency,
     lock_memory,
     realtime_priority,
 )
@@ -98,7 +99,8 @@ class LoopService(Commands, Inputs, Ticks):
         self.seq = 0
         self.status_seq = 0
         self.scheduling = self.threads = "n/a"
-        self.memory = "n/a"
+        self.memory = self.cpu_latency = "n/a"
+        self._cpu_latency_fd: int | None = None
         self.affinity = "n/a"
         self.steal: StealMeter | None = None
         self.collector: SlackCollector | None = None
@@ -204,6 +206,7 @@ class LoopService(Commands, Inputs, Ticks):
         self._publish_state(fields, solve=True)
         deadline = time.monotonic() + self.args.sim_wait
         while time.monotonic() < deadline and not self.shutdown:
+            self.inbox.drain()
             plan = self._timely(self.inbox.take())
             if plan is None:
                 self._handle_commands()
@@ -225,6 +228,7 @@ class LoopService(Commands, Inputs, Ticks):
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "threads": self.threads, "memory": self.memory, "affinity": self.affinity,
+            "cpu_latency": self.cpu_latency,
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
@@ -234,7 +238,7 @@ class LoopService(Commands, Inputs, Ticks):
             "watchdog": getattr(strategy, "state", "n/a"),
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
             **self._safety_status(),
-            "rejections": dict(self.rejections + self.inbox.rejections),
+            "rejections": dict(self.rejections + self.inbox.refused()),
             "accepted": dict(self.accepted + self.inbox.counts),
             "guard": self.core.guard.counters.as_dict(),
             "tau_peak_over_limit": float(np.max(self._tau_peak / self.scenario.robot.tau_max)),
@@ -255,7 +259,8 @@ class LoopService(Commands, Inputs, Ticks):
 
     def _take_the_host(self) -> None:
         """CPUs for the loop and its zenoh threads; on the realtime and robot clocks the
-        realtime scheduler, locked memory and the steal meter (what happened goes to status)."""
+        realtime scheduler, locked memory, the CPUs' wake-up latency and the steal meter
+        (what happened goes to status)."""
         available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
         self.affinity = apply_affinity(self.args.cpus, "loop")
         if self.clock == "sim" and self.affinity.startswith("pinned"):
@@ -266,9 +271,10 @@ class LoopService(Commands, Inputs, Ticks):
             pinned = os.sched_getaffinity(0) if self.affinity.startswith("pinned") else None
             self.threads = helpers_realtime(self.args.rt_priority - 1, pinned)
             self.memory = lock_memory()
+            self._cpu_latency_fd, self.cpu_latency = hold_cpu_latency(self.args.cpu_latency)
             self.steal = StealMeter(os.sched_getaffinity(0))
-            # zenoh's thread decodes plans holding the interpreter: hand it back to the loop
-            # within 0.1 ms of its deadline, not after the default 5 ms
+            # a zenoh callback that holds the interpreter (commands, settings) hands it back
+            # to the loop within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
 
     def run(self) -> None:
@@ -298,6 +304,7 @@ class LoopService(Commands, Inputs, Ticks):
                 self.running, self.stop_at = False, None  # cmd/start until: the tick at it ran
                 self._publish_status()
             if not self.running:
+                self.inbox.drain()
                 time.sleep(0.002)
                 deadline = time.perf_counter()
                 last_start = None
@@ -318,13 +325,18 @@ class LoopService(Commands, Inputs, Ticks):
                 self.overruns += 1
             deadline += dt
         collector.close()
+        if self._cpu_latency_fd is not None:
+            os.close(self._cpu_latency_fd)  # the request ends with the loop
+            self._cpu_latency_fd = None
 
     def _wait_until(self, deadline: float, dt: float) -> float:
-        """Sleep, then spin the last ``--spin`` seconds, to ``deadline``; a deadline missed by
-        more than a period is counted and skipped (returns the deadline to run at)."""
-        remaining = deadline - time.perf_counter()
-        if remaining > self.args.spin:
-            time.sleep(remaining - self.args.spin)
+        """Sleep (checking the plans that arrive meanwhile), then spin the last ``--spin``
+        seconds, to ``deadline``; a deadline missed by more than a period is counted and
+        skipped (returns the deadline to run at)."""
+        spin_from = deadline - self.args.spin
+        while (remaining := spin_from - time.perf_counter()) > 0:
+            if self.inbox.wait(remaining):  # a plan came: check it now, in the slack
+                self.inbox.drain(until=spin_from)
         while time.perf_counter() < deadline:
             pass
         late = time.perf_counter() - deadline

@@ -57,6 +57,34 @@ def lock_memory() -> str:
         return f"mlockall unavailable ({exc})"
 
 
+#: The kernel's PM QoS request for the CPUs' wake-up latency, held while it is open.
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+def hold_cpu_latency(microseconds: int, device: str = CPU_LATENCY_DEVICE
+                     ) -> tuple[int | None, str]:
+    """Ask for at most ``microseconds`` of CPU wake-up latency (negative: ask nothing) and
+    keep asking while the returned file descriptor stays open: the descriptor (None if
+    nothing is held) and what happened, for status/loop.
+
+    At 0 an idle CPU polls instead of halting: the loop wakes to its deadline without the
+    exit from a deep idle state (on a virtual machine, without handing its CPU back to the
+    hypervisor), and its tick starts on warmer caches.
+    """
+    if microseconds < 0:
+        return None, "the host's (--cpu-latency -1)"
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as exc:
+        return None, f"the host's ({device}: {exc.strerror})"
+    try:
+        os.write(fd, int(microseconds).to_bytes(4, sys.byteorder, signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return None, f"the host's ({device} refused {microseconds} µs: {exc.strerror})"
+    return fd, f"at most {microseconds} µs"
+
+
 def realtime_priority(priority: int) -> str:
     """SCHED_FIFO at ``priority`` (0: off) when permitted: what happened, for status/loop."""
     if priority <= 0:

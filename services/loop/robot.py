@@ -49,6 +49,9 @@ from .robot_start import CachedStats, rehearse, restart_core
 
 #: Ticks between two refreshes of status/loop's percentiles (one ring at a time).
 REFRESH_EVERY = 50
+#: Queued plans are checked until this long [s] after the robot's last packet (the next comes
+#: 1 ms after it; what is left waits for the next cycle's slack).
+CHECK_PLANS_UNTIL = 8e-4
 
 
 def connect_franka(args: argparse.Namespace) -> FrankaPlant:
@@ -169,7 +172,8 @@ class FrankaLoopService(LoopService):
     # -- the tick on the robot's clock -------------------------------------------------------
     def tick(self) -> None:
         """Wait for the robot's state, then :meth:`LoopService.tick` on it (a fault instead
-        stops the loop)."""
+        stops the loop). The plans that came are checked first, in the cycle's slack."""
+        self.inbox.drain(until=self.franka.received_at + CHECK_PLANS_UNTIL)
         state = self.franka.receive()
         self.plant_state = state
         if state.fault is None:

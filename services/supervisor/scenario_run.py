@@ -39,7 +39,7 @@ def cmd_scenario_run(args: argparse.Namespace) -> int:
         recorder = Recorder(link) if args.record else None
         time.sleep(0.3)  # the schedule and the pushes reach the loop before it starts
         link.loop_reply("start", {"until": duration})  # the loop stops itself there
-        last_report = last_progress = time.monotonic()
+        started = last_report = last_progress = time.monotonic()
         t = previous = 0.0
         while t < duration - 1e-6:  # the loop's clock sums 1 ms steps: allow its round-off
             if recorder is not None:
@@ -57,13 +57,16 @@ def cmd_scenario_run(args: argparse.Namespace) -> int:
             if time.monotonic() - last_report > 5.0 and not args.quiet:
                 print(f"  t = {t:6.2f} s", file=sys.stderr)
                 last_report = time.monotonic()
+        ran = time.monotonic() - started
         link.loop_reply("stop")
         if recorder is not None:
             recorder.settle(0.3, plans=clock == "sim")
     finally:
         link.close()
-    result = {"scenario": scenario.name, "clock": clock, "t_end": t}
+    result = {"scenario": scenario.name, "clock": clock, "t_end": t, "run_wall_s": ran,
+              "realtime_factor": t / ran}
     if recorder is not None:
+        writing = time.monotonic()
         trace = recorder.trace.arrays()
         keep = trace["t"] <= duration + 1e-9
         solves = trace["solve_t"] <= duration + 1e-9
@@ -72,6 +75,7 @@ def cmd_scenario_run(args: argparse.Namespace) -> int:
         info = run_info(scenario.name, args.strategy, clock, scenario.friction, recorder)
         metrics = write_run(trace, info, Path(args.record), plots=not args.no_plots)
         result |= {"out": args.record, "ticks": int(keep.sum()), "missing": recorder.missing,
-                   "error_last_5s": metrics["error_last_5s"], "solve": metrics["solve"]}
+                   "error_last_5s": metrics["error_last_5s"], "solve": metrics["solve"],
+                   "write_wall_s": time.monotonic() - writing}
     print(json.dumps(result, default=json_default))
     return 0
