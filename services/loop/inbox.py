@@ -78,7 +78,8 @@ class PlanInbox:
                   reference: Callable[[np.ndarray], np.ndarray]) -> None:
         """What plans are checked against: task dimension ``m``, the optimiser's settings
         and the loop's limits, and ``reference(times)``: the loop's K_ref at ``times`` [s]
-        (len(times), m, m), safe to call from zenoh's thread."""
+        (len(times), m, m), called on the loop's thread (by :meth:`drain` and a plan's
+        ``verify``)."""
         self.m, self.settings, self.limits, self.reference = m, settings, limits, reference
 
     def sent(self, seq: int, t: float, Lambda: np.ndarray, H: np.ndarray,

@@ -65,8 +65,7 @@ class Inputs:
             self._reject("kref", exc.reason)
             return
         try:
-            with self.kref_lock:
-                self.kref.add(start, schedule, now=self.plant_state.t)
+            self.kref.add(start, schedule, now=self.plant_state.t)
         except TooManySchedules:
             self._reject("kref", "too_many")
             return

@@ -18,7 +18,6 @@ import argparse
 import collections
 import os
 import sys
-import threading
 import time
 
 import numpy as np
@@ -33,7 +32,6 @@ from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySetting
 from vicmpc.common.scenarios import Scenario, make_scenario
 from vicmpc.common.strategies import Gains, MpcStrategy, Strategy
 
-from ..affinity import apply_affinity, pin_other_threads
 from ..plant_flags import choose_clock
 from ..transport import (
     open_session,
@@ -43,26 +41,15 @@ from ..transport import (
 from .arguments import parser
 from .commands import Commands
 from .inbox import PlanInbox
-from .inputs import INPUT_EVERY, Inputs
-from .realtime import (
-    RingStats,
-    SlackCollector,
-    StealMeter,
-    helpers_realtime,
-    hold_cpu_latency,
-    lock_memory,
-    realtime_priority,
-)
+from .inputs import Inputs
+from .pacing import Pacing
+from .realtime import RingStats, SlackCollector, StealMeter
 from .settings_server import SettingsServer
 from .ticks import Ticks
 from .wrenches import WrenchBoard
 
-#: Seconds between the young generation's collections (in the slack; the fewer objects each
-#: finds, the shorter it holds the loop).
-COLLECT_PERIOD = 0.1
 
-
-class LoopService(Commands, Inputs, Ticks):
+class LoopService(Commands, Inputs, Pacing, Ticks):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
@@ -79,7 +66,6 @@ class LoopService(Commands, Inputs, Ticks):
         ring = zenoh.handlers.RingChannel
         self.latency = RingStats()
         self.inbox = PlanInbox(self.latency)  # configured by reset()
-        self.kref_lock = threading.Lock()  # K_ref is read by the inbox on zenoh's thread
         self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
@@ -131,7 +117,7 @@ class LoopService(Commands, Inputs, Ticks):
         self.k = 0
         self.wrench_board = WrenchBoard()
         self.inbox.configure(self.m, self.scenario.mpc, PlanLimits.for_scenario(self.scenario),
-                             self._kref_at_many)
+                             self.kref.at_many)
         self.inbox.reset()
         self.kref_guard = P.SequenceGuard()
         self.fault: str | None = None
@@ -163,11 +149,6 @@ class LoopService(Commands, Inputs, Ticks):
             strategy.max_age, strategy.limits = self.max_age, self.gain_limits
             strategy.rejections = self.rejections
         return strategy
-
-    def _kref_at_many(self, times: np.ndarray) -> np.ndarray:
-        """K_ref at ``times`` [s] (len(times), m, m), from any thread."""
-        with self.kref_lock:
-            return self.kref.at_many(times)
 
     # -- outputs --------------------------------------------------------------------------
     def encode_state(self, fields: dict, solve: bool) -> bytes:
@@ -256,94 +237,6 @@ class LoopService(Commands, Inputs, Ticks):
         self.plant_state = self.plant.step(tau)
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
         self.k += 1
-
-    def _take_the_host(self) -> None:
-        """CPUs for the loop and its zenoh threads; on the realtime and robot clocks the
-        realtime scheduler, locked memory, the CPUs' wake-up latency and the steal meter
-        (what happened goes to status)."""
-        available = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
-        self.affinity = apply_affinity(self.args.cpus, "loop")
-        if self.clock == "sim" and self.affinity.startswith("pinned"):
-            # zenoh's threads wake at every state sent: on the loop's CPU each preempted it
-            pin_other_threads(available - os.sched_getaffinity(0))
-        if self.clock in ("realtime", "robot"):
-            self.scheduling = realtime_priority(self.args.rt_priority)
-            pinned = os.sched_getaffinity(0) if self.affinity.startswith("pinned") else None
-            self.threads = helpers_realtime(self.args.rt_priority - 1, pinned)
-            self.memory = lock_memory()
-            self._cpu_latency_fd, self.cpu_latency = hold_cpu_latency(self.args.cpu_latency)
-            self.steal = StealMeter(os.sched_getaffinity(0))
-            # a zenoh callback that holds the interpreter (commands, settings) hands it back
-            # to the loop within 0.1 ms of its deadline, not after the default 5 ms
-            sys.setswitchinterval(1e-4)
-
-    def run(self) -> None:
-        dt = self.scenario.robot.dt
-        self._take_the_host()
-        collector = SlackCollector()
-        self.collector = collector
-        next_status = next_collect = time.monotonic()
-        deadline = time.perf_counter()
-        last_start = None
-        while not self.shutdown:
-            now_mono = time.monotonic()
-            if now_mono >= next_status:  # in the slack before this tick's deadline
-                self._publish_status()
-                if self.steal is not None:
-                    self.steal.period(self.misses)
-                next_status = now_mono + self.status_period
-            elif now_mono >= next_collect:  # never in a status sample's slack
-                collector.collect()
-                next_collect = now_mono + COLLECT_PERIOD
-            if not self.running or self.k % INPUT_EVERY == 0:
-                self._handle_commands()
-            if self.args.duration is not None and self.plant_state.t >= self.args.duration:
-                self._publish_status()
-                break
-            if self.stop_at is not None and self.plant_state.t > self.stop_at + 1e-9:
-                self.running, self.stop_at = False, None  # cmd/start until: the tick at it ran
-                self._publish_status()
-            if not self.running:
-                self.inbox.drain()
-                time.sleep(0.002)
-                deadline = time.perf_counter()
-                last_start = None
-                continue
-            prepare = getattr(self.strategy, "prepare", None)
-            if prepare is not None:
-                prepare(self.plant_state.t)
-            if self.clock == "realtime":
-                deadline = self._wait_until(deadline, dt)
-            start = time.perf_counter()
-            if last_start is not None:
-                self.periods.add(start - last_start)
-            last_start = start
-            self.tick()
-            elapsed = time.perf_counter() - start
-            self.tick_times.add(elapsed)
-            if elapsed > dt:
-                self.overruns += 1
-            deadline += dt
-        collector.close()
-        if self._cpu_latency_fd is not None:
-            os.close(self._cpu_latency_fd)  # the request ends with the loop
-            self._cpu_latency_fd = None
-
-    def _wait_until(self, deadline: float, dt: float) -> float:
-        """Sleep (checking the plans that arrive meanwhile), then spin the last ``--spin``
-        seconds, to ``deadline``; a deadline missed by more than a period is counted and
-        skipped (returns the deadline to run at)."""
-        spin_from = deadline - self.args.spin
-        while (remaining := spin_from - time.perf_counter()) > 0:
-            if self.inbox.wait(remaining):  # a plan came: check it now, in the slack
-                self.inbox.drain(until=spin_from)
-        while time.perf_counter() < deadline:
-            pass
-        late = time.perf_counter() - deadline
-        if late > dt:  # missed at least one slot: skip and resync
-            self.misses += 1
-            deadline += np.floor(late / dt) * dt
-        return deadline
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -86,8 +86,7 @@ class Ticks:
             self.core.prepare(plant_state)
         except GainError:
             ident = self.kref.id_at(plant_state.t)
-            with self.kref_lock:
-                dropped = ident != 0 and self.kref.drop(ident)
+            dropped = ident != 0 and self.kref.drop(ident)
             if not dropped:
                 raise
             self._reject("kref", "not_spd_at_runtime")
