@@ -319,6 +319,18 @@ def wait_matching(publisher, timeout: float = 5.0) -> None:
 # -- the attack tests' read-back of what the loop applied ------------------------------------
 
 
+class PayloadSample:
+    """A zenoh sample as a subscriber's callback reads it (``sample.payload.to_bytes()``),
+    for handing a payload to a callback the way zenoh's thread does."""
+
+    def __init__(self, payload: bytes):
+        self.payload = self
+        self._bytes = payload
+
+    def to_bytes(self) -> bytes:
+        return self._bytes
+
+
 class StateWatch:
     """The loop's state samples as heard on zenoh: the read-back of what it applied.
 

@@ -13,6 +13,8 @@ from vicmpc.common.strategies import MpcStrategy
 from vicmpc.services.loop.inbox import QUEUE, PlanInbox
 from vicmpc.services.loop.realtime import RingStats
 
+from .conftest import PayloadSample
+
 LAMBDA = np.diag([3.0, 2.0])
 BOUNDS = OcpBounds(v_max=sampled_v_max(1e-3, 3.0, 0.1))
 SETTINGS = MpcSettings(T=0.12, N=3, period=0.04, w=np.ones(2), eta=1.0,
@@ -21,17 +23,6 @@ SETTINGS = MpcSettings(T=0.12, N=3, period=0.04, w=np.ones(2), eta=1.0,
 KREF = TimedSchedule(Sinusoid(offset=as_matrix([300.0, 100.0], 2),
                               amplitude=as_matrix([200.0, 0.0], 2),
                               omega=np.full((2, 2), 2.0), phase=np.zeros((2, 2))))
-
-
-class _Sample:
-    """What the inbox reads of a zenoh sample: ``payload.to_bytes()``."""
-
-    def __init__(self, payload: bytes):
-        self.payload = self
-        self._bytes = payload
-
-    def to_bytes(self) -> bytes:
-        return self._bytes
 
 
 def _inbox(latency=None, now=10.0):
@@ -70,7 +61,7 @@ def _v_ref(t0):
 def _gains(seq, t0=1.0, found=True, xi=0.7, state_seq=3, m=2, N=3, sender="mpc-1", v=None,
            dt=0.04):
     v = _v_ref(t0).v_ref if v is None else v
-    return _Sample(P.encode(
+    return PayloadSample(P.encode(
         "gains", seq=seq, t=t0, sender=sender, t0=t0, dt=dt, N=N, m=m,
         v=np.broadcast_to(v, (N, m)).copy(), xi=np.full((N, m), xi), found=found,
         status="ok", solver="fast", wall_s=0.001, iterations=4, cost=0.1, state_seq=state_seq))
@@ -96,7 +87,7 @@ def test_refuses_replays_other_dimensions_and_not_found_plans():
     _put(inbox, _gains(5))  # replayed
     _put(inbox, _gains(7, m=3, v=np.ones(3)))  # another task dimension
     _put(inbox, _gains(8, found=False))
-    _put(inbox, _Sample(b"\x93\x01\x02"))  # not a map
+    _put(inbox, PayloadSample(b"\x93\x01\x02"))  # not a map
     assert inbox.take() is None
     assert inbox.rejections == {"gains:replay": 1, "gains:shape": 1, "gains:malformed": 1}
     assert inbox.counts["gains_not_found"] == 1

@@ -54,9 +54,10 @@ def parser() -> argparse.ArgumentParser:
                         f"of sleeping (default {SPIN:g}, at most {MAX_SPIN:g}: the longer, the "
                         "warmer the caches, the less time zenoh's threads have)")
     p.add_argument("--cpu-latency", type=int, default=0, metavar="US",
-                   help="realtime and robot clocks: the CPUs' wake-up latency asked of the "
-                        "kernel while the loop runs, in µs (/dev/cpu_dma_latency, root only; "
-                        "default 0: idle CPUs poll instead of halting; -1 leaves the host's)")
+                   help="the CPUs' wake-up latency asked of the kernel while the loop runs, "
+                        "in µs (/dev/cpu_dma_latency, root only; default 0: idle CPUs poll "
+                        "instead of halting; -1 leaves the host's). The sim clock asks only "
+                        "while a run goes on")
     add_cpus_argument(p)
     start = p.add_mutually_exclusive_group()
     start.add_argument("--autostart", dest="autostart", action="store_true", default=None,

@@ -87,6 +87,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.scheduling = self.threads = "n/a"
         self.memory = self.cpu_latency = "n/a"
         self._cpu_latency_fd: int | None = None
+        self._cpu_latency_asked = False  # in this run
         self.affinity = "n/a"
         self.steal: StealMeter | None = None
         self.collector: SlackCollector | None = None

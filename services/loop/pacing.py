@@ -44,7 +44,7 @@ class Pacing:
             pinned = os.sched_getaffinity(0) if self.affinity.startswith("pinned") else None
             self.threads = helpers_realtime(self.args.rt_priority - 1, pinned)
             self.memory = lock_memory()
-            self._cpu_latency_fd, self.cpu_latency = hold_cpu_latency(self.args.cpu_latency)
+            self._hold_cpu_latency(True)
             self.steal = StealMeter(os.sched_getaffinity(0))
             # a zenoh callback that holds the interpreter (commands, settings) hands it back
             # to the loop within 0.1 ms of its deadline, not after the default 5 ms
@@ -76,6 +76,8 @@ class Pacing:
             if self.stop_at is not None and self.plant_state.t > self.stop_at + 1e-9:
                 self.running, self.stop_at = False, None  # cmd/start until: the tick at it ran
                 self._publish_status()
+            if self.clock == "sim":
+                self._hold_cpu_latency(self.running)
             if not self.running:
                 self.inbox.drain()
                 time.sleep(0.002)
@@ -98,9 +100,19 @@ class Pacing:
                 self.overruns += 1
             deadline += dt
         collector.close()
-        if self._cpu_latency_fd is not None:
-            os.close(self._cpu_latency_fd)  # the request ends with the loop
-            self._cpu_latency_fd = None
+        self._hold_cpu_latency(False)
+
+    def _hold_cpu_latency(self, hold: bool) -> None:
+        """Ask for ``--cpu-latency`` (once per run: a refusal is not retried every tick), or
+        end the request."""
+        if hold and self._cpu_latency_fd is None and not self._cpu_latency_asked:
+            self._cpu_latency_fd, self.cpu_latency = hold_cpu_latency(self.args.cpu_latency)
+            self._cpu_latency_asked = True
+        elif not hold and self._cpu_latency_asked:
+            if self._cpu_latency_fd is not None:
+                os.close(self._cpu_latency_fd)
+                self.cpu_latency += " while running"
+            self._cpu_latency_fd, self._cpu_latency_asked = None, False
 
     def _wait_until(self, deadline: float, dt: float) -> float:
         """Sleep (checking the plans that arrive meanwhile), then spin the last ``--spin``

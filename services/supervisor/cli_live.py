@@ -59,6 +59,9 @@ def _lifecycle_parsers(sub) -> None:
     up.add_argument("--spin", type=spin_seconds, default=None,
                     help=f"the loop's --spin: seconds of each period it spins before its "
                          f"deadline (default: the loop's, {SPIN:g}; at most {MAX_SPIN:g})")
+    up.add_argument("--cpu-latency", type=int, default=None, metavar="US",
+                    help="the loop's --cpu-latency: the CPUs' wake-up latency [µs] it asks "
+                         "for while it runs (default: the loop's, 0; -1 leaves the host's)")
     up.add_argument("--cpus", default=None,
                     help="the loop's and the MPC's --cpus (default: theirs, auto)")
     up.add_argument("--run-dir", help="pid file and logs (default runs/live/ROBOT)")

@@ -72,6 +72,8 @@ def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
         loop_only += ["--rt-priority", str(args.rt_priority)]
     if args.spin is not None:
         loop_only += ["--spin", str(args.spin)]
+    if args.cpu_latency is not None:
+        loop_only += ["--cpu-latency", str(args.cpu_latency)]
     return {
         "loop": [py, "-m", "vicmpc.services.loop.main", "--scenario", args.scenario, *common,
                  "--strategy", args.strategy, *loop_only, *_plant_flags(args)],
