@@ -30,8 +30,10 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate, to_dict
 
-from .conftest import StateWatch, System, ended, limit_violations
 from .fuzzing import Fuzzer, Tally, plan
+from .support.limits import limit_violations
+from .support.system import System, ended
+from .support.zenoh_io import StateWatch
 
 pytestmark = pytest.mark.integration
 

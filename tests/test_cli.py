@@ -9,7 +9,7 @@ import numpy as np
 
 from vicmpc.common.trace import REQUIRED
 
-from .conftest import scenario_a_problem
+from .support.problems import scenario_a_problem
 
 
 def _vicmpc(*args, cwd=None):

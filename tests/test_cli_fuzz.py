@@ -26,7 +26,7 @@ from vicmpc.common.schedules import to_dict
 from vicmpc.services.supervisor.cli import main
 from vicmpc.services.supervisor.lifecycle import _read_pids
 
-from .conftest import scenario_a_problem
+from .support.problems import scenario_a_problem
 
 NAN, INF = float("nan"), float("inf")
 #: Values of the wrong type or out of range for any number or array field.

@@ -8,7 +8,7 @@ from vicmpc.common.baselines.condition import ConditionStrategy
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.scenarios import make_scenario
 
-from .conftest import ClosedLoop
+from .support.closed_loop import ClosedLoop
 
 
 @pytest.mark.slow

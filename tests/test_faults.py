@@ -4,9 +4,10 @@ One realtime system (``vicmpc up --clock realtime``, three processes on a loopba
 own) takes, in order: the MPC stopped (SIGSTOP) for 3 s and continued; the supervisor killed
 (SIGKILL) and restarted; a schedule change, then the MPC killed and restarted; the loop killed
 and restarted. Restarts are ``vicmpc up --services NAME`` on the same run directory, as an operator
-(or systemd) would. A read-back of every state sample (:class:`conftest.StateWatch`) times the
-watchdog: time to hold after the fault, time to follow plans again. The partition test puts the
-loop in one network namespace and the MPC in another and takes their veth down for 2 s.
+(or systemd) would. A read-back of every state sample (:class:`support.zenoh_io.StateWatch`)
+times the watchdog: time to hold after the fault, time to follow plans again. The partition
+test puts the loop in one network namespace and the MPC in another and takes their veth down
+for 2 s.
 
 Times are printed (pytest -s); what is asserted is what the design promises in loop time (the
 watchdog holds once the newest plan is older than the plan age) and generous wall-clock bounds.
@@ -29,7 +30,10 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
 
-from .conftest import CELL_ADDRESS, StateWatch, System, ended, wait_json
+from .support import REPO
+from .support.hosts import CELL_ADDRESS
+from .support.system import System, ended, wait_json
+from .support.zenoh_io import StateWatch
 
 pytestmark = pytest.mark.integration
 
@@ -255,7 +259,6 @@ def test_a_restarted_loop_is_followed_by_the_mpc(faults):
 
 # -- a network partition between two namespaces ---------------------------------------------
 
-REPO = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]
 LOOP_ENDPOINT = f"tcp/{CELL_ADDRESS}:7447"  # fixed ports: the namespaces are the test's own
 OBSERVER_ENDPOINT = "tcp/127.0.0.1:7448"  # the cell's own loopback: heard through the cut

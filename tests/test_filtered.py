@@ -10,7 +10,7 @@ from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
-from .conftest import ClosedLoop
+from .support.closed_loop import ClosedLoop
 
 
 def test_filter_constant_is_franka_ros_at_1_khz_and_keeps_its_time_constant():

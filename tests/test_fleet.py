@@ -24,11 +24,12 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.supervisor.lifecycle import cmd_down
 from vicmpc.services.transport import open_session, wait_for_peers
 
-from .conftest import HUB_ADDRESS, ended, free_port, wait_json
+from .support import REPO
+from .support.hosts import HUB_ADDRESS
+from .support.system import ended, free_port, wait_json
 
 pytestmark = pytest.mark.integration
 
-REPO = Path(__file__).resolve().parents[1]
 CLIENT_CONFIG = REPO / "deploy" / "zenoh" / "zenoh-multihost-client.json5"
 ROUTER_CONFIG = REPO / "deploy" / "zenoh" / "zenoh-router.json5"
 CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]

@@ -25,7 +25,9 @@ from vicmpc.common import protocol as P
 from vicmpc.common.franka_types import FRANKA_TORQUE_RATE
 from vicmpc.services.plant_flags import choose_clock
 
-from .conftest import System, realtime_neighbours, wait_matching
+from .support.franka_sim import realtime_neighbours
+from .support.system import System
+from .support.zenoh_io import wait_matching
 
 #: The most one command may differ from the robot's last at libfranka's rate target [Nm].
 STEP_MAX = FRANKA_TORQUE_RATE * 1e-3

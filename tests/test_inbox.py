@@ -13,7 +13,7 @@ from vicmpc.common.strategies import MpcStrategy
 from vicmpc.services.loop.inbox import QUEUE, PlanInbox
 from vicmpc.services.loop.realtime import RingStats
 
-from .conftest import PayloadSample
+from .support.zenoh_io import PayloadSample
 
 LAMBDA = np.diag([3.0, 2.0])
 BOUNDS = OcpBounds(v_max=sampled_v_max(1e-3, 3.0, 0.1))

@@ -21,7 +21,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
-from .conftest import System, free_port
+from .support.system import System, free_port
 
 pytestmark = pytest.mark.integration
 

@@ -23,7 +23,7 @@ from vicmpc.common.kref import MAX_SCHEDULES
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
 
-from .conftest import System
+from .support.system import System
 
 pytestmark = pytest.mark.integration
 

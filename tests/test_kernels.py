@@ -5,7 +5,7 @@ import numpy as np
 from vicmpc.common.ocp import predict, prepare
 from vicmpc.common.solvers.kernels import rollout_kernel
 
-from .conftest import fr3_like_problem
+from .support.problems import fr3_like_problem
 
 
 def test_final_state_matches_the_exact_prediction():

@@ -11,7 +11,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 from vicmpc.services.mpc.loop_link import LoopSender, SettingsLink
 
-from .conftest import wait_reachable
+from .support.zenoh_io import wait_reachable
 
 KEY = P.key("fr3", "cmd/settings")
 

@@ -8,7 +8,7 @@ from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import IterationKernel
 
-from .conftest import fr3_like_problem
+from .support.problems import fr3_like_problem
 
 pytestmark = pytest.mark.skipif(not native_code.available(6), reason="no C compiler")
 

@@ -10,7 +10,7 @@ from vicmpc.common.errors import ProblemError
 from vicmpc.common.ocp import OcpBounds, OcpProblem, initial_guess, predict, prepare
 from vicmpc.common.solvers import make_solver
 
-from .conftest import fr3_like_problem
+from .support.problems import fr3_like_problem
 
 
 def _expm_prediction(horizon, v, xi):

@@ -18,7 +18,7 @@ from vicmpc.services.loop.main import LoopService
 from vicmpc.services.loop.realtime import CPU_LATENCY_DEVICE
 from vicmpc.services.transport import open_session
 
-from .conftest import PayloadSample
+from .support.zenoh_io import PayloadSample
 
 
 def _service(clock: str, *flags: str) -> LoopService:

@@ -14,7 +14,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 from vicmpc.common.trace import TICK_FIELDS
 
-from .conftest import ClosedLoop, with_plant_step
+from .support.closed_loop import ClosedLoop, with_plant_step
 
 
 def test_every_field_is_in_the_trace():

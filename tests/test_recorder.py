@@ -11,7 +11,7 @@ from vicmpc.common.trace import TraceBuilder
 from vicmpc.services.supervisor.recorder import RecordedTrace
 from vicmpc.services.supervisor.state_batch import StateBatch
 
-from .conftest import state_payload
+from .support.payloads import state_payload
 
 
 def _one_by_one(payloads: list[bytes]) -> dict[str, np.ndarray]:

@@ -5,7 +5,7 @@ import time
 from vicmpc.common import protocol as P
 from vicmpc.services.mpc.requests import SolveRequests
 
-from .conftest import state_payload
+from .support.payloads import state_payload
 
 
 def _wait_for(predicate, timeout: float = 5.0) -> None:

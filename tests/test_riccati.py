@@ -17,8 +17,8 @@ from vicmpc.common.solvers.transcription import (
     step_parameters,
 )
 
-from .conftest import fr3_like_problem
 from .newton_kernel import newton_kernel
+from .support.problems import fr3_like_problem
 
 
 def _dense_reference(horizon, scale, x, lam_N):

@@ -10,7 +10,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import from_dict
 from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 
-from .conftest import wait_reachable
+from .support.zenoh_io import wait_reachable
 
 KEY = P.key("fr3", "cmd/settings")
 

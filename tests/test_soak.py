@@ -16,7 +16,7 @@ from vicmpc.services.supervisor.soak import (
     random_schedule,
 )
 
-from .conftest import ended, free_port
+from .support.system import ended, free_port
 
 CLI = [sys.executable, "-m", "vicmpc.services.supervisor.cli"]
 

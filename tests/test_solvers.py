@@ -10,7 +10,7 @@ from vicmpc.common.errors import ProblemError
 from vicmpc.common.ocp import predict, prepare, terminal_excess
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver
 
-from .conftest import fr3_like_problem
+from .support.problems import fr3_like_problem
 
 
 def test_make_solver_names():

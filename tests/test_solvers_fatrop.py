@@ -7,7 +7,7 @@ from vicmpc.common.ocp import predict, prepare, terminal_excess
 from vicmpc.common.solvers.fatrop import FatropSolver, plan_of, stage_ordered
 from vicmpc.common.solvers.reference import ReferenceSolver
 
-from .conftest import fr3_like_problem, infeasible_box_problem, scenario_a_problem
+from .support.problems import fr3_like_problem, infeasible_box_problem, scenario_a_problem
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from vicmpc.common.ocp import OcpProblem, predict, prepare, terminal_excess
 from vicmpc.common.solvers.interior import MULTISTART, InteriorPointSolver, InteriorSettings
 from vicmpc.common.solvers.reference import ReferenceSolver
 
-from .conftest import fr3_like_problem
+from .support.problems import fr3_like_problem
 
 
 @pytest.mark.parametrize("seed", [3, 6, 8])

@@ -6,7 +6,7 @@ import pytest
 from vicmpc.common.ocp import cost, predict, prepare, terminal_excess
 from vicmpc.common.solvers.reference import ReferenceSolver
 
-from .conftest import fr3_like_problem, infeasible_box_problem, scenario_a_problem
+from .support.problems import fr3_like_problem, infeasible_box_problem, scenario_a_problem
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pytest
 from vicmpc.common import protocol as P
 from vicmpc.services.supervisor.state_batch import MAX_LAYOUTS, StateBatch
 
-from .conftest import state_payload
+from .support.payloads import state_payload
 
 
 def _reason(payload: bytes) -> str | None:

@@ -9,7 +9,7 @@ from vicmpc.common.errors import ScenarioError
 from vicmpc.common.loopcore import LoopCore
 from vicmpc.common.scenarios import make_scenario
 
-from .conftest import ClosedLoop
+from .support.closed_loop import ClosedLoop
 
 
 @pytest.mark.slow

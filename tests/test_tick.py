@@ -18,7 +18,7 @@ from vicmpc.common.plant import PlantState
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
-from .conftest import NonFiniteStrategy
+from .support.closed_loop import NonFiniteStrategy
 
 pytestmark = pytest.mark.skipif(not tick.available(), reason="no C compiler for the tick kernel")
 

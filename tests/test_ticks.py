@@ -26,7 +26,8 @@ from vicmpc.services.supervisor.link import Link
 from vicmpc.services.supervisor.recorder import Recorder
 from vicmpc.services.transport import open_session
 
-from .conftest import NonFiniteStrategy, System
+from .support.closed_loop import NonFiniteStrategy
+from .support.system import System
 
 RATE_STEP = 1.0  # the FR3's torque-rate limit × the period [Nm]
 

@@ -4,7 +4,6 @@ import argparse
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 from vicmpc.services.transport import (
     DEFAULT_ENDPOINT,
@@ -13,9 +12,9 @@ from vicmpc.services.transport import (
     service_endpoints,
 )
 
-from .conftest import free_port
+from .support import REPO
+from .support.system import free_port
 
-REPO = Path(__file__).resolve().parents[1]
 X, R = "tcp/127.0.0.1:17001", "tcp/10.0.0.1:7447"
 
 

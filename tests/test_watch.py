@@ -13,7 +13,7 @@ import zenoh
 from vicmpc.common import protocol as P
 from vicmpc.services.supervisor.watch import StatusAges, read_status
 
-from .conftest import free_port
+from .support.system import free_port
 
 
 def _status(service: str, seq: int = 1) -> bytes:

@@ -1,0 +1,6 @@
+"""Helpers shared by the test modules (each module one kind), and the repository's root."""
+
+from pathlib import Path
+
+#: The repository's root.
+REPO = Path(__file__).resolve().parents[2]
