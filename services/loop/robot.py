@@ -51,7 +51,7 @@ from .robot_start import CachedStats, rehearse, restart_core
 REFRESH_EVERY = 50
 #: Queued plans are checked until this long [s] after the robot's last packet (the next comes
 #: 1 ms after it; what is left waits for the next cycle's slack).
-CHECK_PLANS_UNTIL = 8e-4
+CHECK_PLANS_UNTIL = 5e-4
 
 
 def connect_franka(args: argparse.Namespace) -> FrankaPlant:
