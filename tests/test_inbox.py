@@ -189,10 +189,11 @@ def test_the_callback_only_queues_and_the_loop_checks_within_its_slack():
     _send(inbox, 3, 1.0)
     inbox(_gains(1))
     inbox(_gains(1))  # a replay: refused only once checked
-    assert inbox.take() is None and not inbox.rejections and inbox.pending()
+    assert inbox.take() is None and not inbox.rejections
     assert inbox.wait(0.0)  # an arrival wakes a waiting loop
-    assert inbox.drain(until=0.0) == 0 and inbox.pending()  # no slack left: stays queued
-    assert inbox.drain() == 2 and not inbox.pending()
+    assert inbox.drain(until=0.0) == 0  # no slack left: stays queued
+    assert inbox.wait(0.0)  # and a waiting loop still finds it
+    assert inbox.drain() == 2 and inbox.drain() == 0
     assert inbox.take().t0 == 1.0 and inbox.refused() == {"gains:replay": 1}
 
 

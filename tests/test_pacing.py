@@ -40,7 +40,7 @@ def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
         threading.Timer(0.005, loop.inbox, args=(PayloadSample(b"\x93\x01\x02"),)).start()
         assert loop._wait_until(deadline, 1e-3) == deadline
         assert time.perf_counter() >= deadline
-        assert not loop.inbox.pending()  # checked in the slack, not left for a tick
+        assert loop.inbox.drain() == 0  # checked in the slack, not left for a tick
         assert loop.inbox.refused() == {"gains:malformed": 1}
     finally:
         loop.session.close()

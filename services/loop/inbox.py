@@ -116,9 +116,7 @@ class PlanInbox:
 
     def refused(self) -> collections.Counter:
         """The rejections so far, by ``gains:<reason>`` (status/loop)."""
-        if self._dropped:
-            return self.rejections + collections.Counter({"gains:queue_full": self._dropped})
-        return collections.Counter(self.rejections)
+        return self.rejections + collections.Counter({"gains:queue_full": self._dropped})
 
     def _receive(self, payload: bytes, arrived: float) -> None:
         """Check one plan that arrived at ``arrived`` (perf_counter [s]); keep it if valid."""
@@ -204,10 +202,6 @@ class PlanInbox:
         """The newest checked plan not taken yet, or None (what is queued stays queued)."""
         plan, self._plan = self._plan, None
         return plan
-
-    def pending(self) -> bool:
-        """Whether plans are queued unchecked."""
-        return bool(self._queue)
 
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` seconds for a plan to arrive; whether one is queued."""

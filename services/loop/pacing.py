@@ -105,7 +105,7 @@ class Pacing:
     def _hold_cpu_latency(self, hold: bool) -> None:
         """Ask for ``--cpu-latency`` (once per run: a refusal is not retried every tick), or
         end the request."""
-        if hold and self._cpu_latency_fd is None and not self._cpu_latency_asked:
+        if hold and not self._cpu_latency_asked:
             self._cpu_latency_fd, self.cpu_latency = hold_cpu_latency(self.args.cpu_latency)
             self._cpu_latency_asked = True
         elif not hold and self._cpu_latency_asked:
