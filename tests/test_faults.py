@@ -40,6 +40,9 @@ pytestmark = pytest.mark.integration
 SCENARIO = make_scenario("paper-fr3-contact")
 T = SCENARIO.mpc.T  # the default plan age
 STOP_S = 3.0
+#: Longest the test's zenoh links may lag the loop's [s] (seen: 7 ms): a state sample heard
+#: this long after a moment was sent after it.
+LINK_LAG = 0.02
 #: How close to 1 the median v/v_ref of the first plans followed after a restart must be
 #: (plans solved for another K_ref than the loop's give the ratio of the two: 1/1.5 here).
 RATIO_TOLERANCE = 0.15
@@ -84,6 +87,16 @@ class Faults:
     def last_t0(self, sender: str, before: float) -> float:
         """The newest t_j [s] of the plans from ``sender`` heard before wall time ``before``."""
         return max(t0 for wall, t0, who, _ in self.plans if who == sender and wall < before)
+
+    def newest_t0_for(self, sender: str, t: float) -> float:
+        """The newest t_j [s] of the plans from ``sender`` solved for a state at or before
+        loop time ``t``, heard at any time (a plan in flight at a SIGSTOP arrives after the
+        SIGCONT, and may have reached the loop before it)."""
+        return max(t0 for _, t0, who, _ in self.plans if who == sender and t0 <= t + 1e-9)
+
+    def loop_time_after(self, wall: float) -> float:
+        """The loop time [s] of the first state sample heard after wall time ``wall``."""
+        return self.watch.wait(lambda row: True, 10.0, "a state sample", since=wall)[2]
 
     def kill(self, service: str) -> float:
         """SIGKILL the service; returns the wall time of the kill once the process has ended
@@ -175,10 +188,13 @@ def test_a_stopped_mpc_s_late_plans_are_not_applied_and_it_resumes(faults):
     refused = {k: n - before.get(k, 0) for k, n in after["rejections"].items()
                if k.startswith("gains:") and n > before.get(k, 0)}
     replay = refused.get("gains:replay", 0)
-    t0 = faults.last_t0(f"mpc-{mpc}", continued)  # its newest plan, solved before the stop
+    # its newest plan solved before the stop: for a state no later than the stop's loop time
+    # (a state heard LINK_LAG after the stop was sent after it)
+    t0 = faults.newest_t0_for(f"mpc-{mpc}", faults.loop_time_after(stopped_at + LINK_LAG))
     followed = heard["t"][stopped & (heard["watchdog"] == "plan")]
     print(f"\nSIGSTOP {STOP_S} s: hold {hold[0] - stopped_at:.2f} s wall after the stop, "
-          f"{hold[2] - t0:.3f} s loop time after the newest plan's t_j; plans again "
+          f"{hold[2] - t0:.3f} s loop time after the newest t_j of a plan for a state up to "
+          f"{LINK_LAG} s after it; plans again "
           f"{resumed[0] - continued:.2f} s after SIGCONT; late plans heard {len(late)}, "
           f"gains refused {refused}")
     ran_out = t0 + T + 0.002 + 1e-9  # the loop's clock sums 1 ms steps: allow their round-off
@@ -369,13 +385,18 @@ def test_a_partition_holds_within_the_lease_and_the_plan_age_then_resumes(two_ho
     misses = [m for w, m, _ in heard["status"] if w < cut][-1:] + \
         [m for w, m, _ in heard["status"] if w > restored][:1]
     longest = max(us for w, _, us in heard["status"] if cut <= w <= restored + 1.0)
+    # the loop's time at the cut, from the samples of the 3 s before it: the observer hears
+    # each one late (it may lag by a second, its samples dropped meanwhile), never early, so
+    # the least lag seen gives wall time ↔ loop time at the loop's speed
+    start = min(r[0] - r[1] / now["speed"] for r in before if r[0] >= cut - 3.0)
+    t_cut = (cut - start) * now["speed"]
     print(f"\npartition {cut_s:.1f} s (lease {lease} s, plan age {T} s, loop speed "
-          f"{now['speed']:.2f}): hold {held[0] - cut:.2f} s wall, {held[1] - before[-1][1]:.2f} s "
+          f"{now['speed']:.2f}): hold {held[0] - cut:.2f} s wall, {held[1] - t_cut:.2f} s "
           f"loop time after the cut; plans again {resumed[0] - restored:.2f} s after the link "
           f"came back; {len(rows)} state samples heard in the loop's namespace, none for "
           f"{silent:.2f} s during the cut; the loop's misses {misses}, longest tick "
           f"{longest / 1e3:.0f} ms; 'ip link set' took {cut - asked:.2f} s / "
           f"{restored - restoring:.2f} s")
     # from the hold it kept until the link came back: within the lease and the plan age
-    assert held[1] - before[-1][1] <= lease + T
+    assert held[1] - t_cut <= lease + T
     assert resumed[0] - restored <= 30.0
