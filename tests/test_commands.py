@@ -12,19 +12,14 @@ import pytest
 from vicmpc.common import protocol as P
 from vicmpc.common.loopcore import tick_fields
 from vicmpc.common.passivity import PASSIVITY_FIELDS
-from vicmpc.services.loop.arguments import parser
-from vicmpc.services.loop.main import LoopService
-from vicmpc.services.transport import open_session
+
+from .support.loop import in_process_loop
 
 
 @pytest.fixture
 def service():
-    args = parser().parse_args(["--scenario", "paper-fr3-contact", "--strategy", "constant",
-                                "--clock", "sim", "--listen", "tcp/127.0.0.1:0"])
-    args.friction, args.autostart = None, True
-    loop = LoopService(args, open_session(args, listens_by_default=True))
-    yield loop
-    loop.session.close()
+    with in_process_loop(clock="sim", strategy="constant") as loop:
+        yield loop
 
 
 def _ask(loop, verb, args):

@@ -13,19 +13,10 @@ import time
 import pytest
 
 from vicmpc.services.loop import pacing
-from vicmpc.services.loop.arguments import parser as loop_parser
-from vicmpc.services.loop.main import LoopService
 from vicmpc.services.loop.realtime import CPU_LATENCY_DEVICE
-from vicmpc.services.transport import open_session
 
+from .support.loop import in_process_loop
 from .support.zenoh_io import PayloadSample
-
-
-def _service(clock: str, *flags: str) -> LoopService:
-    args = loop_parser().parse_args(["--strategy", "mpc", "--clock", clock,
-                                     "--listen", "tcp/127.0.0.1:0", *flags])
-    args.friction, args.autostart = None, clock != "sim"
-    return LoopService(args, open_session(args, listens_by_default=True))
 
 
 def _current_latency() -> int:
@@ -34,23 +25,19 @@ def _current_latency() -> int:
 
 
 def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
-    loop = _service("realtime")
-    try:
+    with in_process_loop() as loop:
         deadline = time.perf_counter() + 0.02
         threading.Timer(0.005, loop.inbox, args=(PayloadSample(b"\x93\x01\x02"),)).start()
         assert loop._wait_until(deadline, 1e-3) == deadline
         assert time.perf_counter() >= deadline
         assert loop.inbox.drain() == 0  # checked in the slack, not left for a tick
         assert loop.inbox.refused() == {"gains:malformed": 1}
-    finally:
-        loop.session.close()
 
 
 @pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.W_OK),
                     reason=f"{CPU_LATENCY_DEVICE} is not writable here")
 def test_the_sim_clock_holds_the_wake_up_latency_only_while_it_runs():
-    loop = _service("sim")
-    try:
+    with in_process_loop(clock="sim") as loop:
         loop._hold_cpu_latency(True)
         assert loop.cpu_latency == "at most 0 µs" and _current_latency() == 0
         fd = loop._cpu_latency_fd
@@ -58,8 +45,6 @@ def test_the_sim_clock_holds_the_wake_up_latency_only_while_it_runs():
         assert loop.cpu_latency == "at most 0 µs while running" and loop._cpu_latency_fd is None
         with pytest.raises(OSError):
             os.fstat(fd)  # the request ended with its descriptor
-    finally:
-        loop.session.close()
 
 
 def test_a_refused_request_is_asked_once_per_run(monkeypatch, tmp_path):
@@ -70,8 +55,7 @@ def test_a_refused_request_is_asked_once_per_run(monkeypatch, tmp_path):
         return real(microseconds, str(tmp_path / "absent"))
 
     monkeypatch.setattr(pacing, "hold_cpu_latency", refusing)
-    loop = _service("sim", "--cpu-latency", "25")
-    try:
+    with in_process_loop("--cpu-latency", "25", clock="sim") as loop:
         for _ in range(3):
             loop._hold_cpu_latency(True)
         assert asked == [25] and loop._cpu_latency_fd is None
@@ -79,5 +63,3 @@ def test_a_refused_request_is_asked_once_per_run(monkeypatch, tmp_path):
         loop._hold_cpu_latency(False)
         loop._hold_cpu_latency(True)  # the next run asks again
         assert asked == [25, 25]
-    finally:
-        loop.session.close()

@@ -8,7 +8,6 @@ are refused and counted, never applied; a push from ``vicmpc force`` spins a joi
 limit, the stop latches, the loop keeps publishing and ``vicmpc recover`` clears it.
 """
 
-import contextlib
 import json
 import time
 
@@ -19,33 +18,15 @@ from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.safety import REFLEXES
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import Constant
-from vicmpc.services.loop.arguments import parser as loop_parser
-from vicmpc.services.loop.main import LoopService
 from vicmpc.services.supervisor.cli import parser as cli_parser
 from vicmpc.services.supervisor.link import Link
 from vicmpc.services.supervisor.recorder import Recorder
-from vicmpc.services.transport import open_session
 
 from .support.closed_loop import NonFiniteStrategy
+from .support.loop import in_process_loop
 from .support.system import System
 
 RATE_STEP = 1.0  # the FR3's torque-rate limit × the period [Nm]
-
-
-def _service(strategy="naive", scenario="paper-fr3-contact"):
-    args = loop_parser().parse_args(["--scenario", scenario, "--strategy", strategy,
-                                     "--clock", "realtime", "--listen", "tcp/127.0.0.1:0"])
-    args.friction, args.autostart = None, True
-    return LoopService(args, open_session(args, listens_by_default=True))
-
-
-@contextlib.contextmanager
-def service(strategy="naive"):
-    loop = _service(strategy)
-    try:
-        yield loop
-    finally:
-        loop.session.close()
 
 
 def _run(loop, ticks):
@@ -62,7 +43,7 @@ def _bad_reference():
 
 
 def test_an_error_inside_the_tick_latches_the_stop_and_the_loop_runs_on():
-    with service() as loop:
+    with in_process_loop() as loop:
         before = _run(loop, 30)
         loop.kref.reset(_bad_reference())  # the initial schedule (never dropped) fails ...
         loop.kref.add(0.0, _bad_reference())  # ... after this one is dropped at run time
@@ -89,7 +70,7 @@ def test_an_error_inside_the_tick_latches_the_stop_and_the_loop_runs_on():
 
 
 def test_a_non_finite_torque_for_k_ticks_latches_and_is_not_held_forever():
-    with service() as loop:
+    with in_process_loop() as loop:
         _run(loop, 30)
         loop.plant.data.qvel[0] = 1.0  # moving: the stop's damping differs from what is held
         loop.plant_state = loop.plant.state()
@@ -104,7 +85,7 @@ def test_a_non_finite_torque_for_k_ticks_latches_and_is_not_held_forever():
 
 
 def test_a_joint_past_its_velocity_limit_stops_at_that_tick():
-    with service() as loop:
+    with in_process_loop() as loop:
         _run(loop, 30)
         last = loop.plant_state.tau
         loop.plant.data.qvel[6] = 5.0  # over 0.9 × 5.26 rad/s
