@@ -20,6 +20,7 @@ import pytest
 from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
+from vicmpc.services.mpc.arguments import REST
 
 from .support.system import System, free_port
 
@@ -91,6 +92,9 @@ def test_realtime_loop_with_mpc(realtime):
     assert loop["tau_peak_over_limit"] < 1.0  # the law never asked for a saturated torque
     assert loop["guard"]["saturated"] == 0 and loop["guard"]["non_finite"] == 0
     assert loop["rejections"].get("gains:replay", 0) == 0
+    # solve starts at least --period apart (the default), so its CPU mostly rests
+    assert mpc["period"] == REST > 0
+    assert mpc["counts"]["solves"] <= (loop["t"] + 1.0) / REST
 
 
 def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):

@@ -9,14 +9,23 @@ from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES
 from ..affinity import add_cpus_argument
 from ..transport import add_zenoh_arguments
 
+#: --period's default [s]: on a VM whose two CPUs share a physical core, an optimiser busy
+#: on one slows the loop's tick on the other (README, "Measured on the wall clock")
+REST = 0.005
+#: --period's bound [s], below the loop's default plan age limit (T = 1 s in the scenarios)
+PERIOD_LIMIT = 0.5
+
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vicmpc-mpc", description="the asynchronous MPC service")
     p.add_argument("--clock", choices=("realtime", "sim"), default="realtime")
     p.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER)
-    p.add_argument("--period", type=float, default=0.0,
-                   help="least seconds between solve starts (default 0: a solve starts as "
-                        "soon as a new state arrives and the previous solve is done)")
+    p.add_argument("--period", type=float, default=REST,
+                   help="realtime clock: least seconds between solve starts; after it the "
+                        "solve takes the next state to arrive, not one that waited (default "
+                        f"{REST}: the optimiser's CPU mostly idle, which the loop's CPU "
+                        "feels; 0: solve whenever a new state arrives and the last solve is "
+                        "done)")
     add_cpus_argument(p)
     p.add_argument("--max-wall", type=float, default=None,
                    help="per-solve deadline [s] (default: the loop's MPC period, 80 ms in "
@@ -44,4 +53,7 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
         value = getattr(args, name)
         if value is not None and not value > 0:
             p.error(f"--{name.replace('_', '-')} must be > 0 seconds")
+    if not 0.0 <= args.period < PERIOD_LIMIT:
+        p.error(f"--period must be at least 0 and below {PERIOD_LIMIT} s (a solve that rare "
+                f"lets the loop's plans grow old); got {args.period}")
     return args

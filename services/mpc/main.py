@@ -9,8 +9,10 @@ rather than solve for another K_ref.
 
 - ``realtime`` clock: a solve starts as soon as a new state sample arrives and the previous
   solve is done (the subscriber wakes the optimiser; it never polls), on the newest sample;
-  ``--period S`` spaces solve starts by at least S. With ``--cpus auto`` the optimiser runs
-  on the CPUs the loop does not use.
+  ``--period S`` (default 5 ms) spaces solve starts by at least S, and the solve after the
+  rest takes the next sample to arrive, so a plan is as fresh as without the rest while the
+  optimiser's CPU mostly idles. With ``--cpus auto`` the optimiser runs on the CPUs the loop
+  does not use.
 - ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
   same trace on any machine; the requests are picked out on zenoh's thread
   (:mod:`.requests`), which wakes the optimiser when one arrives.
@@ -28,7 +30,6 @@ import argparse
 import collections
 import os
 import sys
-import threading
 import time
 from dataclasses import replace
 
@@ -53,7 +54,7 @@ from ..verbs import check_arguments
 from .arguments import parse_arguments
 from .hang_guard import HangGuard
 from .loop_link import LoopSender, SettingsLink
-from .requests import SolveRequests
+from .requests import NewestState, SolveRequests
 
 
 class MpcService:
@@ -67,10 +68,9 @@ class MpcService:
         ring = zenoh.handlers.RingChannel
         # sim: every solve request, in order; realtime: the newest state; either wakes the
         # optimiser when one arrives, so that an idle optimiser starts at once
-        self._latest = None
-        self._arrived = threading.Event()
         self.requests = SolveRequests()
-        handler = self.requests if args.clock == "sim" else self._on_state
+        self.states = NewestState()
+        handler = self.requests if args.clock == "sim" else self.states
         self.state_sub = session.declare_subscriber(P.key(self.robot, "state"), handler)
         self.loop_status_sub = session.declare_subscriber(P.key(self.robot, "status/loop"),
                                                           ring(4))
@@ -92,18 +92,6 @@ class MpcService:
         if settings is not None:
             self.loop_sender.accept(settings.sender)
             self._adopt(settings)
-
-    def _on_state(self, sample) -> None:  # zenoh's thread: keep only the newest sample
-        self._latest = sample
-        self._arrived.set()
-
-    def _take_state(self, timeout: float):
-        """The newest state sample that arrived since the last call (waits up to timeout)."""
-        if not self._arrived.wait(timeout):
-            return None
-        self._arrived.clear()
-        sample, self._latest = self._latest, None
-        return sample
 
     @property
     def settings(self) -> LoopSettings | None:
@@ -266,8 +254,10 @@ class MpcService:
                 continue
             if now < next_solve:  # --period: the least time between solve starts
                 time.sleep(min(next_solve - now, 0.005))
+                if time.monotonic() >= next_solve:  # solve the next state, not one that waited
+                    self.states.forget()
                 continue
-            sample = self._take_state(timeout=min(0.05, self.args.status_period))
+            sample = self.states.take(timeout=min(0.05, self.args.status_period))
             state = self._decode_state(sample.payload.to_bytes()) if sample is not None else None
             if state is None or state["strategy"] != "mpc":
                 continue

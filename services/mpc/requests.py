@@ -1,5 +1,6 @@
-"""The sim clock's solve requests: the loop's state samples flagged ``solve``, picked out on
-zenoh's thread and handed to the optimiser in the order they came.
+"""The MPC's intake of the loop's state samples, on zenoh's thread: under the sim clock the
+solve requests in the order they came (:class:`SolveRequests`), under the realtime clock the
+newest sample (:class:`NewestState`).
 
 Under the sim clock the loop publishes every tick's state and, at each MPC sample instant, one
 sample flagged ``solve``, then waits for its plan. :class:`SolveRequests` is the MPC's
@@ -55,3 +56,31 @@ class SolveRequests:
             return self._queue.popleft()
         except IndexError:
             return None
+
+
+class NewestState:
+    """The realtime clock's intake: the newest state sample, taken by an optimiser that solves
+    one at a time (older ones go unread), waking it when one arrives."""
+
+    def __init__(self):
+        self._latest = None
+        self._arrived = threading.Event()
+
+    def __call__(self, sample) -> None:
+        """zenoh's callback for a ``state`` sample: keep only the newest."""
+        self._latest = sample
+        self._arrived.set()
+
+    def take(self, timeout: float):
+        """The newest sample that arrived since the last take or forget, waiting up to
+        ``timeout`` [s] for one (None if none came)."""
+        if not self._arrived.wait(timeout):
+            return None
+        self._arrived.clear()
+        sample, self._latest = self._latest, None
+        return sample
+
+    def forget(self) -> None:
+        """Drop what arrived so far: the next take waits for a sample newer than this call."""
+        self._arrived.clear()
+        self._latest = None
