@@ -205,7 +205,8 @@ def check_schedule(schedule) -> None:
     Raises:
         ProtocolError: ``schedule``, with the schedule's own message.
     """
-    from .schedules import ScheduleError, validate
+    from .errors import ScheduleError
+    from .schedule_validation import validate
 
     try:
         validate(schedule, 0.0, 1.0, min_samples=16, max_samples=16)

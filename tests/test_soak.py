@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from vicmpc.common.schedules import evaluate, validate
+from vicmpc.common.schedule_validation import validate
+from vicmpc.common.schedules import evaluate
 from vicmpc.services.supervisor.soak import (
     _growth,
     _rss_span,

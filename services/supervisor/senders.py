@@ -12,7 +12,8 @@ import numpy as np
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.inputs import parse_json, read_json
 from vicmpc.common.scenarios import make_scenario
-from vicmpc.common.schedules import from_dict, to_dict, validate
+from vicmpc.common.schedule_validation import validate
+from vicmpc.common.schedules import from_dict, to_dict
 
 from .link import Link
 

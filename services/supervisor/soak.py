@@ -32,7 +32,8 @@ import zenoh
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.scenarios import make_scenario
-from vicmpc.common.schedules import Constant, Sinusoid, evaluate, to_dict, validate
+from vicmpc.common.schedule_validation import validate
+from vicmpc.common.schedules import Constant, Sinusoid, evaluate, to_dict
 
 from . import live
 from .watch import read_status
