@@ -25,7 +25,8 @@ from .mpc import MpcSettings
 from .ocp import OcpBounds
 from .references import SinusoidalPose
 from .robot import FR3_HOME, RobotModel, load_robot
-from .safety import SafetySettings, sampled_v_max
+from .safety import SafetySettings
+from .sampled_oscillator import sampled_v_max
 from .schedules import Schedule, Sinusoid, Table, as_matrix
 from .strategies import DampingRule
 

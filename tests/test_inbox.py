@@ -7,7 +7,8 @@ from vicmpc.common.diagonalisation import ModeTracker
 from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.mpc import MpcSettings, build_problem
 from vicmpc.common.ocp import OcpBounds, prepare
-from vicmpc.common.safety import PlanLimits, sampled_v_max
+from vicmpc.common.safety import PlanLimits
+from vicmpc.common.sampled_oscillator import sampled_v_max
 from vicmpc.common.schedules import Sinusoid, as_matrix
 from vicmpc.common.strategies import MpcStrategy
 from vicmpc.services.loop.inbox import QUEUE, PlanInbox
