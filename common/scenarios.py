@@ -18,9 +18,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace, solve_ik
+from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace
 from .errors import ScenarioError
 from .impedance import NullSpacePosture
+from .inverse_kinematics import solve_ik
 from .mpc import MpcSettings
 from .ocp import OcpBounds
 from .references import SinusoidalPose

@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from vicmpc.common.dynamics import SLIDE_X_TASK, PoseReference, TaskDynamics, solve_ik
+from vicmpc.common.dynamics import SLIDE_X_TASK, PoseReference, TaskDynamics
 from vicmpc.common.robot import FR3_HOME
 
 
@@ -72,15 +72,6 @@ def test_slide_task_is_joint_space(mass1d):
     assert s.xd_err.tolist() == [8.0]
     assert s.Lambda[0, 0] == pytest.approx(10.0)
     assert s.mu[0, 0] == pytest.approx(0.0)
-
-
-def test_ik_reaches_pose_and_keeps_orientation(dyn):
-    p, R = dyn.pose(FR3_HOME)
-    target = p + np.array([-0.25, 0.0, 0.0])
-    q = solve_ik(dyn, FR3_HOME, target, R)
-    p2, R2 = dyn.pose(q)
-    assert np.allclose(p2, target, atol=1e-9)
-    assert np.allclose(R2, R, atol=1e-9)
 
 
 def test_terms_frame_jacobians_equal_pinocchio_s_own_time_variation_pass(dyn, rng):
