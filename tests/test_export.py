@@ -13,7 +13,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.trace import TICK_FIELDS
 from vicmpc.services.supervisor.cli import main
-from vicmpc.services.supervisor.export import EXTRA, QUANTITIES
+from vicmpc.services.supervisor.export import EXTRA
+from vicmpc.services.supervisor.export_channels import QUANTITIES
 
 
 def _simulate(tmp_path_factory, scenario, strategy):
