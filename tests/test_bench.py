@@ -1,4 +1,4 @@
-"""The benchmark's problem sequences and its statistics."""
+"""The benchmark's rows and statistics, and each solver in its own closed loop."""
 
 import numpy as np
 import pytest
@@ -11,20 +11,9 @@ from vicmpc.services.supervisor.bench import (
     _row,
     _scaling,
     _solve_all,
-    closed_loop,
-    closed_loop_problems,
     robustness,
 )
-
-
-def test_closed_loop_sequence_follows_the_reference_plan():
-    problems = closed_loop_problems(3, 10, 3)
-    assert [p.t0 for p in problems] == pytest.approx([0.0, 0.1, 0.2])
-    first = prepare(problems[0])
-    plan = make_solver("reference", max_wall_s=60.0).solve(first)
-    assert plan.found
-    assert np.allclose(problems[1].z0, predict(first, plan.v, plan.xi)[1], atol=1e-7)
-    assert problems[1].K_ref[0] == pytest.approx(problems[0].K_ref[1])  # shifted by one step
+from vicmpc.services.supervisor.bench_problems import closed_loop, closed_loop_problems
 
 
 def test_rows_compare_against_the_reference_and_fit_the_growth():

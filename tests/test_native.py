@@ -191,7 +191,7 @@ def test_without_a_compiler_the_iteration_runs_casadis_functions(fresh_build, mo
 
 def _own_loop(loop_in_c: bool, m: int, N: int, count: int):
     from vicmpc.common.solvers.interior import InteriorPointSolver, InteriorSettings
-    from vicmpc.services.supervisor.bench import closed_loop
+    from vicmpc.services.supervisor.bench_problems import closed_loop
 
     # every start runs, however long the slower Python loop takes
     settings = InteriorSettings(improve_within=1.0)

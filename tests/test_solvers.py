@@ -42,7 +42,7 @@ def test_the_default_is_the_fast_backend():
 def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference():
     """The fixed set recorded from scenarios B and C: cost ≤ 1.01 × the reference's (plus
     1e-8 for two zero costs) on ≥ 95 %, and the terminal box met under exact dynamics."""
-    from vicmpc.services.supervisor.bench import load_recorded
+    from vicmpc.services.supervisor.bench_problems import load_recorded
 
     problems = load_recorded(RECORDED)
     assert len(problems) >= 50
@@ -76,7 +76,8 @@ def test_fast_multistart_is_as_robust_as_fatrop_on_closed_loop_sequences(m, N, c
     """The bench's closed-loop families (the reference's sequence from the scenario's start):
     found wherever FATROP finds, and cost ≤ 1.01 × FATROP's on ≥ 95 % (a subset of the
     problems of ``vicmpc bench mpc``; warm: after the first, as the bench counts them)."""
-    from vicmpc.services.supervisor.bench import _solve_all, _warm_part, closed_loop_problems
+    from vicmpc.services.supervisor.bench import _solve_all, _warm_part
+    from vicmpc.services.supervisor.bench_problems import closed_loop_problems
 
     problems = closed_loop_problems(m, N, count)
     fatrop, fast = (_warm_part(_solve_all(make_solver(name, max_wall_s=30.0), problems, warm),
@@ -88,7 +89,8 @@ def test_fast_multistart_in_its_own_closed_loop_is_as_robust_as_fatrop():
     """As in the MPC: each plan moves the state and warm-starts the next solve (m = 1,
     N = 10, where plain ``fast``'s warm starts stay in worse basins); FATROP solves the same
     problems warm."""
-    from vicmpc.services.supervisor.bench import _record, _solve_all, _warm_part, closed_loop
+    from vicmpc.services.supervisor.bench import _record, _solve_all, _warm_part
+    from vicmpc.services.supervisor.bench_problems import closed_loop
 
     loop = closed_loop(make_solver("fast-multistart", max_wall_s=30.0), 1, 10, 21)
     ours = _warm_part([_record(problem, solution) for problem, solution in loop], True)
@@ -101,7 +103,7 @@ def test_fast_multistart_matches_fatrop_on_instants_where_one_start_does_not():
     """Cold instants where the default start's central path ends at 2–5 × FATROP's cost:
     the recorded N = 26 problem 4 (scenario B's transient) and the bench's m = 1, N = 10
     problem 14 and m = 6, N = 30 problem 5."""
-    from vicmpc.services.supervisor.bench import closed_loop_problems, load_recorded
+    from vicmpc.services.supervisor.bench_problems import closed_loop_problems, load_recorded
 
     recorded = [p for p in load_recorded(RECORDED) if p.N == 26]
     problems = [recorded[4], closed_loop_problems(1, 10, 15)[14],

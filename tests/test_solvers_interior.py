@@ -99,7 +99,7 @@ def test_a_recentred_warm_start_follows_the_warm_start_and_the_lower_cost_is_kep
     """Instants of the bench's m = 1, N = 10 sequence where the warm start stays in the
     previous plan's basin and the same plan re-centred (μ_0 = 0.1, multipliers μ /
     distance: what a solver without the previous multipliers starts from) ends lower."""
-    from vicmpc.services.supervisor.bench import closed_loop_problems
+    from vicmpc.services.supervisor.bench_problems import closed_loop_problems
 
     problems = closed_loop_problems(1, 10, j + 1)
     first, second = prepare(problems[j - 1]), prepare(problems[j])
@@ -136,7 +136,7 @@ def test_rescue_starts_run_only_when_no_start_found_a_plan():
     """The bench's m = 1, N = 10 sequence: its first instant caps the references' start at
     200 iterations, a rescue start finds it; the next instant is found by the first start,
     which the rescue starts leave as it is."""
-    from vicmpc.services.supervisor.bench import closed_loop_problems
+    from vicmpc.services.supervisor.bench_problems import closed_loop_problems
 
     first, second = (prepare(p) for p in closed_loop_problems(1, 10, 2))
     without = InteriorSettings(rescue_starts=())
