@@ -18,14 +18,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace, solve_ik
+from .dynamics import FULL_TASK, SLIDE_X_TASK, TaskDynamics, TaskSpace
 from .errors import ScenarioError
 from .impedance import NullSpacePosture
+from .inverse_kinematics import solve_ik
 from .mpc import MpcSettings
 from .ocp import OcpBounds
 from .references import SinusoidalPose
 from .robot import FR3_HOME, RobotModel, load_robot
-from .safety import SafetySettings, sampled_v_max
+from .safety import SafetySettings
+from .sampled_oscillator import sampled_v_max
 from .schedules import Schedule, Sinusoid, Table, as_matrix
 from .strategies import DampingRule
 
