@@ -11,8 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .horizon import prepare
 from .kref import TimedSchedule
-from .ocp import OcpBounds, OcpProblem, Solution, prepare
+from .ocp import OcpBounds, OcpProblem
+from .solution import Solution
 from .solvers import DEFAULT_SOLVER, make_solver
 
 

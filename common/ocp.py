@@ -1,4 +1,4 @@
-"""The optimal control problem of eq. 12–13 and what every solver shares.
+"""The optimal control problem of eq. 12–13 as data: :class:`OcpProblem` and its bounds.
 
     minimise   Σ_i ‖w ⊙ (v_i − v_ref,i)‖² + η ‖ξ_i − ξ_ref,i‖²                      (eq. 12)
     over       v_0..v_{N−1}, ξ_0..ξ_{N−1}
@@ -7,10 +7,10 @@
                v_min,i ≤ v_i ≤ v_max,i,  ξ_min ≤ ξ_i ≤ ξ_max
 
 h is the exact step of the prediction model eq. 5/10 (Λ and F_ext held at their values at t_j;
-H_i from K_ref(t_j + iΔt), eq. 6), see :mod:`.oscillator`. This module holds the problem
-(:class:`OcpProblem`, JSON-serialisable), its preparation into a :class:`Horizon` (the double
-diagonalisation of every step in slot order), the exact prediction, the cost, the terminal
-check, and the result type :class:`Solution` shared by every solver backend.
+H_i from K_ref(t_j + iΔt), eq. 6), see :mod:`.oscillator`. The problem is JSON-serialisable
+(the PROBLEM.json of ``vicmpc solve``). :mod:`.horizon` prepares it for solving (the double
+diagonalisation of every step in slot order, the exact prediction, the cost, the terminal
+check); :mod:`.solution` holds the result type shared by every solver backend.
 """
 
 from __future__ import annotations
@@ -20,11 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .diagonalisation import ModeTracker, damping, stiffness
 from .errors import ProblemError
 from .inputs import number, numeric_array
-from .oscillator import modal_step_np, transition_np
-from .tick import horizon_modes
 
 #: Largest horizon (steps) and task dimension a PROBLEM.json may ask for (the wire protocol's
 #: N limit; m: two rigid bodies' task coordinates).
@@ -257,239 +254,3 @@ def _bounds(data: dict[str, Any]) -> OcpBounds:
     if not isinstance(given, dict) or set(given) - set(fields):
         raise ProblemError(f"bounds is an object with some of the keys {fields}, got {given!r}")
     return OcpBounds(**{k: number(v, f"bounds.{k}", ProblemError) for k, v in given.items()})
-
-
-@dataclass(frozen=True)
-class Horizon:
-    """A problem prepared for solving: eq. 6 at every step, in slot order.
-
-    Attributes:
-        problem: the problem.
-        H: slot-ordered H_i for i = 0..N (N+1, m, m).
-        v_ref: reference transformed eigenvalues v_ref,i (N, m).
-        modal_force: f_i = H_i⁻¹ F_ext (N, m).
-        target: [K_ref(T)⁻¹ F_ext; 0] (2m,).
-        v_lower, v_upper: bounds on v_i (N, m).
-    """
-
-    problem: OcpProblem
-    H: np.ndarray
-    v_ref: np.ndarray
-    modal_force: np.ndarray
-    target: np.ndarray
-    v_lower: np.ndarray
-    v_upper: np.ndarray
-
-    @property
-    def m(self) -> int:
-        return self.problem.m
-
-    @property
-    def N(self) -> int:
-        return self.problem.N
-
-    @property
-    def dt(self) -> float:
-        return self.problem.dt
-
-
-def reference_modes(Lambda: np.ndarray, K_ref: np.ndarray,
-                    H0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 6 for Λ and each K_ref(t_j + iΔt) of a stack (N+1, m, m), slots continuing H0
-    (None: ordered by the task axes): H (N+1, m, m) and v_ref (N+1, m). The loop checks a
-    received plan against the bounds of these (:mod:`.safety`), as the optimiser solved it."""
-    modes = None if H0 is None else horizon_modes(Lambda, K_ref, H0)
-    return modes or ModeTracker(H0).update_many(Lambda, K_ref)
-
-
-def prepare(problem: OcpProblem) -> Horizon:
-    """Double-diagonalise every step of the horizon with continuous slots (eq. 6)."""
-    H, v_ref = reference_modes(problem.Lambda, problem.K_ref, problem.H0)
-    N, m = problem.N, problem.m
-    # H_i⁻¹ F for every step in one batched LAPACK call (the same solves, one at a time)
-    force = np.broadcast_to(np.asarray(problem.F_ext, dtype=float), (N, m))[..., None]
-    modal_force = np.linalg.solve(H[:N], force)[..., 0]
-    target = np.concatenate([np.linalg.solve(problem.K_ref[-1], problem.F_ext), np.zeros(m)])
-    v_lower, v_upper = problem.bounds.v_box(v_ref[:-1])
-    return Horizon(
-        problem=problem,
-        H=H,
-        v_ref=v_ref[:-1],
-        modal_force=modal_force,
-        target=target,
-        v_lower=v_lower,
-        v_upper=v_upper,
-    )
-
-
-def predict(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """Exact prediction z_0..z_N (N+1, 2m) of eq. 10–11 for the plan (v, ξ), each (N, m)."""
-    m, N, dt = horizon.m, horizon.N, horizon.dt
-    transitions = transition_np(v, xi, dt)  # all steps at once; the steps are small products
-    H = horizon.H[:N]
-    H_inv_T = np.linalg.inv(H).transpose(0, 2, 1)
-    z = np.empty((N + 1, 2 * m))
-    z[0] = horizon.problem.z0
-    for i in range(N):
-        eta, eta_rate = modal_step_np(
-            H[i].T @ z[i, :m], H[i].T @ z[i, m:], v[i], xi[i], horizon.modal_force[i], dt,
-            transition=tuple(entry[i] for entry in transitions))
-        z[i + 1, :m] = H_inv_T[i] @ eta
-        z[i + 1, m:] = H_inv_T[i] @ eta_rate
-    return z
-
-
-def cost(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> float:
-    """Objective of eq. 12."""
-    p = horizon.problem
-    return float(np.sum((p.w * (v - horizon.v_ref)) ** 2) + p.eta * np.sum((xi - p.xi_ref) ** 2))
-
-
-def terminal_excess(horizon: Horizon, z_N: np.ndarray) -> np.ndarray:
-    """|z_N − target| − ε element-wise (2m,): ≤ 0 where eq. 13 holds."""
-    return np.abs(z_N - horizon.target) - horizon.problem.eps
-
-
-def terminal_ok(horizon: Horizon, v: np.ndarray, xi: np.ndarray, slack: float = 1e-3) -> bool:
-    """Whether the plan meets eq. 13 under the exact dynamics, within ``slack`` · ε."""
-    excess = terminal_excess(horizon, predict(horizon, v, xi)[-1])
-    return bool(np.all(excess <= slack * horizon.problem.eps))
-
-
-def plan_shift(horizon: Horizon, warm: Solution) -> int:
-    """Whole steps Δt from the previous plan's t_j to this problem's (0 ≤ shift < N)."""
-    p = horizon.problem
-    shift = int(round((p.t0 - warm.t0) / p.dt)) if warm.dt > 0 else 0
-    return min(max(shift, 0), p.N - 1)
-
-
-def shift_rows(per_step: np.ndarray, shift: int) -> np.ndarray:
-    """Per-step rows moved ``shift`` steps earlier, the last row repeated into the tail."""
-    return np.concatenate([per_step[shift:], np.repeat(per_step[-1:], shift, axis=0)])
-
-
-def initial_guess(horizon: Horizon, warm: Solution | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Plan to start a solver from: the previous plan shifted to t_j, else the references.
-
-    The previous plan is shifted by the whole steps between its t_j and this one, its tail
-    repeated, and clipped into the bounds.
-    """
-    p = horizon.problem
-    if warm is None or warm.v.shape != (p.N, p.m):
-        return horizon.v_ref.copy(), p.xi_ref.copy()
-    shift = plan_shift(horizon, warm)
-    v = np.clip(shift_rows(warm.v, shift), horizon.v_lower, horizon.v_upper)
-    xi = shift_rows(warm.xi, shift)
-    xi = np.clip(xi, p.bounds.xi_min, p.bounds.xi_max)
-    return v, xi
-
-
-@dataclass(frozen=True)
-class Solution:
-    """Result of one solve, in the style of qpsolvers' ``Solution``.
-
-    Attributes:
-        found: True only if the solver converged *and* the plan meets the terminal box under
-            the exact dynamics. A failed or late solve is never ``found``.
-        status: the backend's status string (e.g. Ipopt's ``Solve_Succeeded``).
-        solver: backend name.
-        v: the whole plan of transformed eigenvalues v_0..v_{N−1} per slot (N, m).
-        xi: the whole plan of damping ratios ξ_0..ξ_{N−1} per slot (N, m).
-        H: the slot-ordered H_i the plan refers to (N, m, m).
-        t0: the sample time t_j the plan starts at, in [s].
-        dt: the plan's step Δt in [s].
-        cost: objective of eq. 12 at the plan.
-        iterations: solver iterations.
-        wall_s: solve wall time in [s].
-        terminal_excess: |z_N − target| − ε under the exact dynamics (2m,).
-    """
-
-    found: bool
-    status: str
-    solver: str
-    v: np.ndarray
-    xi: np.ndarray
-    H: np.ndarray
-    t0: float
-    dt: float
-    cost: float
-    iterations: int
-    wall_s: float
-    terminal_excess: np.ndarray
-
-    @property
-    def N(self) -> int:
-        return self.v.shape[0]
-
-    def stiffness_plan(self) -> np.ndarray:
-        """K_i = H_i diag(v_i) H_iᵀ (eq. 8) for every step (N, m, m)."""
-        return np.stack([stiffness(H, v) for H, v in zip(self.H, self.v, strict=True)])
-
-    def damping_plan(self) -> np.ndarray:
-        """D_i = 2 H_i diag(ξ_i ⊙ √v_i) H_iᵀ (eq. 9) for every step (N, m, m)."""
-        return np.stack(
-            [damping(H, v, xi) for H, v, xi in zip(self.H, self.v, self.xi, strict=True)]
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON printed by ``vicmpc solve``."""
-        return {
-            "found": self.found,
-            "status": self.status,
-            "solver": self.solver,
-            "v": self.v.tolist(),
-            "xi": self.xi.tolist(),
-            "cost": self.cost,
-            "iterations": self.iterations,
-            "wall_s": self.wall_s,
-            "t0": self.t0,
-            "dt": self.dt,
-            "terminal_excess": self.terminal_excess.tolist(),
-            "K": self.stiffness_plan().tolist(),
-            "D": self.damping_plan().tolist(),
-        }
-
-
-def make_solution(
-    horizon: Horizon,
-    v: np.ndarray,
-    xi: np.ndarray,
-    *,
-    converged: bool,
-    status: str,
-    solver: str,
-    iterations: int,
-    wall_s: float,
-    final_state=None,
-) -> Solution:
-    """Assemble a :class:`Solution`, re-checking eq. 13 with the exact dynamics.
-
-    ``final_state`` is an optional callable (v, ξ) ↦ z_N that replaces :func:`predict` for
-    the check, e.g. a solver's compiled exact rollout (tested equal to :func:`predict`).
-    """
-    finite = bool(np.all(np.isfinite(v)) and np.all(np.isfinite(xi)))
-    if finite:
-        z_N = final_state(v, xi) if final_state is not None else predict(horizon, v, xi)[-1]
-        excess = terminal_excess(horizon, z_N)
-        objective = cost(horizon, v, xi)
-    else:
-        excess = np.full(2 * horizon.m, np.inf)
-        objective = float("inf")
-    in_bounds = finite and bool(np.all(v > 0))
-    found = converged and in_bounds and bool(np.all(excess <= 1e-3 * horizon.problem.eps))
-    if converged and not found:
-        status = f"{status} (terminal box violated under exact dynamics)"
-    return Solution(
-        found=found,
-        status=status,
-        solver=solver,
-        v=np.asarray(v, dtype=float),
-        xi=np.asarray(xi, dtype=float),
-        H=horizon.H[:-1].copy(),
-        t0=horizon.problem.t0,
-        dt=horizon.dt,
-        cost=objective,
-        iterations=int(iterations),
-        wall_s=float(wall_s),
-        terminal_excess=excess,
-    )

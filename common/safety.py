@@ -175,7 +175,7 @@ class PlanLimits:
 
     def check_box(self, v: np.ndarray, v_ref: np.ndarray) -> None:
         """Raise unless every v (N, m) is in the OCP's box of ``v_ref`` (N, m): the reference
-        eigenvalues v_ref,i the optimiser bounded (:func:`.ocp.reference_modes` of Λ(t_j) and
+        eigenvalues v_ref,i the optimiser bounded (:func:`.horizon.reference_modes` of Λ(t_j) and
         K_ref(t_j + iΔt), i = 0..N−1).
 
         Raises:

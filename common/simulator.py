@@ -17,9 +17,9 @@ import numpy as np
 from .errors import GainError
 from .loopcore import LoopCore, make_strategy, tick_fields
 from .mpc import MpcController, build_problem
-from .ocp import Solution
 from .plant import MujocoPlant
 from .scenarios import Scenario
+from .solution import Solution
 from .strategies import MpcStrategy
 from .trace import TraceBuilder
 

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from .diagonalisation import Modes, double_diagonalise
-from .ocp import Solution
+from .solution import Solution
 
 if TYPE_CHECKING:
     from .safety import GainLimits

@@ -6,7 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from vicmpc.common.ocp import Horizon
+from vicmpc.common.horizon import Horizon
 from vicmpc.common.solvers.kernels import bind, compile_functions
 from vicmpc.common.solvers.riccati import modal_data, newton_functions
 from vicmpc.common.solvers.transcription import modal_step_parameter_count

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import predict, prepare
+from vicmpc.common.horizon import predict, prepare
 from vicmpc.common.solvers import make_solver
 from vicmpc.services.supervisor.bench import (
     _own_closed_loops,

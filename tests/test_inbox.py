@@ -4,9 +4,10 @@ import numpy as np
 
 from vicmpc.common import protocol as P
 from vicmpc.common.diagonalisation import ModeTracker
+from vicmpc.common.horizon import prepare
 from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.mpc import MpcSettings, build_problem
-from vicmpc.common.ocp import OcpBounds, prepare
+from vicmpc.common.ocp import OcpBounds
 from vicmpc.common.safety import PlanLimits, sampled_v_max
 from vicmpc.common.schedules import Sinusoid, as_matrix
 from vicmpc.common.strategies import MpcStrategy

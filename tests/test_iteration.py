@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import prepare
+from vicmpc.common.horizon import prepare
 from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import KKT_FIELDS, STEP_FIELDS, IterationKernel

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from vicmpc.common.ocp import predict, prepare
+from vicmpc.common.horizon import predict, prepare
 from vicmpc.common.solvers.kernels import rollout_kernel
 
 from .support.problems import fr3_like_problem

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import OcpProblem, prepare
+from vicmpc.common.horizon import prepare
+from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration import IterationKernel

@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import prepare
+from vicmpc.common.horizon import prepare
 from vicmpc.common.solvers.riccati import (
     backward_substitution,
     cholesky,

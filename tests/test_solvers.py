@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vicmpc.common.errors import ProblemError
-from vicmpc.common.ocp import predict, prepare, terminal_excess
+from vicmpc.common.horizon import predict, prepare, terminal_excess
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver
 
 from .support.problems import fr3_like_problem

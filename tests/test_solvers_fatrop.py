@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import predict, prepare, terminal_excess
+from vicmpc.common.horizon import predict, prepare, terminal_excess
 from vicmpc.common.solvers.fatrop import FatropSolver, plan_of, stage_ordered
 from vicmpc.common.solvers.reference import ReferenceSolver
 

@@ -5,7 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import OcpProblem, predict, prepare, terminal_excess
+from vicmpc.common.horizon import predict, prepare, terminal_excess
+from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.solvers.interior import MULTISTART, InteriorPointSolver, InteriorSettings
 from vicmpc.common.solvers.reference import ReferenceSolver
 

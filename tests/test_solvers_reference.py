@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vicmpc.common.ocp import cost, predict, prepare, terminal_excess
+from vicmpc.common.horizon import cost, predict, prepare, terminal_excess
 from vicmpc.common.solvers.reference import ReferenceSolver
 
 from .support.problems import fr3_like_problem, infeasible_box_problem, scenario_a_problem

@@ -4,8 +4,8 @@ import numpy as np
 
 from vicmpc.common.diagonalisation import ModeTracker, stiffness
 from vicmpc.common.dynamics import TaskSpace
-from vicmpc.common.ocp import Solution
 from vicmpc.common.safety import GainLimits, SafetySettings
+from vicmpc.common.solution import Solution
 from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan
 
 LAMBDA = np.diag([3.0, 2.0])

@@ -1,7 +1,7 @@
 """Solver backends for the OCP of eq. 12–13, one module per backend, one result type.
 
 Every backend has ``name``, ``build(m, N)`` and ``solve(horizon, warm=None) -> Solution``
-(:class:`vicmpc.common.ocp.Solution`). Use :func:`make_solver` to pick one by name.
+(:class:`vicmpc.common.solution.Solution`). Use :func:`make_solver` to pick one by name.
 """
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ from __future__ import annotations
 from typing import Protocol
 
 from ..errors import ProblemError
-from ..ocp import Horizon, Solution
+from ..horizon import Horizon
+from ..solution import Solution
 
 
 class Solver(Protocol):

@@ -6,7 +6,7 @@ variable is O(1)), with the state given by the exact compiled rollout (:mod:`.ke
 - :func:`scaled_plan`: the scale, bounds, cost weights and centre of eq. 12 in x;
 - :func:`references_meet_box`: the exact shortcut — if v_ref, ξ_ref already meet the
   terminal box of eq. 13 they are the global optimum;
-- :func:`finish`: the :class:`~vicmpc.common.ocp.Solution`, late solves never found, the
+- :func:`finish`: the :class:`~vicmpc.common.solution.Solution`, late solves never found, the
   terminal box re-checked with the compiled exact rollout.
 """
 
@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..ocp import Horizon, Solution, make_solution
+from ..horizon import Horizon
+from ..solution import Solution, make_solution
 from .kernels import RolloutKernel, rollout_kernel
 
 

@@ -20,7 +20,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..ocp import Horizon, Solution, initial_guess, make_solution, predict
+from ..horizon import Horizon, predict
+from ..solution import Solution, initial_guess, make_solution
 from .nlp import NlpSolver
 from .transcription import (
     plan_parameter_symbols,

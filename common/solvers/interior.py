@@ -47,7 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..ocp import Horizon, Solution, initial_guess, plan_shift, shift_rows
+from ..horizon import Horizon
+from ..solution import Solution, initial_guess, plan_shift, shift_rows
 from .boundary import KKT, STEP, VALUES
 from .condensed import finish, references_meet_box, scaled_plan
 from .iteration import iteration_kernel

@@ -33,7 +33,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..ocp import Horizon
+from ..horizon import Horizon
 from . import native as native_code
 from .boundary import ACCEPT, EVALUATE, KKT, NEWTON, SCALARS, STEP, TRIAL, VALUES
 from .kernels import bind, compile_functions

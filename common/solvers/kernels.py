@@ -25,7 +25,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..ocp import Horizon
+from ..horizon import Horizon
 from .transcription import (
     inverse_bases,
     split_step_parameters,
@@ -180,7 +180,7 @@ class RolloutKernel:
 
     def plan_final(self, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
         """z_N for the plan (v, ξ), each (N, m), as a new array (for the exact check of
-        :func:`..ocp.make_solution`; the kernel must be loaded with the plan's horizon)."""
+        :func:`..solution.make_solution`; the kernel must be loaded with the plan's horizon)."""
         return self.final(np.hstack([v, xi])).copy()
 
 

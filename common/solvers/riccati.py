@@ -48,7 +48,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..ocp import Horizon
+from ..horizon import Horizon
 from ..oscillator import REGIMES, regime_index_ca, transition_regime_ca
 from .transcription import (
     inverse_bases,

@@ -2,7 +2,7 @@
 
 The exact step of eq. 10–11, written once in CasADi symbols: in modal coordinates (m
 independent oscillators) and in task coordinates, y ↦ H_i⁻ᵀ (modal step of H_iᵀ y); and the
-packings of a :class:`~vicmpc.common.ocp.Horizon` into per-step parameter columns that the
+packings of a :class:`~vicmpc.common.horizon.Horizon` into per-step parameter columns that the
 symbolic functions take (task coordinates, and modal coordinates with the basis change
 T_i = H_{i+1}ᵀ H_i⁻ᵀ).
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..ocp import Horizon
+from ..horizon import Horizon
 from ..oscillator import transition_ca
 
 

@@ -35,8 +35,8 @@ import numpy as np
 
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
+from vicmpc.common.horizon import reference_modes
 from vicmpc.common.mpc import MpcSettings, horizon_times
-from vicmpc.common.ocp import reference_modes
 from vicmpc.common.safety import PlanLimits
 from vicmpc.common.strategies import Plan
 

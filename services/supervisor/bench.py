@@ -38,10 +38,12 @@ import casadi as ca
 import numpy as np
 
 from vicmpc.common.dynamics import PoseReference, TaskDynamics, TaskSpace
-from vicmpc.common.ocp import OcpProblem, Solution, predict, prepare, terminal_excess
+from vicmpc.common.horizon import predict, prepare, terminal_excess
+from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.robot import FR3_HOME
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
+from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
 
 GRID_N = (10, 26, 30, 50, 100)

@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from vicmpc.common.errors import VicmpcError
+from vicmpc.common.horizon import prepare
 from vicmpc.common.inputs import output_dir, read_json
 from vicmpc.common.loopcore import STRATEGIES
 from vicmpc.common.metrics import summarise
-from vicmpc.common.ocp import OcpProblem, prepare
+from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.scenarios import SCENARIOS, make_scenario
 from vicmpc.common.simulator import run
 from vicmpc.common.solvers import DEFAULT_SOLVER, SOLVER_NAMES, make_solver

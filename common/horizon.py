@@ -1,0 +1,115 @@
+"""A problem of eq. 12–13 prepared for solving: eq. 6 at every step, the exact prediction.
+
+:func:`prepare` double-diagonalises Λ and every K_ref(t_j + iΔt) of an :class:`.ocp.OcpProblem`
+with continuous slots into a :class:`Horizon`; on it every solver backend shares the exact
+prediction of eq. 10–11 (:func:`predict`, the step of :mod:`.oscillator`), the cost of eq. 12
+and the terminal check of eq. 13.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .diagonalisation import ModeTracker
+from .ocp import OcpProblem
+from .oscillator import modal_step_np, transition_np
+from .tick import horizon_modes
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """A problem prepared for solving: eq. 6 at every step, in slot order.
+
+    Attributes:
+        problem: the problem.
+        H: slot-ordered H_i for i = 0..N (N+1, m, m).
+        v_ref: reference transformed eigenvalues v_ref,i (N, m).
+        modal_force: f_i = H_i⁻¹ F_ext (N, m).
+        target: [K_ref(T)⁻¹ F_ext; 0] (2m,).
+        v_lower, v_upper: bounds on v_i (N, m).
+    """
+
+    problem: OcpProblem
+    H: np.ndarray
+    v_ref: np.ndarray
+    modal_force: np.ndarray
+    target: np.ndarray
+    v_lower: np.ndarray
+    v_upper: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return self.problem.m
+
+    @property
+    def N(self) -> int:
+        return self.problem.N
+
+    @property
+    def dt(self) -> float:
+        return self.problem.dt
+
+
+def reference_modes(Lambda: np.ndarray, K_ref: np.ndarray,
+                    H0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 6 for Λ and each K_ref(t_j + iΔt) of a stack (N+1, m, m), slots continuing H0
+    (None: ordered by the task axes): H (N+1, m, m) and v_ref (N+1, m). The loop checks a
+    received plan against the bounds of these (:mod:`.safety`), as the optimiser solved it."""
+    modes = None if H0 is None else horizon_modes(Lambda, K_ref, H0)
+    return modes or ModeTracker(H0).update_many(Lambda, K_ref)
+
+
+def prepare(problem: OcpProblem) -> Horizon:
+    """Double-diagonalise every step of the horizon with continuous slots (eq. 6)."""
+    H, v_ref = reference_modes(problem.Lambda, problem.K_ref, problem.H0)
+    N, m = problem.N, problem.m
+    # H_i⁻¹ F for every step in one batched LAPACK call (the same solves, one at a time)
+    force = np.broadcast_to(np.asarray(problem.F_ext, dtype=float), (N, m))[..., None]
+    modal_force = np.linalg.solve(H[:N], force)[..., 0]
+    target = np.concatenate([np.linalg.solve(problem.K_ref[-1], problem.F_ext), np.zeros(m)])
+    v_lower, v_upper = problem.bounds.v_box(v_ref[:-1])
+    return Horizon(
+        problem=problem,
+        H=H,
+        v_ref=v_ref[:-1],
+        modal_force=modal_force,
+        target=target,
+        v_lower=v_lower,
+        v_upper=v_upper,
+    )
+
+
+def predict(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """Exact prediction z_0..z_N (N+1, 2m) of eq. 10–11 for the plan (v, ξ), each (N, m)."""
+    m, N, dt = horizon.m, horizon.N, horizon.dt
+    transitions = transition_np(v, xi, dt)  # all steps at once; the steps are small products
+    H = horizon.H[:N]
+    H_inv_T = np.linalg.inv(H).transpose(0, 2, 1)
+    z = np.empty((N + 1, 2 * m))
+    z[0] = horizon.problem.z0
+    for i in range(N):
+        eta, eta_rate = modal_step_np(
+            H[i].T @ z[i, :m], H[i].T @ z[i, m:], v[i], xi[i], horizon.modal_force[i], dt,
+            transition=tuple(entry[i] for entry in transitions))
+        z[i + 1, :m] = H_inv_T[i] @ eta
+        z[i + 1, m:] = H_inv_T[i] @ eta_rate
+    return z
+
+
+def cost(horizon: Horizon, v: np.ndarray, xi: np.ndarray) -> float:
+    """Objective of eq. 12."""
+    p = horizon.problem
+    return float(np.sum((p.w * (v - horizon.v_ref)) ** 2) + p.eta * np.sum((xi - p.xi_ref) ** 2))
+
+
+def terminal_excess(horizon: Horizon, z_N: np.ndarray) -> np.ndarray:
+    """|z_N − target| − ε element-wise (2m,): ≤ 0 where eq. 13 holds."""
+    return np.abs(z_N - horizon.target) - horizon.problem.eps
+
+
+def terminal_ok(horizon: Horizon, v: np.ndarray, xi: np.ndarray, slack: float = 1e-3) -> bool:
+    """Whether the plan meets eq. 13 under the exact dynamics, within ``slack`` · ε."""
+    excess = terminal_excess(horizon, predict(horizon, v, xi)[-1])
+    return bool(np.all(excess <= slack * horizon.problem.eps))
