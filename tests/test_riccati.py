@@ -5,12 +5,6 @@ import numpy as np
 import pytest
 
 from vicmpc.common.horizon import prepare
-from vicmpc.common.solvers.riccati import (
-    backward_substitution,
-    cholesky,
-    forward_substitution,
-    symmetric_product,
-)
 from vicmpc.common.solvers.transcription import (
     split_step_parameters,
     step_expression,
@@ -86,46 +80,3 @@ def test_a_non_convex_system_reports_a_non_positive_pivot():
     kernel.r[:], kernel.P_N[:], kernel.p_N[:] = 0.0, 0.0, 0.0
     assert kernel.solve() <= 0.0
     assert np.all(np.isfinite(kernel.dx))
-
-
-def test_unrolled_cholesky_substitutions_and_symmetric_product():
-    rng = np.random.default_rng(23)
-    A = rng.normal(size=(5, 5))
-    M = A @ A.T + 5 * np.eye(5)
-    b = rng.normal(size=(5, 2))
-    S, B = ca.SX.sym("S", 5, 5), ca.SX.sym("B", 5, 2)
-    L, pivot = cholesky(S)
-    X = backward_substitution(L, forward_substitution(L, B))
-    f = ca.Function("f", [S, B], [X, pivot, symmetric_product(B.T, B.T)])
-    x, p, BBt = f(M, b)
-    assert np.allclose(np.array(x), np.linalg.solve(M, b), rtol=1e-12)
-    assert float(p) > 0.0
-    assert np.allclose(np.array(BBt), b @ b.T, rtol=1e-12)
-    _, p, _ = f(-M, b)
-    assert float(p) < 0.0
-
-
-def test_switched_stages_equal_the_three_branch_stages_in_every_regime():
-    """Choosing each mode's regime at run time gives the same step and derivatives (and the
-    same sparsity) as evaluating all three regimes, under-, over- and near-critically
-    damped."""
-    from vicmpc.common.solvers.riccati import _stage_functions, _switched_stage_functions
-
-    m = 6
-    reference, switched = _stage_functions(m), _switched_stage_functions(m)
-    for a, b in zip(reference, switched, strict=True):
-        assert [a.sparsity_out(i) for i in range(a.n_out())] == \
-            [b.sparsity_out(i) for i in range(b.n_out())]
-    rng = np.random.default_rng(4)
-    for xi in (rng.uniform(0.05, 0.9, m), rng.uniform(1.1, 3.0, m),
-               1.0 + rng.normal(scale=1e-4, size=m)):
-        x = np.r_[rng.uniform(0.05, 3.0, m), xi]
-        T = np.eye(m) + 0.1 * rng.normal(size=(m, m))
-        p = np.r_[T.ravel(order="F"), rng.normal(size=m), 1.0 / 30.0]
-        scale = np.r_[rng.uniform(1.0, 3000.0, m), np.ones(m)]
-        args = (rng.normal(size=2 * m), x, p, scale)
-        for a, b, extra in ((reference[0], switched[0], ()),
-                            (reference[1], switched[1], (rng.normal(size=2 * m),))):
-            for u, w in zip(a(*args, *extra), b(*args, *extra), strict=True):
-                u, w = np.array(ca.densify(u)), np.array(ca.densify(w))
-                assert np.allclose(u, w, rtol=1e-12, atol=1e-12 * np.abs(u).max())

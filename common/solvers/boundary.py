@@ -22,7 +22,7 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
-from .riccati import MODE_DERIVATIVES
+from .stages import MODE_DERIVATIVES
 from .transcription import modal_step_parameter_count
 
 

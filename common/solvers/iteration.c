@@ -24,7 +24,7 @@
 
 enum { M = VICMPC_M, NS = 2 * VICMPC_M, PARAMS = VICMPC_M * VICMPC_M + VICMPC_M + 1 };
 
-/* floor of a Cholesky pivot relative to the largest diagonal entry (riccati.PIVOT_FLOOR) */
+/* floor of a Cholesky pivot relative to the largest diagonal entry (unrolled.PIVOT_FLOOR) */
 static const double PIVOT_FLOOR = VICMPC_PIVOT_FLOOR;
 
 /* One per-step block with one 2×2 block per mode: b[row half][column half][mode]. */
@@ -138,7 +138,7 @@ static void add_block(const modal_block *X, double A[NS][NS])
 }
 
 /* Cholesky factor L (row-major, lower) of the symmetric A (its lower triangle is read), as
- * riccati.cholesky: a failed pivot (≤ 0 or NaN) is floored so the factor stays finite; the
+ * unrolled.cholesky: a failed pivot (≤ 0 or NaN) is floored so the factor stays finite; the
  * returned pivot is the first failed one, else the least. */
 static double cholesky(double A[NS][NS], double L[NS][NS])
 {
@@ -447,11 +447,11 @@ int vicmpc_accept(int nw, int ny, double **arg)
 
 /* ---- derivatives, KKT scalars and trial points: iteration.py's ``evaluate`` and ``trial``
  * The modes' exact steps and their derivatives are CasADi-generated functions prepended to
- * this file (riccati.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
+ * this file (stages.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
  * vicmpc_mode_step_<regime>); VICMPC_MODE_WORK is their largest work array and
  * VICMPC_SERIES_LIMIT the regime switch of oscillator.regime_index_ca. */
 
-/* one mode's outputs (riccati.MODE_DERIVATIVES) and where each part starts */
+/* one mode's outputs (stages.MODE_DERIVATIVES) and where each part starts */
 enum {
     DERIVATIVES = VICMPC_MODE_OUTPUTS, AT_PHI = VICMPC_AT_PHI, AT_B = VICMPC_AT_B,
     AT_HESS_POS = VICMPC_AT_HESS_POS, AT_HESS_RATE = VICMPC_AT_HESS_RATE,
@@ -466,7 +466,7 @@ static int regime(double v, double xi, double dt)
 }
 
 /* One mode's step of plan entry (x_v, x_ξ) with scale (s_v, s_ξ) from (η, η̇): its value
- * (``out`` 2) or, with ``derivatives``, all 26 outputs of riccati.mode_derivative_functions. */
+ * (``out`` 2) or, with ``derivatives``, all 26 outputs of stages.mode_derivative_functions. */
 static void mode_step(int derivatives, double eta, double eta_rate, double xv, double xxi,
                       double f, double dt, double sv, double sxi, double *out)
 {

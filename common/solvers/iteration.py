@@ -237,7 +237,7 @@ class IterationKernel:
         self.dw, self.dy = np.zeros(nw), np.zeros(n)
         self.dzl, self.dzu = np.zeros(nw), np.zeros(nw)
         self.step_info = np.zeros(STEP.size)
-        self.pivots = np.zeros(N)  #: each step's pivot (:func:`.riccati.cholesky`)
+        self.pivots = np.zeros(N)  #: each step's pivot (:func:`.unrolled.cholesky`)
         moves = (self.dw, self.dy, self.dzl, self.dzu)
         #: the directions and step scalars of :meth:`again` (the Newton step's stay intact)
         self.correction = tuple(np.zeros_like(move) for move in moves)

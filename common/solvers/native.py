@@ -6,7 +6,7 @@ copies between sub-functions and, for the Riccati recursion, ~9 500 scalar tempo
 step. ``iteration.c`` computes the same functions on the problem's structure: the Riccati
 recursion on small dense row-major blocks (loops over contiguous rows the compiler
 vectorises), the modal rollout and the costates as plain loops around the per-mode exact
-step and its derivatives, which stay CasADi-generated (:func:`.riccati.
+step and its derivatives, which stay CasADi-generated (:func:`.stages.
 mode_derivative_functions`, prepended to the source), plus ``accept``, the step from one
 iterate to the next, and ``solve``, :meth:`.interior.InteriorPointSolver._iterate`'s loop
 over them (the same decisions, bit for bit). Compiled per task dimension m (-O3
@@ -44,7 +44,8 @@ from .boundary import (
     dimensions,
 )
 from .kernels import build_library
-from .riccati import MODE_DERIVATIVES, PIVOT_FLOOR, mode_derivative_functions
+from .stages import MODE_DERIVATIVES, mode_derivative_functions
+from .unrolled import PIVOT_FLOOR
 
 SOURCE = Path(__file__).with_name("iteration.c")
 #: compiler flags, tried in order: for the machine it runs on (so the cache key names the
