@@ -16,7 +16,7 @@ from vicmpc.common.solvers.boundary import (
     Layout,
     c_header,
 )
-from vicmpc.common.solvers.iteration import IterationKernel
+from vicmpc.common.solvers.iteration_kernel import IterationKernel
 
 SOURCE = native.SOURCE.read_text()
 

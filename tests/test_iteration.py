@@ -6,7 +6,7 @@ import pytest
 from vicmpc.common.horizon import prepare
 from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
-from vicmpc.common.solvers.iteration import KKT_FIELDS, STEP_FIELDS, IterationKernel
+from vicmpc.common.solvers.iteration_kernel import KKT_FIELDS, STEP_FIELDS, IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
 
 from .newton_kernel import newton_kernel

@@ -7,7 +7,7 @@ from vicmpc.common.horizon import prepare
 from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.solvers import native as native_code
 from vicmpc.common.solvers.condensed import scaled_plan
-from vicmpc.common.solvers.iteration import IterationKernel
+from vicmpc.common.solvers.iteration_kernel import IterationKernel
 
 from .support.problems import fr3_like_problem
 

@@ -51,7 +51,7 @@ from ..horizon import Horizon
 from ..solution import Solution, initial_guess, plan_shift, shift_rows
 from .boundary import KKT, STEP, VALUES
 from .condensed import finish, references_meet_box, scaled_plan
-from .iteration import iteration_kernel
+from .iteration_kernel import iteration_kernel
 from .kernels import rollout_kernel
 
 #: Starts from the references, each (μ_0, objective curvature), that together reach FATROP's

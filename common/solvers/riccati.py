@@ -35,11 +35,11 @@ machine):
   factor then uses a floor) and the caller must regularise;
 - resolve: the same solve for new r, p_N with the stored L, W, in O(N (2m)²).
 
-:mod:`.iteration` composes them with the interior point's vector work and binds them to
-numpy arrays (:func:`modal_data` gives a horizon's inputs). Where a C compiler is present
-the iteration runs the same recursion hand-written (:mod:`.native`), around the per-mode
-functions of :func:`.stages.mode_derivative_functions`; these stay the specification it is
-tested against and the fallback.
+:mod:`.iteration` composes them with the interior point's vector work and
+:mod:`.iteration_kernel` binds those to numpy arrays (:func:`modal_data` gives a horizon's
+inputs). Where a C compiler is present the iteration runs the same recursion hand-written
+(:mod:`.native`), around the per-mode functions of :func:`.stages.mode_derivative_functions`;
+these stay the specification it is tested against and the fallback.
 """
 
 from __future__ import annotations
