@@ -202,7 +202,7 @@ def _own_loop(loop_in_c: bool, m: int, N: int, count: int):
 
 @pytest.mark.parametrize("m, N", [(6, 30), (1, 100)])
 def test_the_loop_in_c_takes_the_python_loops_path(m, N):
-    """vicmpc_solve makes the same decisions as InteriorPointSolver._iterate: the same
+    """vicmpc_solve makes the same decisions as interior_loop.iterate in Python: the same
     iterations and bit for bit the same plans, through the transient of a closed loop."""
     python, in_c = _own_loop(False, m, N, 8), _own_loop(True, m, N, 8)
     assert [s.iterations for s in in_c] == [s.iterations for s in python]

@@ -32,8 +32,8 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
-  update, inertia correction, filter) here in :meth:`InteriorPointSolver._iterate`. With
-  the hand-written kernels that loop runs in C as well (``vicmpc_solve``), taking the same
+  update, inertia correction, filter) in :func:`.interior_loop.iterate`. With the
+  hand-written kernels that loop runs in C as well (``vicmpc_solve``), taking the same
   decisions bit for bit (``tests/test_native.py``).
 
 ``vicmpc bench mpc`` measures it against the reference's Ipopt on the same problems (time,
@@ -49,8 +49,8 @@ import numpy as np
 
 from ..horizon import Horizon
 from ..solution import Solution, initial_guess, plan_shift, shift_rows
-from .boundary import KKT, STEP, VALUES
 from .condensed import finish, references_meet_box, scaled_plan
+from .interior_loop import Iterate, iterate
 from .iteration_kernel import iteration_kernel
 from .kernels import rollout_kernel
 
@@ -117,17 +117,6 @@ MULTISTART = InteriorSettings(
     cold_starts=REFERENCE_STARTS, cold_starts_when_warm=1, recentred_warm=(1e-1, 10.0))
 
 
-@dataclass
-class _Iterate:
-    """Primal w = [x.ravel(); s] (2mN + 2m), terminal multipliers y (2m,), and the
-    multipliers zl, zu of w's lower and upper bounds (a start, or a solve's last iterate)."""
-
-    w: np.ndarray
-    y: np.ndarray
-    zl: np.ndarray
-    zu: np.ndarray
-
-
 class _Problem:
     """The scaled problem of one horizon, for the iteration kernel (:meth:`load`).
 
@@ -166,37 +155,6 @@ class _Problem:
         return w[self.nx:]
 
 
-class _KktError:
-    """Ipopt's scaled optimality error of the barrier problem, as a function of μ (μ = 0: of
-    the NLP itself), from the kernel's scalars at the evaluated iterate; ``theta`` = ‖c‖₁."""
-
-    def __init__(self, kkt: np.ndarray, n_bounds: int, n_multipliers: int):
-        values = kkt.tolist()
-        self.stationarity, self.feasibility = values[KKT.stationarity], values[KKT.feasibility]
-        self.theta = values[KKT.theta]
-        self.product_min, self.product_max = values[KKT.product_min], values[KKT.product_max]
-        self.scale = max(1.0, values[KKT.multiplier_sum]
-                         / (100.0 * (2 * n_bounds + n_multipliers)))
-
-    def __call__(self, mu: float) -> float:
-        complementarity = max(self.product_max - mu, mu - self.product_min)
-        return max(self.stationarity / self.scale, self.feasibility,
-                   complementarity / self.scale)
-
-
-class _Filter:
-    """The (θ, φ) pairs a trial point must not be dominated by (Wächter & Biegler 2006)."""
-
-    def __init__(self):
-        self._pairs: list[tuple[float, float]] = []
-
-    def add(self, theta: float, phi: float) -> None:
-        self._pairs.append((theta, phi))
-
-    def dominates(self, theta: float, phi: float) -> bool:
-        return any(theta >= t and phi >= p for t, p in self._pairs)
-
-
 class InteriorPointSolver:
     """Primal–dual interior point with Riccati-based Newton steps (module docstring).
 
@@ -204,8 +162,9 @@ class InteriorPointSolver:
         max_wall_s: hard wall-time limit per solve in [s]; past it the solve is not found.
         settings: tolerances, starting rules and scaling.
         compiled: use compiled kernels (falls back to CasADi's virtual machine).
-        loop_in_c: with the hand-written kernels, run :meth:`_iterate`'s loop in C too
-            (``vicmpc_solve``, the same method); else here, in Python.
+        loop_in_c: with the hand-written kernels, run the loop of
+            :func:`.interior_loop.iterate` in C too (``vicmpc_solve``, the same method);
+            else in Python.
     """
 
     name = "fast"
@@ -216,7 +175,7 @@ class InteriorPointSolver:
         self.settings = settings or InteriorSettings()
         self.compiled = compiled
         self.loop_in_c = loop_in_c
-        self._last: tuple[Solution, _Iterate] | None = None  # last plan, its final iterate
+        self._last: tuple[Solution, Iterate] | None = None  # last plan, its final iterate
 
     def build(self, m: int, N: int) -> None:
         """Build and compile the kernels of this shape (cached; outside the wall-time limit)."""
@@ -238,7 +197,7 @@ class InteriorPointSolver:
         settings = self.settings
         previous = self._last[1] if self._last is not None and warm is self._last[0] else None
         problems: dict[float, _Problem] = {}
-        attempts: list[tuple[Solution, _Iterate, float]] = []  # and the objective's scale
+        attempts: list[tuple[Solution, Iterate, float]] = []  # and the objective's scale
         iterations = 0
         for guess, duals, mu, curvature, cap, rescue in self._runs(warm):
             found = any(attempt[0].found for attempt in attempts)
@@ -249,10 +208,11 @@ class InteriorPointSolver:
                 problems[curvature] = _Problem(horizon, self.compiled, curvature)
             problem = problems[curvature]
             problem.load()
-            it, converged, status, more = self._iterate(
-                problem, self._starting_point(horizon, problem, guess,
-                                              previous if duals else None, mu),
-                start, cap, wall)
+            it, converged, status, more = iterate(
+                problem.kernel, self._starting_point(horizon, problem, guess,
+                                                     previous if duals else None, mu),
+                start, cap, wall, tol=settings.tol, max_corrections=settings.max_corrections,
+                in_c=self.loop_in_c)
             iterations += more
             if found and status == "Maximum_WallTime_Exceeded":
                 break  # a start for a lower cost cut at its share of the limit: dropped
@@ -265,9 +225,9 @@ class InteriorPointSolver:
         best, it, scale = min(plans, key=lambda a: a[0].cost) if plans else attempts[0]
         ratio = problems[settings.cold_starts[0][1]].objective_scale / scale \
             if settings.cold_starts[0][1] in problems else 1.0
-        iterate = _Iterate(w=it.w, y=it.y * ratio, zl=it.zl * ratio, zu=it.zu * ratio)
+        final = Iterate(w=it.w, y=it.y * ratio, zl=it.zl * ratio, zu=it.zu * ratio)
         return self._result(horizon, np.hstack([best.v, best.xi]), best.found,
-                            best.status, iterations, start, iterate)
+                            best.status, iterations, start, final)
 
     def _runs(self, warm: Solution | None) -> list[tuple]:
         """The starts of one solve, in order, each (plan to start from or None for the
@@ -291,50 +251,8 @@ class InteriorPointSolver:
                  for mu, curvature in settings.rescue_starts if (mu, curvature) not in tried]
         return runs
 
-    def _iterate(self, problem: _Problem, begin: tuple[_Iterate, float], start: float,
-                 max_iter: int, wall_s: float):
-        """At most ``max_iter`` interior-point iterations from an iterate and its μ, until
-        ``wall_s`` in [s] after ``start``; returns (last iterate, converged, status,
-        iterations). The iterate lives in the kernel's arrays (``w``, ``y``, ``zl``,
-        ``zu``) while it runs."""
-        first, mu = begin
-        kernel, tol = problem.kernel, self.settings.tol
-        kernel.w[:], kernel.y[:], kernel.zl[:], kernel.zu[:] = first.w, first.y, first.zl, first.zu
-        if self.loop_in_c and kernel.native:
-            status, iterations, _ = kernel.solve(
-                mu, max_iter, wall_s - (time.perf_counter() - start), tol,
-                self.settings.max_corrections)
-            return self._snapshot(kernel), status == "Solve_Succeeded", status, iterations
-        status, converged, iterations = "Maximum_Iterations_Exceeded", False, 0
-        filter_ = _Filter()
-        theta_bounds: tuple[float, float] | None = None
-        delta = 0.0
-        parts: tuple[float, float] | None = None  # the iterate's objective and barrier
-        for iterations in range(1, max_iter + 1):
-            if time.perf_counter() - start > wall_s:
-                status = "Maximum_WallTime_Exceeded"
-                break
-            kernel.evaluate()
-            kkt = _KktError(kernel.kkt, kernel.w.size, kernel.y.size)
-            if kkt(0.0) <= tol:
-                status, converged = "Solve_Succeeded", True
-                break
-            while mu > tol / 10.0 and kkt(mu) <= 10.0 * mu:
-                mu = max(tol / 10.0, min(0.2 * mu, mu**1.5))
-                filter_ = _Filter()
-            delta = self._factor(kernel, mu, delta)
-            if theta_bounds is None:
-                theta_bounds = (1e4 * max(1.0, kkt.theta), 1e-4 * max(1.0, kkt.theta))
-            parts = self._line_search(kernel, parts, kkt.theta, mu, filter_, theta_bounds)
-        return self._snapshot(kernel), converged, status, iterations
-
-    @staticmethod
-    def _snapshot(kernel) -> _Iterate:
-        return _Iterate(w=kernel.w.copy(), y=kernel.y.copy(), zl=kernel.zl.copy(),
-                        zu=kernel.zu.copy())
-
     def _starting_point(self, horizon, problem, warm, previous, mu_cold: float
-                        ) -> tuple[_Iterate, float]:
+                        ) -> tuple[Iterate, float]:
         """The shifted plan (or the references) strictly inside the bounds; the previous
         solve's multipliers shifted alike, else μ / distance; and the initial μ
         (``mu_cold`` without the previous solve's multipliers)."""
@@ -348,7 +266,7 @@ class InteriorPointSolver:
         w = np.clip(w, lower + margin, upper - margin)
         zl, zu = mu / (w - lower), mu / (upper - w)
         if previous is None:
-            return _Iterate(w=w, y=np.zeros(problem.eps.size), zl=zl, zu=zu), mu
+            return Iterate(w=w, y=np.zeros(problem.eps.size), zl=zl, zu=zu), mu
         y = previous.y.copy()
         if self.settings.warm_duals:
             shift = plan_shift(horizon, warm)
@@ -359,88 +277,13 @@ class InteriorPointSolver:
 
             zl = np.maximum(shifted(previous.zl), 1e-3 * zl)
             zu = np.maximum(shifted(previous.zu), 1e-3 * zu)
-        return _Iterate(w=w, y=y, zl=zl, zu=zu), mu
+        return Iterate(w=w, y=y, zl=zl, zu=zu), mu
 
-    @staticmethod
-    def _factor(kernel, mu: float, delta_last: float) -> float:
-        """Factor and solve the Newton system, with an inertia correction in the manner of
-        Ipopt's: δ = δ_last / 3 first (0 if the last iteration needed none), then, while a
-        pivot fails, δ grows by at least what the failed pivot lacks (and at least × 2).
-        Returns the δ used."""
-        tau = max(0.99, 1.0 - mu)
-        delta = delta_last / 3.0 if delta_last > 1e-8 else 0.0
-        while True:
-            pivot = kernel.newton(mu, delta, tau)
-            if pivot > 0.0 or delta > 1e20:
-                return delta
-            lacking = 1.25 * -pivot if np.isfinite(pivot) else 7.0 * delta
-            delta = max(2.0 * delta, delta + lacking, 1e-8)
-
-    def _line_search(self, kernel, parts, theta, mu, filter_, theta_bounds
-                     ) -> tuple[float, float] | None:
-        """Filter line search with second-order corrections on the kernel's last step; moves
-        the kernel's iterate to the accepted point and returns its (objective, barrier),
-        from which φ_μ = objective + μ · barrier for any μ (None if no trial was accepted).
-        ``parts`` is that pair at the current iterate if known, ``theta`` its ‖c‖₁."""
-        theta_max, theta_min = theta_bounds
-        tau = max(0.99, 1.0 - mu)
-        info = kernel.step_info.tolist()
-        slope, alpha_max = info[STEP.slope], info[STEP.alpha_primal]
-        alpha_dual = info[STEP.alpha_dual]
-        dw, w = kernel.dw, kernel.w
-        if parts is not None and np.isfinite(parts[1]):
-            phi_here = parts[0] + mu * parts[1]
-        else:
-            kernel.w_trial[:] = w
-            phi_here = kernel.trial(mu)[0]
-
-        def acceptable(alpha):
-            """(accepted, f-type) of ``kernel.w_trial``: the filter's test (Wächter &
-            Biegler 2006, §2.3)."""
-            phi_t, theta_t = kernel.trial(mu)
-            if not np.isfinite(phi_t) or theta_t > theta_max:
-                return False, False
-            if filter_.dominates(theta_t, phi_t):
-                return False, False
-            if slope < 0.0 and alpha * min(-slope, 1e100) ** 2.3 > theta**1.1 \
-                    and theta <= theta_min:
-                return phi_t <= phi_here + 1e-8 * alpha * slope, True
-            return theta_t <= (1.0 - 1e-5) * theta or phi_t <= phi_here - 1e-8 * theta, False
-
-        def trial_point(alpha, direction):
-            np.multiply(direction, alpha, out=kernel.w_trial)
-            kernel.w_trial += w
-
-        alpha = alpha_max
-        trial_point(alpha, dw)
-        accepted, f_type = acceptable(alpha)
-        if not accepted:  # second-order corrections: same factors, corrected residual
-            c_soc = alpha_max * kernel.c
-            for _ in range(self.settings.max_corrections):
-                c_soc = c_soc + kernel.c_trial
-                kernel.again(mu, tau, c_soc)
-                alpha_soc = float(kernel.correction_info[STEP.alpha_primal])
-                trial_point(alpha_soc, kernel.correction[0])
-                accepted, f_type = acceptable(alpha_max)
-                if accepted or alpha_soc < 0.5 * alpha_max:
-                    break
-        while not accepted and alpha > 1e-10:
-            alpha *= 0.5
-            trial_point(alpha, dw)
-            accepted, f_type = acceptable(alpha)
-        if not f_type:
-            filter_.add((1.0 - 1e-5) * theta, phi_here - 1e-8 * theta)
-        values = kernel.trial_values
-        accepted_parts = ((float(values[VALUES.objective]), float(values[VALUES.barrier]))
-                          if accepted else None)
-        kernel.accept(alpha, alpha_dual, mu)
-        return accepted_parts
-
-    def _result(self, horizon, u, converged, status, iterations, start, iterate) -> Solution:
+    def _result(self, horizon, u, converged, status, iterations, start, final) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,
                           iterations=iterations, start=start, max_wall_s=self.max_wall_s,
                           compiled=self.compiled)
-        self._last = (solution, iterate) if iterate is not None else None
+        self._last = (solution, final) if final is not None else None
         return solution
 
 

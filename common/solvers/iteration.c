@@ -418,7 +418,7 @@ int vicmpc_newton(int N, int factor, double **arg)
     return 0;
 }
 
-/* Accept a step (interior.InteriorPointSolver._line_search): w ← w_trial, y ← y + α·dy, and
+/* Accept a step (interior_loop._line_search): w ← w_trial, y ← y + α·dy, and
  * the bound multipliers z ← z + α_dual·dz kept within a factor κ of μ / distance (Ipopt's
  * κ_Σ). The arguments: boundary.ACCEPT. Returns 0. */
 int vicmpc_accept(int nw, int ny, double **arg)
@@ -641,12 +641,12 @@ int vicmpc_trial(int N, int unused, double **arg)
     return 0;
 }
 
-/* ---- the interior point's control flow: interior.InteriorPointSolver._iterate ------------
+/* ---- the interior point's control flow: interior_loop.iterate ----------------------------
  * The same iteration as the Python one (μ update, inertia correction, filter line search with
  * second-order corrections), calling the functions above on the argument arrays the Python
  * side prepared for them, so one call runs a whole solve from the iterate in w, y, zl, zu.
- * interior.py keeps the Python version (without a compiler, and as the readable statement
- * of the method); tests/test_native.py compares the two. */
+ * interior_loop.py keeps the Python version (without a compiler, and as the readable
+ * statement of the method); tests/test_native.py compares the two. */
 
 /* Python rounds every operation on its own: no fused multiply-adds here, so the C loop takes
  * the same decisions as the Python one (a last-bit difference can change the path through a
@@ -669,7 +669,7 @@ static double now_s(void)
 static double max2(double a, double b) { return a > b ? a : b; }
 static double min2(double a, double b) { return a < b ? a : b; }
 
-/* interior._KktError at μ from the evaluated scalars */
+/* interior_loop._KktError at μ from the evaluated scalars */
 static double kkt_error(const double *kkt, double scale, double mu)
 {
     const double complementarity = max2(kkt[KKT_PRODUCT_MAX] - mu, mu - kkt[KKT_PRODUCT_MIN]);
@@ -685,7 +685,7 @@ static void trial_at(const solve_calls *f, double mu, double *phi, double *theta
     *theta = f->trial[TRIAL_VALUES][VALUE_THETA];
 }
 
-/* interior.InteriorPointSolver._factor: the δ used */
+/* interior_loop._factor: the δ used */
 static double factor_with_correction(const solve_calls *f, double mu, double delta_last)
 {
     const double tau = max2(0.99, 1.0 - mu);
@@ -789,7 +789,7 @@ int vicmpc_solve(int N, int max_iter, double **arg)
             theta_min = 1e-4 * max2(1.0, theta);
             bounds_set = 1;
         }
-        /* the line search of interior.InteriorPointSolver._line_search */
+        /* the line search of interior_loop._line_search */
         const double tau = max2(0.99, 1.0 - mu);
         const double *info = f.newton[NEWTON_STEP_INFO], *dw = f.newton[NEWTON_DW];
         const double slope = info[STEP_SLOPE], alpha_max = info[STEP_ALPHA_PRIMAL];

@@ -192,7 +192,7 @@ class IterationKernel:
 
     def solve(self, mu: float, max_iter: int, wall_s: float, tol: float,
               max_corrections: int) -> tuple[str, int, float]:
-        """The whole iteration of :meth:`.interior.InteriorPointSolver._iterate` in C (only
+        """The whole iteration of :func:`.interior_loop.iterate` in C (only
         with :attr:`native`), from the iterate in ``w``, ``y``, ``zl``, ``zu`` and barrier
         parameter μ, at most ``max_iter`` iterations within ``wall_s`` seconds; returns
         (status, iterations, last μ) and leaves the last iterate in the arrays."""

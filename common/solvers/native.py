@@ -8,14 +8,14 @@ recursion on small dense row-major blocks (loops over contiguous rows the compil
 vectorises), the modal rollout and the costates as plain loops around the per-mode exact
 step and its derivatives, which stay CasADi-generated (:func:`.stages.
 mode_derivative_functions`, prepended to the source), plus ``accept``, the step from one
-iterate to the next, and ``solve``, :meth:`.interior.InteriorPointSolver._iterate`'s loop
+iterate to the next, and ``solve``, :func:`.interior_loop.iterate`'s loop
 over them (the same decisions, bit for bit). Compiled per task dimension m (-O3
 -march=native, about a second; cached like :mod:`.kernels`, keyed by the processor too) and
 called through ctypes with one array of pointers prepared once, so a call converts no
 arguments. Each function's arguments and the layout of its small vectors are declared once,
 in :mod:`.boundary`; the C enumerations and these bindings follow from that table.
 ``tests/test_native.py`` checks it equals CasADi's functions and the Python loop;
-without a compiler :mod:`.iteration` and :mod:`.interior` run those.
+without a compiler :mod:`.iteration` and :mod:`.interior_loop` run those.
 """
 
 from __future__ import annotations
@@ -205,13 +205,13 @@ class AcceptStep(_Call):
         super().__init__(ACCEPT, m, N, arrays)
 
 
-#: ``vicmpc_solve``'s statuses (:data:`.boundary.STATUS`), as interior.py names them
+#: ``vicmpc_solve``'s statuses (:data:`.boundary.STATUS`), as interior_loop.py names them
 SOLVE_STATUS = STATUS.pack(max_iter="Maximum_Iterations_Exceeded", converged="Solve_Succeeded",
                            wall_time="Maximum_WallTime_Exceeded")
 
 
 class Solve:
-    """``vicmpc_solve``: a whole interior-point solve (interior.py's ``_iterate``) in C, on the
+    """``vicmpc_solve``: a whole interior-point solve (interior_loop.py's ``iterate``) in C, on the
     argument arrays of the other calls (``evaluate``, ``newton``, ``again``, ``trial``,
     ``accept``, each a :class:`_Call` of the same kernel; they must outlive this object).
     :meth:`__call__` runs from the iterate in the kernel's arrays."""
