@@ -24,7 +24,7 @@
 
 enum { M = VICMPC_M, NS = 2 * VICMPC_M, PARAMS = VICMPC_M * VICMPC_M + VICMPC_M + 1 };
 
-/* floor of a Cholesky pivot relative to the largest diagonal entry (riccati.PIVOT_FLOOR) */
+/* floor of a Cholesky pivot relative to the largest diagonal entry (unrolled.PIVOT_FLOOR) */
 static const double PIVOT_FLOOR = VICMPC_PIVOT_FLOOR;
 
 /* One per-step block with one 2×2 block per mode: b[row half][column half][mode]. */
@@ -138,7 +138,7 @@ static void add_block(const modal_block *X, double A[NS][NS])
 }
 
 /* Cholesky factor L (row-major, lower) of the symmetric A (its lower triangle is read), as
- * riccati.cholesky: a failed pivot (≤ 0 or NaN) is floored so the factor stays finite; the
+ * unrolled.cholesky: a failed pivot (≤ 0 or NaN) is floored so the factor stays finite; the
  * returned pivot is the first failed one, else the least. */
 static double cholesky(double A[NS][NS], double L[NS][NS])
 {
@@ -418,7 +418,7 @@ int vicmpc_newton(int N, int factor, double **arg)
     return 0;
 }
 
-/* Accept a step (interior.InteriorPointSolver._line_search): w ← w_trial, y ← y + α·dy, and
+/* Accept a step (interior_loop._line_search): w ← w_trial, y ← y + α·dy, and
  * the bound multipliers z ← z + α_dual·dz kept within a factor κ of μ / distance (Ipopt's
  * κ_Σ). The arguments: boundary.ACCEPT. Returns 0. */
 int vicmpc_accept(int nw, int ny, double **arg)
@@ -447,11 +447,11 @@ int vicmpc_accept(int nw, int ny, double **arg)
 
 /* ---- derivatives, KKT scalars and trial points: iteration.py's ``evaluate`` and ``trial``
  * The modes' exact steps and their derivatives are CasADi-generated functions prepended to
- * this file (riccati.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
+ * this file (stages.mode_derivative_functions: vicmpc_mode_derivatives_<regime>,
  * vicmpc_mode_step_<regime>); VICMPC_MODE_WORK is their largest work array and
  * VICMPC_SERIES_LIMIT the regime switch of oscillator.regime_index_ca. */
 
-/* one mode's outputs (riccati.MODE_DERIVATIVES) and where each part starts */
+/* one mode's outputs (stages.MODE_DERIVATIVES) and where each part starts */
 enum {
     DERIVATIVES = VICMPC_MODE_OUTPUTS, AT_PHI = VICMPC_AT_PHI, AT_B = VICMPC_AT_B,
     AT_HESS_POS = VICMPC_AT_HESS_POS, AT_HESS_RATE = VICMPC_AT_HESS_RATE,
@@ -466,7 +466,7 @@ static int regime(double v, double xi, double dt)
 }
 
 /* One mode's step of plan entry (x_v, x_ξ) with scale (s_v, s_ξ) from (η, η̇): its value
- * (``out`` 2) or, with ``derivatives``, all 26 outputs of riccati.mode_derivative_functions. */
+ * (``out`` 2) or, with ``derivatives``, all 26 outputs of stages.mode_derivative_functions. */
 static void mode_step(int derivatives, double eta, double eta_rate, double xv, double xxi,
                       double f, double dt, double sv, double sxi, double *out)
 {
@@ -641,12 +641,12 @@ int vicmpc_trial(int N, int unused, double **arg)
     return 0;
 }
 
-/* ---- the interior point's control flow: interior.InteriorPointSolver._iterate ------------
+/* ---- the interior point's control flow: interior_loop.iterate ----------------------------
  * The same iteration as the Python one (μ update, inertia correction, filter line search with
  * second-order corrections), calling the functions above on the argument arrays the Python
  * side prepared for them, so one call runs a whole solve from the iterate in w, y, zl, zu.
- * interior.py keeps the Python version (without a compiler, and as the readable statement
- * of the method); tests/test_native.py compares the two. */
+ * interior_loop.py keeps the Python version (without a compiler, and as the readable
+ * statement of the method); tests/test_native.py compares the two. */
 
 /* Python rounds every operation on its own: no fused multiply-adds here, so the C loop takes
  * the same decisions as the Python one (a last-bit difference can change the path through a
@@ -669,7 +669,7 @@ static double now_s(void)
 static double max2(double a, double b) { return a > b ? a : b; }
 static double min2(double a, double b) { return a < b ? a : b; }
 
-/* interior._KktError at μ from the evaluated scalars */
+/* interior_loop._KktError at μ from the evaluated scalars */
 static double kkt_error(const double *kkt, double scale, double mu)
 {
     const double complementarity = max2(kkt[KKT_PRODUCT_MAX] - mu, mu - kkt[KKT_PRODUCT_MIN]);
@@ -685,7 +685,7 @@ static void trial_at(const solve_calls *f, double mu, double *phi, double *theta
     *theta = f->trial[TRIAL_VALUES][VALUE_THETA];
 }
 
-/* interior.InteriorPointSolver._factor: the δ used */
+/* interior_loop._factor: the δ used */
 static double factor_with_correction(const solve_calls *f, double mu, double delta_last)
 {
     const double tau = max2(0.99, 1.0 - mu);
@@ -789,7 +789,7 @@ int vicmpc_solve(int N, int max_iter, double **arg)
             theta_min = 1e-4 * max2(1.0, theta);
             bounds_set = 1;
         }
-        /* the line search of interior.InteriorPointSolver._line_search */
+        /* the line search of interior_loop._line_search */
         const double tau = max2(0.99, 1.0 - mu);
         const double *info = f.newton[NEWTON_STEP_INFO], *dw = f.newton[NEWTON_DW];
         const double slope = info[STEP_SLOPE], alpha_max = info[STEP_ALPHA_PRIMAL];

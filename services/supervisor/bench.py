@@ -29,7 +29,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from vicmpc.common.ocp import OcpProblem, Solution, predict, prepare, terminal_excess
+from vicmpc.common.horizon import predict, prepare, terminal_excess
+from vicmpc.common.ocp import OcpProblem
+from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
 
 from .bench_problems import closed_loop, closed_loop_problems, load_recorded

@@ -22,10 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from vicmpc.common.dynamics import PoseReference, TaskDynamics, TaskSpace
-from vicmpc.common.ocp import OcpProblem, Solution, predict, prepare
+from vicmpc.common.horizon import predict, prepare
+from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.robot import FR3_HOME
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
+from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
 
 
