@@ -1,4 +1,4 @@
-"""The fuzzer against the running services (tests/fuzzing.py makes the payloads).
+"""The fuzzer against the running services (tests/support/fuzzing.py makes the payloads).
 
 ``vicmpc up --clock realtime`` brings up the loop, the MPC and the supervisor as three
 processes on a loopback port of their own. While the loop follows the MPC's plans, more than
@@ -30,7 +30,7 @@ from vicmpc.common import protocol as P
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate, to_dict
 
-from .fuzzing import Fuzzer, Tally, plan
+from .support.fuzzing import Fuzzer, Tally, plan
 from .support.limits import limit_violations
 from .support.system import System, ended
 from .support.zenoh_io import StateWatch

@@ -9,7 +9,7 @@ from vicmpc.common.solvers.condensed import scaled_plan
 from vicmpc.common.solvers.iteration_kernel import KKT_FIELDS, STEP_FIELDS, IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
 
-from .newton_kernel import newton_kernel
+from .support.newton_kernel import newton_kernel
 from .support.problems import fr3_like_problem
 
 M_DIM, N_STEPS = 6, 8

@@ -11,7 +11,7 @@ from vicmpc.common.solvers.transcription import (
     step_parameters,
 )
 
-from .newton_kernel import newton_kernel
+from .support.newton_kernel import newton_kernel
 from .support.problems import fr3_like_problem
 
 
