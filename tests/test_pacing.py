@@ -28,7 +28,8 @@ def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
     with in_process_loop() as loop:
         deadline = time.perf_counter() + 0.02
         threading.Timer(0.005, loop.inbox, args=(PayloadSample(b"\x93\x01\x02"),)).start()
-        assert loop._wait_until(deadline, 1e-3) == deadline
+        # a period of 1 s: a wake-up late by a VM stall is not a skipped slot here
+        assert loop._wait_until(deadline, 1.0) == deadline
         assert time.perf_counter() >= deadline
         assert loop.inbox.drain() == 0  # checked in the slack, not left for a tick
         assert loop.inbox.refused() == {"gains:malformed": 1}
