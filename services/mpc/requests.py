@@ -82,5 +82,5 @@ class NewestState:
 
     def forget(self) -> None:
         """Drop what arrived so far: the next take waits for a sample newer than this call."""
-        self._arrived.clear()
         self._latest = None
+        self._arrived.clear()  # after: one arriving in between stays, but only a later wakes
