@@ -5,6 +5,7 @@ import pytest
 
 from vicmpc.common.horizon import predict, prepare
 from vicmpc.common.solvers import make_solver
+from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S
 from vicmpc.services.supervisor.bench import (
     _own_closed_loops,
     _ratios,
@@ -70,8 +71,22 @@ def test_rows_compare_against_fatrop_when_it_runs():
     assert robustness([row, {**row, "solver": "fatrop"}]) == [{
         key: row[key] for key in ("solver", "family", "m", "N", "start", "problems",
                                   "found_where_fatrop_found", "no_worse_fatrop_fraction",
-                                  "better_than_fatrop_fraction")}]
+                                  "better_than_fatrop_fraction", "fatrop_timeouts")}]
     assert "no_worse_fatrop_fraction" not in _row("fast", "f", 3, 10, "cold", records, records)
+
+
+def test_fatrop_solves_cut_at_the_timeout_are_counted_on_its_rows_and_the_rows_against_it():
+    """A cut solve lasted the timeout (one that returns reports its own, shorter, time), is
+    not found and has no plan (cost inf)."""
+    ours = [(0.001, 8, 1.0, True, True)] * 3
+    fatrop = [(0.002, 12, 1.0, True, True), (SOLVE_TIMEOUT_S + 0.01, 0, np.inf, False, False),
+              (0.5 * SOLVE_TIMEOUT_S, 1000, 2.0, False, True)]
+    row = _row("fatrop", "closed-loop", 1, 10, "own-fast", fatrop, ours, yardstick=fatrop)
+    assert row["timeouts"] == 1 and row["fatrop_timeouts"] == 1
+    versus = _row("fast", "closed-loop", 1, 10, "own", ours, ours, yardstick=fatrop)
+    assert "timeouts" not in versus and versus["fatrop_timeouts"] == 1
+    assert versus["found_where_fatrop_found"] == 1.0 and versus["no_worse_fatrop_fraction"] == 1.0
+    assert robustness([versus])[0]["fatrop_timeouts"] == 1
 
 
 def test_speedups_against_fatrop_are_reported():

@@ -89,6 +89,11 @@ def test_realtime_loop_with_mpc(realtime):
     assert miss_rate < 0.2
     assert loop["accepted"].get("gains", 0) > 10
     assert loop["state_to_gains_ms"]["p50"] < 1000.0
+    # the whole run's percentiles cover more ticks than the recent ones, in order
+    run, recent = loop["tick_us"]["run"], loop["tick_us"]
+    assert run["count"] == recent["count"] > 4096
+    assert 0 < run["p50"] <= run["p99"] <= run["p999"] <= run["max"]
+    assert run["max"] >= recent["max"]
     assert loop["tau_peak_over_limit"] < 1.0  # the law never asked for a saturated torque
     assert loop["guard"]["saturated"] == 0 and loop["guard"]["non_finite"] == 0
     assert loop["rejections"].get("gains:replay", 0) == 0

@@ -79,6 +79,30 @@ def test_ring_percentiles_are_numpys_linear_ones_over_the_last_values():
         assert summary["max"] == kept.max() * 1e6
 
 
+def test_run_percentiles_cover_every_value_since_the_start_to_one_bin():
+    rng = np.random.default_rng(5)
+    ring = RingStats(64, resolution=1e-6, limit=5e-3)
+    values = np.concatenate([rng.lognormal(-8.5, 0.7, 20000), [7e-3, 0.0]])  # one over the top
+    for value in values:
+        ring.add(float(value))
+    run = ring.summary()["run"]
+    assert run["count"] == len(values) and run["resolution"] == 1.0
+    assert run["max"] == values.max() * 1e6
+    for key, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):
+        exact = np.percentile(values * 1e6, q, method="inverted_cdf")
+        assert exact <= run[key] < exact + 1.0, (key, exact, run[key])
+    assert ring.summary()["p99"] == np.percentile(values[-64:] * 1e6, 99)  # the ring: recent
+
+
+def test_run_percentiles_in_the_top_bin_read_as_the_maximum_and_nan_is_kept_out():
+    ring = RingStats(8, resolution=1e-3, limit=0.01)
+    for value in (0.002, 0.5, 0.7, float("nan")):
+        ring.add(value)
+    run = ring.run_summary(scale=1e3)
+    assert run["p50"] == 700.0 and run["max"] == 700.0  # past the top: the exact maximum
+    assert run["count"] == 3
+
+
 def test_helpers_realtime_raises_the_other_threads_and_pins_them_not_the_caller():
     """In a process of its own: it changes every thread of the process it runs in."""
     script = textwrap.dedent("""

@@ -123,7 +123,7 @@ def test_a_recentred_warm_start_follows_the_warm_start_and_the_lower_cost_is_kep
 def test_no_start_for_a_lower_cost_begins_past_its_share_of_the_wall_limit():
     """With ``improve_within = 0`` only the first start runs once it has found a plan."""
     horizon = prepare(_scenario_a(14.0, [-0.00968, 0.00946], N=10))
-    first = InteriorSettings(cold_starts=MULTISTART.cold_starts[:1])
+    first = replace(MULTISTART, cold_starts=MULTISTART.cold_starts[:1])  # its bound_push too
     alone = InteriorPointSolver(max_wall_s=30.0, settings=first).solve(horizon)
     every = InteriorPointSolver(max_wall_s=30.0, settings=MULTISTART).solve(horizon)
     cut = InteriorPointSolver(max_wall_s=30.0,

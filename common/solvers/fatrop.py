@@ -10,7 +10,8 @@ detection (``structure_detection = auto``, every row an equality) finds the stag
 variable pinned by equal bounds. The NLP and its solver are built once per (m, N) and reused.
 
 FATROP has no wall-time option: a solve runs to its iteration cap, and one that ends after
-``max_wall_s`` is not found.
+``max_wall_s`` is not found. Some warm solves never end with libfatrop 1.1.8 (CasADi 3.8.2's
+wheel); ``vicmpc bench mpc`` therefore runs this backend through :mod:`.bounded`.
 """
 
 from __future__ import annotations

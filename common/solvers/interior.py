@@ -26,9 +26,13 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   previous plan after another one has become better. Other starts reach other optima: from
   the references with other first barriers μ_0 and objective scalings, and from the
   shifted plan re-centred (a larger μ_0, multipliers μ / distance instead of the previous
-  ones); the lowest cost found is kept (:class:`InteriorSettings`). The starts that only
-  look for a lower cost end within a share of the wall-time limit (``improve_within``), so
-  they never make a found plan late.
+  ones); the lowest cost found is kept (:class:`InteriorSettings`). ``fast-multistart``
+  (:data:`MULTISTART`): a cold solve from the references at (μ_0, curvature) = (1e-3, 100)
+  and (1e-1, 100); a warm solve from the warm start, the plan re-centred at (1, 100) and
+  the first cold start; starting points 10× as far inside the bounds as ``fast``'s. While
+  no start has found a plan, the rescue starts follow (:data:`REFERENCE_STARTS`). The
+  starts that only look for a lower cost end within a share of the wall-time limit
+  (``improve_within``), so they never make a found plan late.
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
@@ -54,9 +58,10 @@ from .interior_loop import Iterate, iterate
 from .iteration_kernel import iteration_kernel
 from .kernels import rollout_kernel
 
-#: Starts from the references, each (μ_0, objective curvature), that together reach FATROP's
-#: optima on every family of ``vicmpc bench mpc`` where no start alone does (README): the
-#: ``fast-multistart`` backend's cold starts and ``fast``'s rescue starts.
+#: Starts from the references, each (μ_0, objective curvature), that together reached
+#: FATROP's optima on every family of ``vicmpc bench mpc`` where no start alone does (they
+#: were ``fast-multistart``'s cold starts before :data:`MULTISTART`'s): the rescue starts of
+#: ``fast``, and of ``fast-multistart`` where its own starts have not run them.
 REFERENCE_STARTS = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
 
 
@@ -88,7 +93,8 @@ class InteriorSettings:
             this share of ``max_wall_s`` has passed since the solve began (a start cut
             there is dropped); the starts before a plan is found have all of it.
         mu_warm: initial barrier parameter from a shifted previous plan.
-        bound_push: how far a starting point is moved inside its bounds (relative).
+        bound_push: how far a starting point is moved inside its bounds, relative: by
+            ``bound_push`` × min(max(1, |lower bound|), upper − lower bound).
         max_corrections: second-order corrections per iteration.
         warm_duals: warm-start the bound multipliers too (shifted like the plan), not only
             the terminal multipliers.
@@ -108,13 +114,15 @@ class InteriorSettings:
     warm_duals: bool = True
 
 
-#: The ``fast-multistart`` backend: a cold solve runs the three :data:`REFERENCE_STARTS`; a
-#: warm solve its warm start, the same plan re-centred with μ_0 = 0.1, and the first cold
-#: start. Several times the iterations of ``fast`` (one start; a cold one only when the
-#: warm start fails) on a problem the references do not solve; the same plans on every
-#: machine unless a start is cut at ``improve_within`` of the wall-time limit.
+#: The ``fast-multistart`` backend (module docstring); its warm start is scaled to the first
+#: cold start's curvature, 100, and its rescue starts are the :data:`REFERENCE_STARTS` not yet
+#: run. Chosen against FATROP: cost ≤ 1.01 × FATROP's on ≥ 95 % of every family of ``vicmpc
+#: bench mpc`` and of held-out closed loops (N = 16, 40, 75), in fewer iterations than the
+#: three REFERENCE_STARTS as cold starts; several times ``fast``'s where the references do not
+#: solve; the same plans on every machine unless a start is cut at ``improve_within``.
 MULTISTART = InteriorSettings(
-    cold_starts=REFERENCE_STARTS, cold_starts_when_warm=1, recentred_warm=(1e-1, 10.0))
+    cold_starts=((1e-3, 100.0), (1e-1, 100.0)), cold_starts_when_warm=1,
+    recentred_warm=(1.0, 100.0), bound_push=1e-1)
 
 
 class _Problem:

@@ -43,7 +43,7 @@ from .commands import Commands
 from .inbox import PlanInbox
 from .inputs import Inputs
 from .pacing import Pacing
-from .realtime import RingStats, SlackCollector, StealMeter
+from .realtime import LATENCY_BINS, RingStats, SlackCollector, StealMeter
 from .settings_server import SettingsServer
 from .ticks import Ticks
 from .wrenches import WrenchBoard
@@ -64,7 +64,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.state_pub = publisher(session, self.robot, "state", blocking=self.clock == "sim")
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
-        self.latency = RingStats()
+        self.latency = RingStats(**LATENCY_BINS)
         self.inbox = PlanInbox(self.latency)  # configured by reset()
         self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))

@@ -14,24 +14,67 @@ import numpy as np
 from ..affinity import other_threads
 
 
-class RingStats:
-    """The last ``size`` values of a quantity, for percentiles in status samples."""
+#: Bin width and top of the whole-run histogram [s] for the loop's latencies (state to gains)
+#: and for the optimiser's durations; a status sample sums each histogram in the loop's slack.
+LATENCY_BINS = {"resolution": 1e-5, "limit": 0.1}
+SLOW_BINS = {"resolution": 1e-5, "limit": 1.0}
 
-    def __init__(self, size: int = 4096):
+
+class RingStats:
+    """The last ``size`` values of a quantity, for percentiles in status samples, and a
+    histogram of every value since the start (the whole run's percentiles, to one bin).
+
+    Args:
+        size: values kept for the recent percentiles.
+        resolution: the histogram's bin width [s]; a whole-run percentile is the upper edge
+            of its bin, so it errs high by less than one bin.
+        limit: values at or above this [s] share the last bin, whose percentiles read as the
+            maximum (exact).
+    """
+
+    def __init__(self, size: int = 4096, resolution: float = 1e-6, limit: float = 5e-3):
         self.values = np.zeros(size)
         self.count = 0
+        self.resolution = resolution
+        self.per_bin = 1.0 / resolution
+        self.bins = np.zeros(int(round(limit / resolution)) + 1, dtype=np.int64)
+        self.last_bin = len(self.bins) - 1
+        self.limit = self.last_bin * resolution
+        self.largest = 0.0
 
     def add(self, value: float) -> None:
         self.values[self.count % len(self.values)] = value
         self.count += 1
+        if value > self.largest:
+            self.largest = value
+        if value >= self.limit:
+            self.bins[self.last_bin] += 1
+        elif value > 0.0:
+            self.bins[int(value * self.per_bin)] += 1
+        elif value == value:  # zero or below (NaN, never a duration, stays out)
+            self.bins[0] += 1
 
     def summary(self, scale: float = 1e6) -> dict:
+        """The last values' percentiles (numpy's linear ones) and ``run``: every value's since
+        the start (bin upper edges, capped at the maximum), in units of 1/``scale`` s."""
         n = min(self.count, len(self.values))
         if n == 0:
             return {"count": 0}
         v = np.sort(self.values[:n]) * scale
         p50, p99, p999 = (_linear_quantile(v, p / 100.0) for p in (50.0, 99.0, 99.9))
-        return {"count": self.count, "p50": p50, "p99": p99, "p999": p999, "max": float(v[-1])}
+        return {"count": self.count, "p50": p50, "p99": p99, "p999": p999, "max": float(v[-1]),
+                "run": self.run_summary(scale)}
+
+    def run_summary(self, scale: float = 1e6) -> dict:
+        """The whole run's p50, p99, p99.9 and maximum, and the bin width, scaled."""
+        cumulative = np.cumsum(self.bins)
+        total = int(cumulative[-1])
+        ranks = np.ceil(np.array([0.5, 0.99, 0.999]) * total).astype(np.int64)
+        found = np.searchsorted(cumulative, np.maximum(ranks, 1))
+        edges = np.where(found < self.last_bin, (found + 1) * self.resolution, self.largest)
+        p50, p99, p999 = (round(float(min(edge, self.largest) * scale), 9) for edge in edges)
+        return {"count": total, "p50": p50, "p99": p99, "p999": p999,
+                "max": float(self.largest) * scale, "resolution": self.resolution * scale}
 
 
 def _linear_quantile(ordered: np.ndarray, q: float) -> float:

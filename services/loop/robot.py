@@ -45,6 +45,7 @@ from vicmpc.common.scenarios import Scenario, make_scenario
 
 from .approach import Approach
 from .main import LoopService
+from .realtime import LATENCY_BINS
 from .robot_start import CachedStats, rehearse, restart_core
 
 #: Ticks between two refreshes of status/loop's percentiles (one ring at a time).
@@ -86,7 +87,7 @@ class FrankaLoopService(LoopService):
         self.recoveries: list[dict] = []
         self.compute = CachedStats()  # from the robot's state to our command [s]
         super().__init__(args, session)
-        self.latency = self.inbox.latency = CachedStats()
+        self.latency = self.inbox.latency = CachedStats(**LATENCY_BINS)
 
     # -- torque control runs exactly while the loop runs ------------------------------------
     @property

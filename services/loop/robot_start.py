@@ -35,8 +35,8 @@ class CachedStats(RingStats):
     between ticks: the robot's 1 ms cycle has no room for all of status/loop's percentiles at
     once (a few ms together)."""
 
-    def __init__(self, size: int = 4096):
-        super().__init__(size)
+    def __init__(self, size: int = 4096, **bins: float):
+        super().__init__(size, **bins)
         self._scale = 1e6
         self._summary: dict | None = None
 

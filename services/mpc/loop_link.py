@@ -18,7 +18,7 @@ import zenoh
 from vicmpc.common import protocol as P
 from vicmpc.common.loop_settings import LoopSettings, read_settings
 
-from ..loop.realtime import RingStats
+from ..loop.realtime import SLOW_BINS, RingStats
 
 
 class LoopSender:
@@ -59,7 +59,7 @@ class SettingsLink:
         self.key = P.key(robot, "cmd/settings")
         self.timeout = timeout
         self.held: LoopSettings | None = None
-        self.round_trip = RingStats(256)  #: query → valid answer [s]
+        self.round_trip = RingStats(256, **SLOW_BINS)  #: query → valid answer [s]
         self.rejections: collections.Counter = collections.Counter()
 
     def current(self, sender: str, version: int) -> bool:

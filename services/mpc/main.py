@@ -42,7 +42,7 @@ from vicmpc.common.loop_settings import LoopSettings
 from vicmpc.common.mpc import MpcController, build_problem
 
 from ..affinity import apply_affinity, pin_other_threads
-from ..loop.realtime import RingStats
+from ..loop.realtime import SLOW_BINS, RingStats
 from ..transport import (
     command_arguments,
     open_session,
@@ -104,7 +104,7 @@ class MpcService:
             self.controller = self._controller(self.settings)
         self.state_guard = P.SequenceGuard()
         self.seq = 0
-        self.wall = RingStats(2048)
+        self.wall = RingStats(2048, **SLOW_BINS)
         self.counts: collections.Counter = collections.Counter()
         self.last_t0: float | None = None
         self.last_status = "none"

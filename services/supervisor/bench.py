@@ -16,6 +16,12 @@ with FATROP's (the yardstick of ``fast``: the ``*_fatrop`` fields and :func:`rob
 ``terminal_ok`` re-simulates each plan with the exact dynamics. With
 ``--problems FILE`` (default ``tests/data/ocp_problems.json.gz`` when present) the recorded
 closed-loop problems are solved too (rows with ``family = recorded``).
+
+FATROP runs in a worker process of its own whose solves are cut after
+:data:`~vicmpc.common.solvers.bounded.SOLVE_TIMEOUT_S` (libfatrop 1.1.8 never returns from
+some warm solves: :mod:`vicmpc.common.solvers.bounded`): a cut solve is not found and has no
+plan (cost inf), and the rows count them (``timeouts`` on FATROP's rows, ``fatrop_timeouts``
+on the rows compared with FATROP).
 """
 
 from __future__ import annotations
@@ -33,11 +39,13 @@ from vicmpc.common.horizon import predict, prepare, terminal_excess
 from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
+from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, BoundedSolver
 
 from .bench_problems import closed_loop, closed_loop_problems, load_recorded
 
 GRID_N = (10, 26, 30, 50, 100)
 GRID_M = (1, 3, 6)
+WALL_S = 60.0  # every backend's wall-time limit of one solve [s]
 
 
 def _record(problem: OcpProblem, solution: Solution) -> tuple:
@@ -59,8 +67,11 @@ def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[tuple]:
 
 
 def _cost_ratio(results, other) -> np.ndarray:
-    """(c + 1e-9) / (c_other + 1e-9) per problem."""
-    return (np.array([r[2] for r in results]) + 1e-9) / (np.array([r[2] for r in other]) + 1e-9)
+    """(c + 1e-9) / (c_other + 1e-9) per problem; NaN where both are inf (neither has a plan:
+    neither is no worse)."""
+    with np.errstate(invalid="ignore"):
+        return ((np.array([r[2] for r in results]) + 1e-9)
+                / (np.array([r[2] for r in other]) + 1e-9))
 
 
 def _row(solver: str, family: str, m: int, N: int, start: str, results, reference,
@@ -80,6 +91,8 @@ def _row(solver: str, family: str, m: int, N: int, start: str, results, referenc
         "found_fraction": float(np.mean(found)),
         "terminal_ok_fraction": float(np.mean([r[4] for r in results])),
     }
+    if solver == "fatrop":
+        row["timeouts"] = _timeouts(results)
     if yardstick is not None:
         versus = _cost_ratio(results, yardstick)
         fatrop_found = np.array([r[3] for r in yardstick])
@@ -88,16 +101,36 @@ def _row(solver: str, family: str, m: int, N: int, start: str, results, referenc
             "no_worse_fatrop_fraction": float(np.mean(found & (versus <= 1.01))),
             "better_than_fatrop_fraction": float(np.mean(found & (versus < 0.99))),
             "found_where_fatrop_found": float(np.mean(found | ~fatrop_found)),
+            "fatrop_timeouts": _timeouts(yardstick),
         })
     return row
 
 
+def _timeouts(fatrop) -> int:
+    """FATROP's solves cut at SOLVE_TIMEOUT_S among its records: those that lasted that long
+    (one that returns reports its own solve's time, less than the worker was waited for)."""
+    return int(sum(r[0] >= SOLVE_TIMEOUT_S for r in fatrop))
+
+
 def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
               log=print) -> dict:
+    instances = {name: BoundedSolver(name, max_wall_s=WALL_S) if name == "fatrop"
+                 else make_solver(name, max_wall_s=WALL_S) for name in solvers}
+    try:
+        rows = _run_families(instances, quick, problems_file, log)
+    finally:
+        for solver in instances.values():
+            if isinstance(solver, BoundedSolver):
+                solver.close()
+    return {"machine": _machine(), "rows": rows, "scaling": _scaling(rows),
+            "ratios": _ratios(rows), "robustness": robustness(rows)}
+
+
+def _run_families(instances: dict, quick: bool, problems_file: Path | None, log) -> list[dict]:
+    """Every family's rows: cold and warm, then (closed loops) each solver's own loop."""
     grid_m = (1, 6) if quick else GRID_M
     grid_n = (10, 30) if quick else GRID_N
     count = 5 if quick else 20  # warm-started problems per sequence (after its cold first)
-    instances = {name: make_solver(name, max_wall_s=60.0) for name in solvers}
     rows = []
     families = [(f"closed-loop m={m}", m, N, None) for m in grid_m for N in grid_n]
     if problems_file is not None and problems_file.exists():
@@ -113,15 +146,14 @@ def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
                                         start == "warm")
                        for name, solver in instances.items()}
             reference = results.get("reference", next(iter(results.values())))
-            for name in solvers:
+            for name in instances:
                 row = _row(name, family.split(" ")[0], m, N, start, results[name], reference,
                            results.get("fatrop"))
                 rows.append(row)
                 log(_format(row))
         if given is None and "reference" in instances:
             rows += _own_closed_loops(instances, m, N, count, log)
-    return {"machine": _machine(), "rows": rows, "scaling": _scaling(rows),
-            "ratios": _ratios(rows), "robustness": robustness(rows)}
+    return rows
 
 
 def _warm_part(results: list, warm: bool) -> list:
@@ -160,7 +192,8 @@ def _format(row: dict) -> str:
             f"it {row['iterations_median']:5.0f}"
             f"  found {row['found_fraction']:.2f}"
             f"  cost ratio {row['cost_ratio_median']:.4f}  no worse {row['no_worse_fraction']:.2f}"
-            f"  terminal ok {row['terminal_ok_fraction']:.2f}" + (
+            f"  terminal ok {row['terminal_ok_fraction']:.2f}"
+            + (f"  cut {row['timeouts']}" if "timeouts" in row else "") + (
                 f"  vs fatrop {row['cost_ratio_fatrop_median']:.4f} no worse "
                 f"{row['no_worse_fatrop_fraction']:.2f}" if "cost_ratio_fatrop_median" in row
                 else ""))
@@ -193,7 +226,7 @@ def robustness(rows: list[dict], solvers: tuple[str, ...] = ("fast", "fast-multi
     its own, better or worse)."""
     return [{key: r[key] for key in ("solver", "family", "m", "N", "start", "problems",
                                      "found_where_fatrop_found", "no_worse_fatrop_fraction",
-                                     "better_than_fatrop_fraction")}
+                                     "better_than_fatrop_fraction", "fatrop_timeouts")}
             for r in rows if r["solver"] in solvers and "no_worse_fatrop_fraction" in r]
 
 
@@ -233,12 +266,12 @@ def cmd_bench(args) -> int:
         print(f"  {r['solver']:<10} m={r['m']:<2} {r['start']:<5} k = {r['exponent']:.2f}")
     if report["robustness"]:
         print("fast and fast-multistart against FATROP (found where FATROP found; cost ≤ "
-              "1.01 × FATROP's):")
+              f"1.01 × FATROP's; FATROP's solves cut at {SOLVE_TIMEOUT_S:g} s, not found):")
     for r in report["robustness"]:
         print(f"  {r['solver']:<16}{r['family']:<12} m={r['m']:<2} N={r['N']:<4} {r['start']:<10} "
               f"{r['problems']:3d} problems  found {r['found_where_fatrop_found']:.2f}  "
               f"no worse {r['no_worse_fatrop_fraction']:.2f}  better "
-              f"{r['better_than_fatrop_fraction']:.2f}")
+              f"{r['better_than_fatrop_fraction']:.2f}  FATROP cut {r['fatrop_timeouts']}")
     if args.json:
         Path(args.json).write_text(json.dumps(report["rows"] if args.rows_only else report,
                                               indent=2))
