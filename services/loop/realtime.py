@@ -13,7 +13,6 @@ import numpy as np
 
 from ..affinity import other_threads
 
-
 #: Bin width and top of the whole-run histogram [s] for the loop's latencies (state to gains)
 #: and for the optimiser's durations; a status sample sums each histogram in the loop's slack.
 LATENCY_BINS = {"resolution": 1e-5, "limit": 0.1}
