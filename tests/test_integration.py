@@ -94,6 +94,10 @@ def test_realtime_loop_with_mpc(realtime):
     assert run["count"] == recent["count"] > 4096
     assert 0 < run["p50"] <= run["p99"] <= run["p999"] <= run["max"]
     assert run["max"] >= recent["max"]
+    # the command is reached within each tick (the state sample is put after it)
+    command = loop["command_us"]["run"]
+    assert command["count"] == run["count"] and 0 < command["p50"] <= run["p50"]
+    assert command["max"] <= run["max"]
     assert loop["tau_peak_over_limit"] < 1.0  # the law never asked for a saturated torque
     assert loop["guard"]["saturated"] == 0 and loop["guard"]["non_finite"] == 0
     assert loop["rejections"].get("gains:replay", 0) == 0

@@ -124,6 +124,9 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
         self.tick_times, self.periods = RingStats(), RingStats()
+        self.command_times = RingStats()
+        self.tick_start: float | None = None  # perf_counter [s] at the running tick's start
+        self._outgoing: tuple | None = None  # the encoded state sample, until the command
         self.misses = self.overruns = self.sim_timeouts = 0
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
         self._tau_peak = np.zeros(self.scenario.robot.n)  # largest |τ| per joint since reset
@@ -171,10 +174,19 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
                                    fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
-        payload = self.encode_state(fields, solve)
-        self.inbox.sent(self.seq, self.plant_state.t, self.core.state.Lambda, self.core.modes.H,
-                        self.core.modes.v)
-        self.state_pub.put(payload)
+        """Encode this tick's state sample; it leaves by :meth:`_send_state`, after the plant
+        has its command (:meth:`step_plant`), as on the robot."""
+        core = self.core
+        self._outgoing = (self.encode_state(fields, solve), self.seq, self.plant_state.t,
+                          core.state.Lambda, core.modes.H, core.modes.v)
+
+    def _send_state(self) -> None:
+        """Put the encoded state sample, if one waits (noted as sent for its plan's checks)."""
+        if self._outgoing is not None:
+            payload, *sent = self._outgoing
+            self._outgoing = None
+            self.inbox.sent(*sent)
+            self.state_pub.put(payload)
 
     def _solve_request(self) -> None:
         """Sim clock: publish this tick's state as a solve request and wait for its plan."""
@@ -186,6 +198,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
                   "v": np.full(self.m, np.nan), "xi": np.full(self.m, np.nan),
                   "v_ref": core.modes.v, "ee_position": core.state.position}
         self._publish_state(fields, solve=True)
+        self._send_state()
         deadline = time.monotonic() + self.args.sim_wait
         while time.monotonic() < deadline and not self.shutdown:
             self.inbox.drain()
@@ -214,7 +227,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
-            "tick_us": self.tick_times.summary(), "period_us": self.periods.summary(),
+            "tick_us": self.tick_times.summary(), "command_us": self.command_times.summary(),
+            "period_us": self.periods.summary(),
             "state_to_gains_ms": self.latency.summary(scale=1e3),
             "plan_check_us": self.inbox.check_cost(),
             "watchdog": getattr(strategy, "state", "n/a"),
@@ -233,11 +247,15 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
 
     # -- the tick (:mod:`.ticks`) ------------------------------------------------------------
     def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
-        """The tick's last step: the wrench (set only when it changes), one plant period."""
+        """The tick's last step: the wrench (set only when it changes), one plant period, the
+        time from the tick's start to it (``command_us``), then the state sample's put."""
         self.plant.hold_wrench(wrench)
         self.plant_state = self.plant.step(tau)
+        if self.tick_start is not None:
+            self.command_times.add(time.perf_counter() - self.tick_start)
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
         self.k += 1
+        self._send_state()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -92,7 +92,7 @@ class Pacing:
             start = time.perf_counter()
             if last_start is not None:
                 self.periods.add(start - last_start)
-            last_start = start
+            last_start = self.tick_start = start
             self.tick()
             elapsed = time.perf_counter() - start
             self.tick_times.add(elapsed)

@@ -148,6 +148,7 @@ class FrankaLoopService(LoopService):
         loop's fault (only ``cmd/recover`` clears it)."""
         super().reset(scenario, strategy, friction)
         self.tick_times, self.periods = CachedStats(), CachedStats()
+        self.command_times = self.compute  # on the robot: from its state to our command
         restart_core(self.core, self.plant_state.tau)
         if self.franka.fault is not None:
             self.fault = self.franka.fault.describe()
@@ -196,6 +197,7 @@ class FrankaLoopService(LoopService):
             fields, solve = self._held
             self._held, self._last_fields = None, dict(fields)
             super()._publish_state(fields, solve)
+            self._send_state()
         if self.k % REFRESH_EVERY == 0:
             rings = (self.tick_times, self.periods, self.latency, self.compute)
             rings[self.k // REFRESH_EVERY % len(rings)].refresh()
@@ -208,6 +210,7 @@ class FrankaLoopService(LoopService):
         self.running = False
         if self._last_fields is not None:
             super()._publish_state(dict(self._last_fields), solve=False)
+            self._send_state()
         self._publish_status()
 
     def _command(self, verb: str, args: dict) -> dict:
