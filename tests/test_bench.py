@@ -5,7 +5,7 @@ import pytest
 
 from vicmpc.common.horizon import predict, prepare
 from vicmpc.common.solvers import make_solver
-from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S
+from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, TIMED_OUT
 from vicmpc.services.supervisor.bench import (
     _own_closed_loops,
     _ratios,
@@ -58,8 +58,8 @@ def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_pr
 def test_rows_compare_against_fatrop_when_it_runs():
     problems = closed_loop_problems(3, 10, 2)
     records = _solve_all(make_solver("reference", max_wall_s=60.0), problems, warm=False)
-    lost = [(r[0], r[1], r[2], False, r[4]) for r in records[:1]] + records[1:]
-    worse = [(r[0], r[1], 3.0 * r[2] + 1.0, r[3], r[4]) for r in records]
+    lost = [(r[0], r[1], r[2], False, *r[4:]) for r in records[:1]] + records[1:]
+    worse = [(r[0], r[1], 3.0 * r[2] + 1.0, *r[3:]) for r in records]
     row = _row("fast", "closed-loop", 3, 10, "cold", lost, records, yardstick=records)
     assert row["found_where_fatrop_found"] == 0.5 and row["no_worse_fatrop_fraction"] == 0.5
     assert row["cost_ratio_fatrop_median"] == 1.0
@@ -76,11 +76,12 @@ def test_rows_compare_against_fatrop_when_it_runs():
 
 
 def test_fatrop_solves_cut_at_the_timeout_are_counted_on_its_rows_and_the_rows_against_it():
-    """A cut solve lasted the timeout (one that returns reports its own, shorter, time), is
-    not found and has no plan (cost inf)."""
-    ours = [(0.001, 8, 1.0, True, True)] * 3
-    fatrop = [(0.002, 12, 1.0, True, True), (SOLVE_TIMEOUT_S + 0.01, 0, np.inf, False, False),
-              (0.5 * SOLVE_TIMEOUT_S, 1000, 2.0, False, True)]
+    """A cut solve (its status says so; one at its iteration cap that took half the timeout
+    is not one) is not found and has no plan (cost inf)."""
+    ours = [(0.001, 8, 1.0, True, True, "Solve_Succeeded")] * 3
+    fatrop = [(0.002, 12, 1.0, True, True, "Solve_Succeeded"),
+              (SOLVE_TIMEOUT_S + 0.01, 0, np.inf, False, False, TIMED_OUT),
+              (0.5 * SOLVE_TIMEOUT_S, 1000, 2.0, False, True, "Maximum_Iterations_Exceeded")]
     row = _row("fatrop", "closed-loop", 1, 10, "own-fast", fatrop, ours, yardstick=fatrop)
     assert row["timeouts"] == 1 and row["fatrop_timeouts"] == 1
     versus = _row("fast", "closed-loop", 1, 10, "own", ours, ours, yardstick=fatrop)

@@ -205,7 +205,7 @@ def test_scenario_c_with_the_mpc_on_the_robot_clock(franka_up, franka_sim, tmp_p
           f"5 s {metrics['error_last_5s']}; push 15 N: x yielded {yielded * 1e3:.1f} mm, "
           f"F̂ {estimate:.1f} N; peak rate sent {loop['plant_peak_rate']:.0f} Nm/s, "
           f"|τ|/τ_max {loop['tau_peak_over_limit']:.2f}; first command − tau_J_d "
-          f"{loop['start_step']:.3f} Nm; tick without the wait {loop['compute_us']} µs; "
+          f"{loop['start_step']:.3f} Nm; tick without the wait {loop['command_us']} µs; "
           f"solves {franka_up.status()['status']['mpc']['counts']}; rejections "
           f"{loop['rejections']}")
     assert loop["fault"] is None, f"other realtime processes: {realtime_neighbours()}"

@@ -111,7 +111,12 @@ class BoundedSolver:
             child.close()  # only the worker holds its end: its exit ends our recv
             self._worker = (process, conn)
         process, conn = self._worker
-        conn.send(message)
+        try:
+            conn.send(message)
+        except OSError:  # the worker died while idle: the next call starts a new one
+            code = self._end(grace_s=0.0)
+            raise RuntimeError(f"the {self.name} worker process had exited (code {code}) "
+                               f"before {message[0]!r}; its output above says why") from None
         ready = wait([conn, process.sentinel], timeout)
         reply = _receive(conn) if conn in ready else None
         if reply is not None:

@@ -26,13 +26,10 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   previous plan after another one has become better. Other starts reach other optima: from
   the references with other first barriers μ_0 and objective scalings, and from the
   shifted plan re-centred (a larger μ_0, multipliers μ / distance instead of the previous
-  ones); the lowest cost found is kept (:class:`InteriorSettings`). ``fast-multistart``
-  (:data:`MULTISTART`): a cold solve from the references at (μ_0, curvature) = (1e-3, 100)
-  and (1e-1, 100); a warm solve from the warm start, the plan re-centred at (1, 100) and
-  the first cold start; starting points 10× as far inside the bounds as ``fast``'s. While
-  no start has found a plan, the rescue starts follow (:data:`REFERENCE_STARTS`). The
-  starts that only look for a lower cost end within a share of the wall-time limit
-  (``improve_within``), so they never make a found plan late.
+  ones); the lowest cost found is kept (:class:`InteriorSettings`). While no start has
+  found a plan, the rescue starts follow (:data:`REFERENCE_STARTS`); the starts that only
+  look for a lower cost end within a share of the wall-time limit (``improve_within``), so
+  they never make a found plan late.
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
@@ -40,8 +37,8 @@ The method (a compact relative of Ipopt that knows the problem's structure):
   hand-written kernels that loop runs in C as well (``vicmpc_solve``), taking the same
   decisions bit for bit (``tests/test_native.py``).
 
-``vicmpc bench mpc`` measures it against the reference's Ipopt on the same problems (time,
-iterations, cost, terminal box); the README gives the figures and the profile of an iteration.
+``vicmpc bench mpc`` measures it against Ipopt and FATROP on the same problems; the README
+gives the figures.
 """
 
 from __future__ import annotations
@@ -114,12 +111,12 @@ class InteriorSettings:
     warm_duals: bool = True
 
 
-#: The ``fast-multistart`` backend (module docstring); its warm start is scaled to the first
-#: cold start's curvature, 100, and its rescue starts are the :data:`REFERENCE_STARTS` not yet
-#: run. Chosen against FATROP: cost ≤ 1.01 × FATROP's on ≥ 95 % of every family of ``vicmpc
-#: bench mpc`` and of held-out closed loops (N = 16, 40, 75), in fewer iterations than the
-#: three REFERENCE_STARTS as cold starts; several times ``fast``'s where the references do not
-#: solve; the same plans on every machine unless a start is cut at ``improve_within``.
+#: The ``fast-multistart`` backend: a cold solve from the references at (μ_0, curvature) =
+#: (1e-3, 100) and (1e-1, 100); a warm one from its warm start (at curvature 100), the plan
+#: re-centred at (1, 100) and the first cold start; starting points 10× as far inside the
+#: bounds as ``fast``'s; its rescue starts are the :data:`REFERENCE_STARTS` not yet run. Chosen
+#: against FATROP on the bench's families and on held-out closed loops (N = 16, 40, 75); the
+#: same plans on every machine unless a start is cut at ``improve_within``.
 MULTISTART = InteriorSettings(
     cold_starts=((1e-3, 100.0), (1e-1, 100.0)), cold_starts_when_warm=1,
     recentred_warm=(1.0, 100.0), bound_push=1e-1)

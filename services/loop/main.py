@@ -174,8 +174,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
                                    fields)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
-        """Encode this tick's state sample; it leaves by :meth:`_send_state`, after the plant
-        has its command (:meth:`step_plant`), as on the robot."""
+        """Encode this tick's state sample; :meth:`step_plant` puts it once the plant has its
+        command (the command first, as on the robot)."""
         core = self.core
         self._outgoing = (self.encode_state(fields, solve), self.seq, self.plant_state.t,
                           core.state.Lambda, core.modes.H, core.modes.v)
@@ -188,6 +188,12 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
             self.inbox.sent(*sent)
             self.state_pub.put(payload)
 
+    def _put_state(self, fields: dict, solve: bool) -> None:
+        """Encode and put a state sample at once (the sim clock's solve request; the robot's
+        sample, held past its command)."""
+        LoopService._publish_state(self, fields, solve)
+        self._send_state()
+
     def _solve_request(self) -> None:
         """Sim clock: publish this tick's state as a solve request and wait for its plan."""
         core, t = self.core, self.plant_state.t
@@ -197,8 +203,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
                   "qd": self.plant_state.qd, "F_ext_hat": core.F_ext_hat,
                   "v": np.full(self.m, np.nan), "xi": np.full(self.m, np.nan),
                   "v_ref": core.modes.v, "ee_position": core.state.position}
-        self._publish_state(fields, solve=True)
-        self._send_state()
+        self._put_state(fields, solve=True)
         deadline = time.monotonic() + self.args.sim_wait
         while time.monotonic() < deadline and not self.shutdown:
             self.inbox.drain()
@@ -247,15 +252,18 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
 
     # -- the tick (:mod:`.ticks`) ------------------------------------------------------------
     def step_plant(self, tau: np.ndarray, wrench: np.ndarray) -> None:
-        """The tick's last step: the wrench (set only when it changes), one plant period, the
-        time from the tick's start to it (``command_us``), then the state sample's put."""
-        self.plant.hold_wrench(wrench)
-        self.plant_state = self.plant.step(tau)
+        """The tick's last step: the time from the tick's start to the command
+        (``command_us``), the wrench (set only when it changes), one plant period, then the
+        state sample's put (also when the step fails: the sample is encoded and numbered)."""
         if self.tick_start is not None:
             self.command_times.add(time.perf_counter() - self.tick_start)
+        try:
+            self.plant.hold_wrench(wrench)
+            self.plant_state = self.plant.step(tau)
+            self.k += 1
+        finally:
+            self._send_state()
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
-        self.k += 1
-        self._send_state()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 from ..affinity import other_threads
 
 #: Bin width and top of the whole-run histogram [s] for the loop's latencies (state to gains)
-#: and for the optimiser's durations; a status sample sums each histogram in the loop's slack.
+#: and for the optimiser's durations (a summary sums the bins up to the largest value's).
 LATENCY_BINS = {"resolution": 1e-5, "limit": 0.1}
 SLOW_BINS = {"resolution": 1e-5, "limit": 1.0}
 
@@ -27,8 +27,8 @@ class RingStats:
         size: values kept for the recent percentiles.
         resolution: the histogram's bin width [s]; a whole-run percentile is the upper edge
             of its bin, so it errs high by less than one bin.
-        limit: values at or above this [s] share the last bin, whose percentiles read as the
-            maximum (exact).
+        limit: values at or above this [s] (rounded to whole bins) share the last bin, whose
+            percentiles read as the maximum (exact).
     """
 
     def __init__(self, size: int = 4096, resolution: float = 1e-6, limit: float = 5e-3):
@@ -66,14 +66,19 @@ class RingStats:
 
     def run_summary(self, scale: float = 1e6) -> dict:
         """The whole run's p50, p99, p99.9 and maximum, and the bin width, scaled."""
-        cumulative = np.cumsum(self.bins)
+        top = min(int(self.largest * self.per_bin), self.last_bin)  # bins above it are empty
+        cumulative = np.cumsum(self.bins[:top + 1])
         total = int(cumulative[-1])
+        if total == 0:
+            return {"count": 0}
         ranks = np.ceil(np.array([0.5, 0.99, 0.999]) * total).astype(np.int64)
         found = np.searchsorted(cumulative, np.maximum(ranks, 1))
-        edges = np.where(found < self.last_bin, (found + 1) * self.resolution, self.largest)
-        p50, p99, p999 = (round(float(min(edge, self.largest) * scale), 9) for edge in edges)
-        return {"count": total, "p50": p50, "p99": p99, "p999": p999,
-                "max": float(self.largest) * scale, "resolution": self.resolution * scale}
+        largest = float(self.largest) * scale
+        p50, p99, p999 = (largest if index >= self.last_bin else
+                          min(round((int(index) + 1) * self.resolution * scale, 9), largest)
+                          for index in found)
+        return {"count": total, "p50": p50, "p99": p99, "p999": p999, "max": largest,
+                "resolution": self.resolution * scale}
 
 
 def _linear_quantile(ordered: np.ndarray, q: float) -> float:

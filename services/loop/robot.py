@@ -148,7 +148,7 @@ class FrankaLoopService(LoopService):
         loop's fault (only ``cmd/recover`` clears it)."""
         super().reset(scenario, strategy, friction)
         self.tick_times, self.periods = CachedStats(), CachedStats()
-        self.command_times = self.compute  # on the robot: from its state to our command
+        self.command_times = self.compute  # command_us: from the robot's state to our command
         restart_core(self.core, self.plant_state.tau)
         if self.franka.fault is not None:
             self.fault = self.franka.fault.describe()
@@ -165,7 +165,7 @@ class FrankaLoopService(LoopService):
             "start_step": (float(np.abs(first - f.start_tau_J_d).max())
                            if first is not None else None),
             "approach_s": self.approach.duration if self.approach is not None else None,
-            "recoveries": self.recoveries[-8:], "compute_us": self.compute.summary(),
+            "recoveries": self.recoveries[-8:],
         }
 
     def _read_wrench(self, sample) -> None:
@@ -196,8 +196,7 @@ class FrankaLoopService(LoopService):
         if self._held is not None:
             fields, solve = self._held
             self._held, self._last_fields = None, dict(fields)
-            super()._publish_state(fields, solve)
-            self._send_state()
+            self._put_state(fields, solve)
         if self.k % REFRESH_EVERY == 0:
             rings = (self.tick_times, self.periods, self.latency, self.compute)
             rings[self.k // REFRESH_EVERY % len(rings)].refresh()
@@ -209,8 +208,7 @@ class FrankaLoopService(LoopService):
         self.fault = fault.describe()
         self.running = False
         if self._last_fields is not None:
-            super()._publish_state(dict(self._last_fields), solve=False)
-            self._send_state()
+            self._put_state(dict(self._last_fields), solve=False)
         self._publish_status()
 
     def _command(self, verb: str, args: dict) -> dict:

@@ -39,7 +39,7 @@ from vicmpc.common.horizon import predict, prepare, terminal_excess
 from vicmpc.common.ocp import OcpProblem
 from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
-from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, BoundedSolver
+from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, TIMED_OUT, BoundedSolver
 
 from .bench_problems import closed_loop, closed_loop_problems, load_recorded
 
@@ -49,11 +49,12 @@ WALL_S = 60.0  # every backend's wall-time limit of one solve [s]
 
 
 def _record(problem: OcpProblem, solution: Solution) -> tuple:
-    """(wall time, iterations, cost, found, terminal box met under the exact dynamics)."""
+    """(wall time, iterations, cost, found, terminal box met under the exact dynamics,
+    status)."""
     horizon = prepare(problem)
     excess = terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1])
     return (solution.wall_s, solution.iterations, solution.cost, solution.found,
-            bool(np.all(excess <= 1e-3 * problem.eps)))
+            bool(np.all(excess <= 1e-3 * problem.eps)), solution.status)
 
 
 def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[tuple]:
@@ -107,9 +108,8 @@ def _row(solver: str, family: str, m: int, N: int, start: str, results, referenc
 
 
 def _timeouts(fatrop) -> int:
-    """FATROP's solves cut at SOLVE_TIMEOUT_S among its records: those that lasted that long
-    (one that returns reports its own solve's time, less than the worker was waited for)."""
-    return int(sum(r[0] >= SOLVE_TIMEOUT_S for r in fatrop))
+    """FATROP's solves cut at SOLVE_TIMEOUT_S among its records (their status says so)."""
+    return int(sum(r[5] == TIMED_OUT for r in fatrop))
 
 
 def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
