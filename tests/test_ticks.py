@@ -13,7 +13,9 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
+from vicmpc.common import protocol as P
 from vicmpc.common.loopcore import SOURCES
 from vicmpc.common.safety import REFLEXES
 from vicmpc.common.scenarios import make_scenario
@@ -67,6 +69,28 @@ def test_an_error_inside_the_tick_latches_the_stop_and_the_loop_runs_on():
         assert loop.safety.reason == "" and loop.strategy.name == "naive"
         assert np.abs(np.diff(np.vstack([stopped, after]), axis=0)).max() <= RATE_STEP + 1e-9
         assert loop._command("recover", {})["message"] == "no fault to recover from"
+
+
+def test_each_tick_puts_its_own_state_sample_once_the_plant_has_its_command():
+    with in_process_loop() as loop:
+        states = loop.session.declare_subscriber(P.key(loop.robot, "state"),
+                                                 zenoh.handlers.FifoChannel(256))
+        seq0, before = loop.seq, []
+        for _ in range(50):
+            before.append((loop.plant_state.t, loop.plant_state.q.copy()))
+            loop.tick()
+            assert loop._outgoing is None  # put within its own tick, after the plant step
+        deadline, samples = time.monotonic() + 5.0, []
+        while len(samples) < 50 and time.monotonic() < deadline:
+            sample = states.try_recv()
+            if sample is None:
+                time.sleep(0.01)
+                continue
+            samples.append(P.decode("state", sample.payload.to_bytes(), {"m": loop.m, "n": 7}))
+        assert [s["seq"] for s in samples] == list(range(seq0 + 1, seq0 + 51))
+        # each carries its tick's time and measured state, not the stepped plant's
+        assert [s["t"] for s in samples] == [t for t, _ in before]
+        assert all(np.array_equal(s["q"], q) for s, (_, q) in zip(samples, before, strict=True))
 
 
 def test_a_non_finite_torque_for_k_ticks_latches_and_is_not_held_forever():
