@@ -85,7 +85,6 @@ class FrankaLoopService(LoopService):
         self._rehearsed: tuple[str, str] | None = None  # (scenario, strategy) rehearsed
         self._clock_at_start = False  # a reset's time 0 is its first start's
         self.recoveries: list[dict] = []
-        self.compute = CachedStats()  # from the robot's state to our command [s]
         super().__init__(args, session)
         self.latency = self.inbox.latency = CachedStats(**LATENCY_BINS)
 
@@ -147,8 +146,9 @@ class FrankaLoopService(LoopService):
         """A new scenario from the robot's state; a reflex the robot still holds stays the
         loop's fault (only ``cmd/recover`` clears it)."""
         super().reset(scenario, strategy, friction)
-        self.tick_times, self.periods = CachedStats(), CachedStats()
-        self.command_times = self.compute  # command_us: from the robot's state to our command
+        # command_us, on the robot: from its state to our command
+        self.tick_times, self.periods, self.command_times = (CachedStats(), CachedStats(),
+                                                             CachedStats())
         restart_core(self.core, self.plant_state.tau)
         if self.franka.fault is not None:
             self.fault = self.franka.fault.describe()
@@ -190,7 +190,7 @@ class FrankaLoopService(LoopService):
         """Send the command at once, then what the robot does not wait for: this tick's
         state sample and one ring's percentiles now and then (a robot applies no wrench)."""
         self.franka.send(tau)
-        self.compute.add(time.perf_counter() - self.franka.received_at)
+        self.command_times.add(time.perf_counter() - self.franka.received_at)
         np.maximum(self._tau_peak, np.abs(tau), out=self._tau_peak)
         self.k += 1
         if self._held is not None:
@@ -198,7 +198,7 @@ class FrankaLoopService(LoopService):
             self._held, self._last_fields = None, dict(fields)
             self._put_state(fields, solve)
         if self.k % REFRESH_EVERY == 0:
-            rings = (self.tick_times, self.periods, self.latency, self.compute)
+            rings = (self.tick_times, self.periods, self.latency, self.command_times)
             rings[self.k // REFRESH_EVERY % len(rings)].refresh()
 
     # -- faults -----------------------------------------------------------------------------
