@@ -183,9 +183,9 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
     def _send_state(self) -> None:
         """Put the encoded state sample, if one waits (noted as sent for its plan's checks)."""
         if self._outgoing is not None:
-            payload, *sent = self._outgoing
+            payload, seq, t, Lambda, H, v_ref = self._outgoing
             self._outgoing = None
-            self.inbox.sent(*sent)
+            self.inbox.sent(seq, t, Lambda, H, v_ref)
             self.state_pub.put(payload)
 
     def _put_state(self, fields: dict, solve: bool) -> None:
