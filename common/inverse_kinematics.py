@@ -13,8 +13,6 @@ import pinocchio as pin
 from .dynamics import TaskDynamics
 from .errors import ModelError
 
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
 
 def solve_ik(
     dynamics: TaskDynamics,
@@ -48,7 +46,8 @@ def solve_ik(
         err = np.concatenate([placement.translation - position, pin.log3(E)])
         if np.linalg.norm(err) < tol:
             return q
-        J6 = pin.getFrameJacobian(model, data, dynamics.frame, _LWA).reshape(6, -1)
+        J6 = pin.getFrameJacobian(model, data, dynamics.frame,
+                                  pin.LOCAL_WORLD_ALIGNED).reshape(6, -1)
         J = np.vstack([J6[:3], pin.Jlog3(E) @ R.T @ J6[3:]])
         JJt = J @ J.T + 1e-8 * np.eye(6)
         q = q - J.T @ np.linalg.solve(JJt, err)

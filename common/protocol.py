@@ -186,7 +186,8 @@ def decode_kref(payload: bytes, m: int, guard: SequenceGuard):
     Raises:
         ProtocolError: the reasons of :func:`decode`, ``replay``, or ``schedule``.
     """
-    from .schedules import ScheduleError, from_dict
+    from .errors import ScheduleError
+    from .schedules import from_dict
 
     msg = decode("kref", payload)
     guard.check(msg)

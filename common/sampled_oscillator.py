@@ -56,9 +56,3 @@ def sampled_v_max(h: float, xi_max: float, margin: float) -> float:
     """The cap on v [1/s²] that holds for every ξ ≤ ξ_max (:func:`sampled_cap` at ξ_max)."""
     return float(sampled_cap(xi_max, h, margin))
 
-
-def spectral_radius(v: float, xi: float, h: float) -> float:
-    """The spectral radius of the sampled modal oscillator A of :func:`sampled_cap`."""
-    y2, d = v * h * h, 2.0 * xi * np.sqrt(v) * h
-    A = np.array([[1.0 - y2, h * (1.0 - d)], [-y2 / h, 1.0 - d]])
-    return float(np.abs(np.linalg.eigvals(A)).max())

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vicmpc.common.plant import MujocoPlant
-from vicmpc.common.sampled_oscillator import sampled_cap, sampled_v_max, spectral_radius
+from vicmpc.common.sampled_oscillator import sampled_cap, sampled_v_max
 from vicmpc.common.scenarios import make_scenario
 
 H = 1e-3
@@ -16,6 +16,10 @@ def _roots(v, xi, h=H):
     w = np.sqrt(v)
     A = np.array([[1 - h * h * v, h * (1 - 2 * xi * w * h)], [-h * v, 1 - 2 * xi * w * h]])
     return np.linalg.eigvals(A)
+
+
+def spectral_radius(v, xi, h=H):
+    return float(np.abs(_roots(v, xi, h)).max())
 
 
 @pytest.mark.parametrize("xi", [0.0, 0.01, 0.7071, 1.0, 3.0, 10.0])

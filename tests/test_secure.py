@@ -28,7 +28,7 @@ from vicmpc.common.schedules import Constant, evaluate, to_dict
 from vicmpc.services.security import IDENTITIES, SENDS, access_control
 from vicmpc.services.transport import add_zenoh_arguments, has_peers, make_config
 
-from .test_integration import System
+from .support.system import System
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "paper-fr3-contact"

@@ -27,7 +27,7 @@ from ..horizon import Horizon
 from ..solution import Solution, make_solution
 from . import make_solver
 
-SOLVE_TIMEOUT_S = 30.0  # [s] ≈ 7× FATROP's slowest bench solve (4.4 s, its 1000-iteration cap)
+SOLVE_TIMEOUT_S = 30.0  # [s] several times FATROP's slowest bench solve at its iteration cap
 #: the status of a solve cut at the timeout
 TIMED_OUT = "Timed_Out_Worker_Killed"
 

@@ -55,10 +55,9 @@ from .interior_loop import Iterate, iterate
 from .iteration_kernel import iteration_kernel
 from .kernels import rollout_kernel
 
-#: Starts from the references, each (μ_0, objective curvature), that together reached
-#: FATROP's optima on every family of ``vicmpc bench mpc`` where no start alone does (they
-#: were ``fast-multistart``'s cold starts before :data:`MULTISTART`'s): the rescue starts of
-#: ``fast``, and of ``fast-multistart`` where its own starts have not run them.
+#: Starts from the references, each (μ_0, objective curvature), tried while no start of a
+#: solve has found a plan: the rescue starts of ``fast``, and of ``fast-multistart`` where
+#: its own starts have not run them.
 REFERENCE_STARTS = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
 
 

@@ -418,7 +418,7 @@ int vicmpc_newton(int N, int factor, double **arg)
     return 0;
 }
 
-/* Accept a step (interior_loop._line_search): w ← w_trial, y ← y + α·dy, and
+/* Accept a step (iteration_kernel.IterationKernel.accept): w ← w_trial, y ← y + α·dy, and
  * the bound multipliers z ← z + α_dual·dz kept within a factor κ of μ / distance (Ipopt's
  * κ_Σ). The arguments: boundary.ACCEPT. Returns 0. */
 int vicmpc_accept(int nw, int ny, double **arg)

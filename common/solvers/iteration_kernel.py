@@ -21,10 +21,6 @@ from .kernels import bind
 from .riccati import modal_data
 from .transcription import modal_step_parameter_count
 
-#: the scalars of :attr:`IterationKernel.kkt`, in order (:data:`.boundary.KKT`)
-KKT_FIELDS = KKT.fields
-#: the scalars of :attr:`IterationKernel.step_info`, in order (:data:`.boundary.STEP`)
-STEP_FIELDS = STEP.fields
 #: how far a bound multiplier may stray from μ / distance (Ipopt's κ_Σ)
 _KAPPA_SIGMA = 1e10
 

@@ -81,6 +81,7 @@ def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
 
 
 def load_recorded(path: Path) -> list[OcpProblem]:
+    """The closed-loop problems recorded in ``path`` (gzipped JSON, ``{"problems": [...]}``)."""
     with gzip.open(path, "rt") as f:
         data = json.load(f)["problems"]
     return [OcpProblem.from_dict({k: v for k, v in d.items() if k != "scenario"}) for d in data]

@@ -5,8 +5,9 @@ import pytest
 
 from vicmpc.common.horizon import prepare
 from vicmpc.common.solvers import native as native_code
+from vicmpc.common.solvers.boundary import KKT, STEP
 from vicmpc.common.solvers.condensed import scaled_plan
-from vicmpc.common.solvers.iteration_kernel import KKT_FIELDS, STEP_FIELDS, IterationKernel
+from vicmpc.common.solvers.iteration_kernel import IterationKernel
 from vicmpc.common.solvers.kernels import rollout_kernel
 
 from .support.newton_kernel import newton_kernel
@@ -89,7 +90,7 @@ def test_evaluate_gives_the_residual_and_the_kkt_scalars(setup):
     w, zl, zu = kernel.w, kernel.zl, kernel.zu
     assert np.allclose(kernel.c, expected["c"], rtol=1e-10, atol=1e-12)
     products = np.concatenate([zl * (w - lower), zu * (upper - w)])
-    values = dict(zip(KKT_FIELDS, kernel.kkt, strict=True))
+    values = dict(zip(KKT.fields, kernel.kkt, strict=True))
     assert values["stationarity"] == pytest.approx(np.abs(expected["grad"] - zl + zu).max())
     assert values["feasibility"] == pytest.approx(np.abs(expected["c"]).max())
     assert values["theta"] == pytest.approx(np.abs(expected["c"]).sum())
@@ -109,7 +110,7 @@ def test_newton_equals_the_numpy_step(setup, mu, delta):
     assert pivot == pytest.approx(expected["pivot"], rel=1e-9)
     for name in ("dw", "dy", "dzl", "dzu"):
         assert np.allclose(getattr(kernel, name), expected[name], rtol=1e-8, atol=1e-10), name
-    info = dict(zip(STEP_FIELDS, kernel.step_info, strict=True))
+    info = dict(zip(STEP.fields, kernel.step_info, strict=True))
     assert info["slope"] == pytest.approx(expected["slope"], rel=1e-8)
     d_lower, d_upper = kernel.w - kernel.lower, kernel.upper - kernel.w
     alpha_primal = min(_fraction_to_boundary(d_lower, expected["dw"], tau),
