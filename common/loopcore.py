@@ -178,6 +178,19 @@ class LoopCore:
         self.state = state
         return state
 
+    def warm(self) -> None:
+        """Run eq. 2 again on the last tick's state, results unread (the same values land in
+        the same arrays): a loop that waits between ticks calls it just before a deadline, so
+        that the task dynamics' code and Pinocchio's and the kernel's data are in the caches
+        when the tick starts — on a shared host a period's wait evicts them. The tick still
+        computes everything from its own state. Without the kernel, or before a first tick,
+        it does nothing."""
+        k = self.kernel
+        if k is None or self.state is None:
+            return
+        self.dynamics.update(k.q, k.qd)
+        k.dynamics()
+
     def reference_modes(self, t: float) -> Modes:
         """K_ref(t) and its double diagonalisation with Λ (eq. 6), slots continued.
 

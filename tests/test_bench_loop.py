@@ -16,3 +16,9 @@ def test_report_has_every_part_and_the_tick_per_strategy_and_the_floor():
     ticks = [r for r in report["rows"] if r["name"] == "tick"]
     assert all(r["ratio_to_floor_p50"] == r["p50_us"] / floor["p50_us"] for r in ticks)
     assert report["sim"] == []
+    pace = report["paced"]
+    assert pace["period_s"] == 1e-3 and pace["ticks"] == 60
+    assert {(r["strategy"], r["warm"]) for r in pace["rows"]} == {
+        (strategy, warm) for strategy in ("naive", "mpc") for warm in (False, True)}
+    for row in (*pace["rows"], pace["floor"]):
+        assert 0 < row["p50_us"] <= row["p99_us"]

@@ -35,6 +35,18 @@ def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
         assert loop.inbox.refused() == {"gains:malformed": 1}
 
 
+def test_the_wait_warms_the_caches_at_the_spin_s_start_unless_told_not_to(monkeypatch):
+    for flags, warms in (((), 1), (("--warm", "off"), 0), (("--spin", "0.00005"), 0)):
+        with in_process_loop(*flags) as loop:
+            calls: list[float] = []
+            monkeypatch.setattr(loop.core, "warm", lambda calls=calls: calls.append(
+                time.perf_counter()))
+            deadline = time.perf_counter() + 0.01
+            loop._wait_until(deadline, 1.0)
+            assert len(calls) == warms, flags
+            assert all(c >= deadline - loop.args.spin for c in calls)  # after the sleep
+
+
 @pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.W_OK),
                     reason=f"{CPU_LATENCY_DEVICE} is not writable here")
 def test_the_sim_clock_holds_the_wake_up_latency_only_while_it_runs():

@@ -14,7 +14,7 @@ from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
-from vicmpc.common.plant import PlantState
+from vicmpc.common.plant import MujocoPlant, PlantState
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
@@ -189,3 +189,42 @@ def test_tick_outputs_equal_the_recorded_ones(run_key):
         scale = max(float(np.max(np.abs(expected))), 1.0)
         worst = float(np.max(np.abs(got - expected))) / scale
         assert worst <= 1e-9, f"{run_key} {field}: {worst:.2e} relative"
+
+
+def _warm_trace(scenario, ticks: int, warm: bool) -> np.ndarray:
+    """Each tick's τ, x̃, Λ, F̂_ext and v of a closed loop, warming before each tick or not."""
+    core = LoopCore(scenario, make_strategy("naive", scenario))
+    plant = MujocoPlant(scenario.robot, scenario.q0, scenario.qd0, friction=scenario.friction)
+    state, rows = plant.state(), []
+    for _ in range(ticks):
+        if warm:
+            core.warm()
+        core.prepare(state)
+        result = core.act(state)
+        rows.append(np.concatenate([result.tau, core.state.x_err, core.state.Lambda.ravel(),
+                                    result.F_ext_hat, core.modes.v]))
+        state = plant.step(result.tau)
+    return np.array(rows)
+
+
+def test_warming_between_ticks_leaves_every_tick_bit_equal():
+    scenario = make_scenario("paper-fr3-contact")
+    np.testing.assert_array_equal(_warm_trace(scenario, 300, warm=True),
+                                  _warm_trace(scenario, 300, warm=False))
+
+
+def test_warming_rewrites_the_last_tick_s_terms_with_the_same_values():
+    scenario = make_scenario("paper-fr3")
+    core = LoopCore(scenario, make_strategy("naive", scenario))
+    core.warm()  # before a first tick: nothing to warm, nothing raised
+    plant = MujocoPlant(scenario.robot, scenario.q0, scenario.qd0, friction=scenario.friction)
+    state = plant.state()
+    core.prepare(state)
+    core.act(state)
+    k = core.kernel
+    names = ("M", "Minv", "J", "Jdot_qd", "Lambda", "x_err", "xd_err", "gravity", "position")
+    before = {name: getattr(k, name).copy() for name in names}
+    plant.step(np.zeros(scenario.robot.n))  # the plant moves on; warm reads the last tick's
+    core.warm()
+    for name in names:
+        np.testing.assert_array_equal(getattr(k, name), before[name], err_msg=name)

@@ -12,6 +12,11 @@ optimiser solves every MPC period, outside the timed region), over scenario C:
 - the floor, at the same states: Pinocchio's ``computeAllTerms``, the frame Jacobian,
   ``computeMinverse`` and one MuJoCo step — what a tick cannot avoid.
 
+Then the whole tick and the floor again, paced as the loop service paces them (a 1 ms period:
+sleep, then spin the last ``--spin``; this process's scheduler and CPUs, not the service's),
+the tick with and without ``--warm`` on alternate periods: on a shared host a period's wait
+evicts the tick's code and data from the caches, and these rows show what that costs here.
+
 Then the real-time factor of ``vicmpc sim`` (simulated seconds per wall second) for scenarios
 A, B and C with ``mpc`` and ``naive``. The garbage collector is frozen and disabled while
 timing, as in the loop process.
@@ -34,6 +39,7 @@ from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
+from ..loop.arguments import SPIN
 from ..loop.arguments import parser as loop_parser
 from ..loop.main import LoopService
 from ..transport import open_session
@@ -66,8 +72,10 @@ def _feed_plan(service: LoopService, controller: MpcController | None) -> None:
     service.strategy.accept(controller.solve(problem))
 
 
-def _time_ticks(strategy: str, ticks: int) -> tuple[list[dict], np.ndarray]:
-    """Rows for the parts and the whole tick of one strategy; the states it visited."""
+def _time_ticks(strategy: str, ticks: int, paced: int) -> tuple[list[dict], list[dict],
+                                                                np.ndarray]:
+    """Rows for the parts and the whole tick of one strategy, rows for its ``paced`` ticks
+    (warm and not); the states it visited."""
     service = _service(strategy)
     controller = MpcController(service.scenario.mpc) if strategy == "mpc" else None
     if controller is not None:
@@ -90,11 +98,32 @@ def _time_ticks(strategy: str, ticks: int) -> tuple[list[dict], np.ndarray]:
                 continue
             whole[k] = np.nan
             _time_parts(service, parts, k, clock)
+        paced_rows = _time_paced(service, controller, paced)
     finally:
         service.session.close()
     rows = [_percentiles(name, strategy, v[::2]) for name, v in parts.items()]
     rows.append(_percentiles("tick", strategy, whole[~np.isnan(whole)]))
-    return rows, states
+    return rows, paced_rows, states
+
+
+def _time_paced(service: LoopService, controller: MpcController | None,
+                ticks: int) -> list[dict]:
+    """Whole ticks on the service's own waits (1 ms period), warming on every other one."""
+    period, dt = service.period_ticks, service.scenario.robot.dt
+    times = {False: [], True: []}
+    clock = time.perf_counter
+    deadline = clock() + dt
+    for k in range(ticks):
+        if controller is not None and service.k % period == 0:
+            _feed_plan(service, controller)
+        service.warm = warm = bool(k % 2)
+        deadline = service._wait_until(deadline, dt)
+        t0 = clock()
+        service.tick()
+        times[warm].append(clock() - t0)
+        deadline += dt
+    return [{**_percentiles("tick", service.strategy_name, np.array(times[warm])),
+             "warm": warm} for warm in (False, True)]
 
 
 def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
@@ -123,8 +152,9 @@ def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
         parts[name][k] = end - start
 
 
-def _floor(states: np.ndarray) -> dict:
-    """Pinocchio's computeAllTerms + frame Jacobian + M⁻¹ and one MuJoCo step per state."""
+def _floor(states: np.ndarray, paced: bool = False) -> dict:
+    """Pinocchio's computeAllTerms + frame Jacobian + M⁻¹ and one MuJoCo step per state;
+    ``paced``: one every 1 ms (a sleep, then a spin of the loop's default ``--spin``)."""
     scenario = make_scenario(SCENARIO)
     robot = scenario.robot
     model, data = robot.pin_model, robot.pin_model.createData()
@@ -133,8 +163,14 @@ def _floor(states: np.ndarray) -> dict:
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     times = np.zeros(len(states))
     clock = time.perf_counter
+    deadline = clock()
     for k, (q, qd) in enumerate(states):
         mj_data.qpos[:], mj_data.qvel[:] = q, qd
+        if paced:
+            deadline += robot.dt
+            time.sleep(max(0.0, deadline - SPIN - clock()))
+            while clock() < deadline:
+                pass
         t0 = clock()
         pin.computeAllTerms(model, data, q, qd)
         pin.getFrameJacobian(model, data, robot.ee_frame, lwa)
@@ -165,26 +201,35 @@ def run_bench(quick: bool, ticks: int | None = None,
               sim_scenarios: tuple[str, ...] | None = None) -> dict:
     """The report: ``rows`` (parts and whole tick per strategy), ``floor``, ``sim``."""
     ticks = ticks or (3000 if quick else 10_000)
-    rows, floors = [], []
+    paced_ticks = ticks // 2
+    rows, paced, floors, paced_floors = [], [], [], []
     gc.collect()
     gc.freeze()
     gc.disable()
     try:
         for strategy in ("naive", "mpc"):
-            strategy_rows, states = _time_ticks(strategy, ticks)
+            strategy_rows, paced_rows, states = _time_ticks(strategy, ticks, paced_ticks)
             rows += strategy_rows
+            paced += paced_rows
             floors.append(_floor(states))
+            paced_floors.append(_floor(states[:paced_ticks], paced=True))
     finally:
         gc.enable()
-    floor = {key: float(np.median([f[key] for f in floors])) for key in ("p50_us", "p99_us")}
+    floor = _median_floor(floors)
     for row in rows:
         if row["name"] == "tick":
             row["ratio_to_floor_p50"] = row["p50_us"] / floor["p50_us"]
     if sim_scenarios is None:
         sim_scenarios = (SCENARIO,) if quick else ("paper-1dof", "paper-fr3", SCENARIO)
     sim = _sim_speed(sim_scenarios)
-    return {"rows": rows, "floor": floor, "sim": sim,
+    pace = {"period_s": make_scenario(SCENARIO).robot.dt, "spin_s": SPIN, "ticks": paced_ticks,
+            "rows": paced, "floor": _median_floor(paced_floors)}
+    return {"rows": rows, "floor": floor, "paced": pace, "sim": sim,
             "ticks": ticks, "scenario": SCENARIO}
+
+
+def _median_floor(floors: list[dict]) -> dict:
+    return {key: float(np.median([f[key] for f in floors])) for key in ("p50_us", "p99_us")}
 
 
 def _print(report: dict) -> None:
@@ -197,6 +242,15 @@ def _print(report: dict) -> None:
     for r in report["rows"]:
         if r["name"] == "tick":
             print(f"tick / floor ({r['strategy']}): {r['ratio_to_floor_p50']:.2f}× at the median")
+    pace = report["paced"]
+    print(f"paced as the loop service: a {pace['period_s'] * 1e3:g} ms period, sleep then a "
+          f"{pace['spin_s'] * 1e3:g} ms spin, {pace['ticks']} ticks per strategy")
+    for r in pace["rows"]:
+        label = f"tick, warm {'on' if r['warm'] else 'off'}"
+        print(f"{label:<22}{r['strategy']:<9}{r['p50_us']:9.1f}{r['p99_us']:9.1f}"
+              f"{r['p999_us']:9.1f}{r['max_us']:9.1f}")
+    f = pace["floor"]
+    print(f"{'floor':<31}{f['p50_us']:9.1f}{f['p99_us']:9.1f}")
 
 
 def cmd_bench_loop(args: argparse.Namespace) -> int:
