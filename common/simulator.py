@@ -38,6 +38,38 @@ def _latency_of(latency: float | str, solution: Solution) -> float:
     return float(latency)
 
 
+@dataclass
+class _Optimiser:
+    """The run's MPC: a solve at each sample instant t_j, its plan handed to the strategy
+    from t_j + latency on."""
+
+    controller: MpcController
+    latency: float | str
+    on_solve: Callable[[object, Solution], None] | None
+    pending: list[tuple[float, Solution]] = field(default_factory=list)
+
+    def sample(self, core: LoopCore, t: float, trace: TraceBuilder) -> None:
+        """Solve eq. 12–13 from the prepared task state at ``t`` [s] and book the plan."""
+        task = core.state
+        problem = build_problem(self.controller.settings, t, task.x_err, task.xd_err,
+                                task.Lambda, core.F_ext_hat, core.kref, core.modes.H)
+        solution = self.controller.solve(problem)
+        if self.on_solve is not None:
+            self.on_solve(problem, solution)
+        trace.add_solve(t, solution.wall_s, solution.found, solution.cost,
+                        solution.iterations, solution.status)
+        self.pending.append((t + _latency_of(self.latency, solution), solution))
+
+    def deliver(self, t: float, strategy) -> None:
+        """Hand the strategy, in order, the plans whose latency has passed at ``t`` [s]."""
+        if not self.pending:
+            return
+        due = [p for p in self.pending if p[0] <= t + 1e-12]
+        self.pending = [p for p in self.pending if p[0] > t + 1e-12]
+        for _, solution in due:
+            strategy.accept(solution)
+
+
 def run(
     scenario: Scenario,
     strategy: str = "mpc",
@@ -58,37 +90,23 @@ def run(
     """
     duration = scenario.duration if duration is None else float(duration)
     robot = scenario.robot
-    dt = robot.dt
-    ticks = int(round(duration / dt)) + 1
+    ticks = int(round(duration / robot.dt)) + 1
     plant = MujocoPlant(robot, scenario.q0, scenario.qd0, friction=scenario.friction)
     chosen = make_strategy(strategy, scenario)
     core = LoopCore(scenario, chosen)
-    mpc = MpcController(scenario.mpc) if strategy == "mpc" else None
-    period_ticks = max(1, int(round(scenario.mpc.period / dt)))
-    pending: list[tuple[float, Solution]] = []
-
+    mpc = (_Optimiser(MpcController(scenario.mpc), latency, on_solve) if strategy == "mpc"
+           else None)
+    period_ticks = max(1, int(round(scenario.mpc.period / robot.dt)))
     trace = TraceBuilder()
     terminated = None
     state = plant.state()
     for k in range(ticks):
         try:
-            task = core.prepare(state)
-            if mpc is not None and k % period_ticks == 0:
-                problem = build_problem(
-                    scenario.mpc, state.t, task.x_err, task.xd_err, task.Lambda,
-                    core.F_ext_hat, core.kref, core.modes.H,
-                )
-                solution = mpc.solve(problem)
-                if on_solve is not None:
-                    on_solve(problem, solution)
-                trace.add_solve(state.t, solution.wall_s, solution.found, solution.cost,
-                                solution.iterations, solution.status)
-                pending.append((state.t + _latency_of(latency, solution), solution))
-            if pending:
-                due = [p for p in pending if p[0] <= state.t + 1e-12]
-                pending = [p for p in pending if p[0] > state.t + 1e-12]
-                for _, solution in due:
-                    chosen.accept(solution)
+            core.prepare(state)
+            if mpc is not None:
+                if k % period_ticks == 0:
+                    mpc.sample(core, state.t, trace)
+                mpc.deliver(state.t, chosen)
             tick = core.act(state)
         except (GainError, np.linalg.LinAlgError) as exc:
             terminated = {"t": state.t, "reason": str(exc)}
