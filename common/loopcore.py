@@ -178,7 +178,7 @@ class LoopCore:
         self.state = state
         return state
 
-    def warm(self) -> None:
+    def warm_caches(self) -> None:
         """Run eq. 2 again on the last tick's state, results unread (the same values land in
         the same arrays): a loop that waits between ticks calls it just before a deadline, so
         that the task dynamics' code and Pinocchio's and the kernel's data are in the caches

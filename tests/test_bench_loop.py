@@ -18,7 +18,7 @@ def test_report_has_every_part_and_the_tick_per_strategy_and_the_floor():
     assert report["sim"] == []
     pace = report["paced"]
     assert pace["period_s"] == 1e-3 and pace["ticks"] == 60
-    assert {(r["strategy"], r["warm"]) for r in pace["rows"]} == {
+    assert {(r["strategy"], r["warm_caches"]) for r in pace["rows"]} == {
         (strategy, warm) for strategy in ("naive", "mpc") for warm in (False, True)}
     for row in (*pace["rows"], pace["floor"]):
         assert 0 < row["p50_us"] <= row["p99_us"]

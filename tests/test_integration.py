@@ -104,7 +104,7 @@ def test_realtime_loop_with_mpc(realtime):
     # solve starts at least --period apart (the default), so its CPU mostly rests
     assert mpc["period"] == REST > 0
     assert mpc["counts"]["solves"] <= (loop["t"] + 1.0) / REST
-    assert loop["warm"] is True  # the default --spin leaves room for warming the caches
+    assert loop["warm_caches"] is True  # the default --spin leaves room for warming the caches
     available = os.sched_getaffinity(0)
     if len(available) >= 2:  # --cpus auto: none of the MPC's threads on the loop's CPU
         task = f"/proc/{realtime.pids()['mpc']}/task"

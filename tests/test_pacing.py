@@ -36,10 +36,10 @@ def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
 
 
 def test_the_wait_warms_the_caches_at_the_spin_s_start_unless_told_not_to(monkeypatch):
-    for flags, warms in (((), 1), (("--warm", "off"), 0), (("--spin", "0.00005"), 0)):
+    for flags, warms in (((), 1), (("--warm-caches", "off"), 0), (("--spin", "0.00005"), 0)):
         with in_process_loop(*flags) as loop:
             calls: list[float] = []
-            monkeypatch.setattr(loop.core, "warm", lambda calls=calls: calls.append(
+            monkeypatch.setattr(loop.core, "warm_caches", lambda calls=calls: calls.append(
                 time.perf_counter()))
             deadline = time.perf_counter() + 0.01
             loop._wait_until(deadline, 1.0)

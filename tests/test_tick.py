@@ -198,7 +198,7 @@ def _warm_trace(scenario, ticks: int, warm: bool) -> np.ndarray:
     state, rows = plant.state(), []
     for _ in range(ticks):
         if warm:
-            core.warm()
+            core.warm_caches()
         core.prepare(state)
         result = core.act(state)
         rows.append(np.concatenate([result.tau, core.state.x_err, core.state.Lambda.ravel(),
@@ -216,7 +216,7 @@ def test_warming_between_ticks_leaves_every_tick_bit_equal():
 def test_warming_rewrites_the_last_tick_s_terms_with_the_same_values():
     scenario = make_scenario("paper-fr3")
     core = LoopCore(scenario, make_strategy("naive", scenario))
-    core.warm()  # before a first tick: nothing to warm, nothing raised
+    core.warm_caches()  # before a first tick: nothing to warm, nothing raised
     plant = MujocoPlant(scenario.robot, scenario.q0, scenario.qd0, friction=scenario.friction)
     state = plant.state()
     core.prepare(state)
@@ -225,6 +225,6 @@ def test_warming_rewrites_the_last_tick_s_terms_with_the_same_values():
     names = ("M", "Minv", "J", "Jdot_qd", "Lambda", "x_err", "xd_err", "gravity", "position")
     before = {name: getattr(k, name).copy() for name in names}
     plant.step(np.zeros(scenario.robot.n))  # the plant moves on; warm reads the last tick's
-    core.warm()
+    core.warm_caches()
     for name in names:
         np.testing.assert_array_equal(getattr(k, name), before[name], err_msg=name)

@@ -16,7 +16,7 @@ SPIN = 2e-4
 #: Longest --spin [s]: on the realtime and robot clocks the loop's other threads (zenoh's) run
 #: on its CPU, below its priority, in the time it sleeps.
 MAX_SPIN = 5e-4
-#: Least --spin [s] that leaves room for --warm before the deadline.
+#: Least --spin [s] that leaves room for --warm-caches before the deadline.
 WARM_SPIN = 1e-4
 #: The loop clocks: deadlines on the host's clock, simulated time, the robot's packets.
 CLOCKS = ("realtime", "sim", "robot")
@@ -55,9 +55,9 @@ def parser() -> argparse.ArgumentParser:
                    help="realtime clock: seconds before each deadline spent spinning instead "
                         f"of sleeping (default {SPIN:g}, at most {MAX_SPIN:g}: the longer, the "
                         "warmer the caches, the less time zenoh's threads have)")
-    p.add_argument("--warm", choices=("on", "off"), default="on",
+    p.add_argument("--warm-caches", choices=("on", "off"), default="on",
                    help="realtime clock: run the task dynamics once more on the last state at "
-                        f"the spin's start, so that the tick finds its code and data in the "
+                        "the spin's start, so that the tick finds its code and data in the "
                         f"caches (default on; needs a --spin of at least {WARM_SPIN:g} s)")
     p.add_argument("--cpu-latency", type=int, default=0, metavar="US",
                    help="the CPUs' wake-up latency asked of the kernel while the loop runs, "

@@ -79,7 +79,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.shutdown = False
         self.status_period = args.status_period
         self.decimation = max(1, args.decimation)
-        self.warm = args.warm == "on" and args.spin >= WARM_SPIN  # the realtime clock's waits
+        # for the realtime clock's waits, when its spin leaves room
+        self.warm_caches = args.warm_caches == "on" and args.spin >= WARM_SPIN
         self.plan_max_age = args.plan_max_age
         self.rejections: collections.Counter = collections.Counter()
         self.accepted: collections.Counter = collections.Counter()
@@ -229,7 +230,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "threads": self.threads, "memory": self.memory, "affinity": self.affinity,
-            "cpu_latency": self.cpu_latency, "warm": self.warm,
+            "cpu_latency": self.cpu_latency, "warm_caches": self.warm_caches,
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,

@@ -116,15 +116,15 @@ class Pacing:
 
     def _wait_until(self, deadline: float, dt: float) -> float:
         """Sleep (checking the plans that arrive meanwhile), then spin the last ``--spin``
-        seconds, to ``deadline``, warming the caches at the spin's start (``--warm``,
-        :meth:`LoopCore.warm`); a deadline missed by more than a period is counted and
-        skipped (returns the deadline to run at)."""
+        seconds, to ``deadline``, warming the caches at the spin's start
+        (``--warm-caches``, :meth:`LoopCore.warm_caches`); a deadline missed by more than a
+        period is counted and skipped (returns the deadline to run at)."""
         spin_from = deadline - self.args.spin
         while (remaining := spin_from - time.perf_counter()) > 0:
             if self.inbox.wait(remaining):  # a plan came: check it now, in the slack
                 self.inbox.drain(until=spin_from)
-        if self.warm:
-            self.core.warm()
+        if self.warm_caches:
+            self.core.warm_caches()
         while time.perf_counter() < deadline:
             pass
         late = time.perf_counter() - deadline

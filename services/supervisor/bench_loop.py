@@ -14,8 +14,9 @@ optimiser solves every MPC period, outside the timed region), over scenario C:
 
 Then the whole tick and the floor again, paced as the loop service paces them (a 1 ms period:
 sleep, then spin the last ``--spin``; this process's scheduler and CPUs, not the service's),
-the tick with and without ``--warm`` on alternate periods: on a shared host a period's wait
-evicts the tick's code and data from the caches, and these rows show what that costs here.
+the tick with and without ``--warm-caches`` on alternate periods: on a shared host a period's
+wait evicts the tick's code and data from the caches, and these rows show what that costs
+here.
 
 Then the real-time factor of ``vicmpc sim`` (simulated seconds per wall second) for scenarios
 A, B and C with ``mpc`` and ``naive``. The garbage collector is frozen and disabled while
@@ -116,14 +117,14 @@ def _time_paced(service: LoopService, controller: MpcController | None,
     for k in range(ticks):
         if controller is not None and service.k % period == 0:
             _feed_plan(service, controller)
-        service.warm = warm = bool(k % 2)
+        service.warm_caches = warm = bool(k % 2)
         deadline = service._wait_until(deadline, dt)
         t0 = clock()
         service.tick()
         times[warm].append(clock() - t0)
         deadline += dt
     return [{**_percentiles("tick", service.strategy_name, np.array(times[warm])),
-             "warm": warm} for warm in (False, True)]
+             "warm_caches": warm} for warm in (False, True)]
 
 
 def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
@@ -246,7 +247,7 @@ def _print(report: dict) -> None:
     print(f"paced as the loop service: a {pace['period_s'] * 1e3:g} ms period, sleep then a "
           f"{pace['spin_s'] * 1e3:g} ms spin, {pace['ticks']} ticks per strategy")
     for r in pace["rows"]:
-        label = f"tick, warm {'on' if r['warm'] else 'off'}"
+        label = f"tick, warm caches {'on' if r['warm_caches'] else 'off'}"
         print(f"{label:<22}{r['strategy']:<9}{r['p50_us']:9.1f}{r['p99_us']:9.1f}"
               f"{r['p999_us']:9.1f}{r['max_us']:9.1f}")
     f = pace["floor"]

@@ -59,8 +59,8 @@ def _lifecycle_parsers(sub) -> None:
     up.add_argument("--spin", type=spin_seconds, default=None,
                     help=f"the loop's --spin: seconds of each period it spins before its "
                          f"deadline (default: the loop's, {SPIN:g}; at most {MAX_SPIN:g})")
-    up.add_argument("--warm", choices=("on", "off"), default=None,
-                    help="the loop's --warm: the task dynamics run once more at the spin's "
+    up.add_argument("--warm-caches", choices=("on", "off"), default=None,
+                    help="the loop's --warm-caches: the task dynamics run once more at the spin's "
                          "start, warming the caches for the tick (default: the loop's, on)")
     up.add_argument("--cpu-latency", type=int, default=None, metavar="US",
                     help="the loop's --cpu-latency: the CPUs' wake-up latency [µs] it asks "

@@ -72,8 +72,8 @@ def _service_commands(args: argparse.Namespace) -> dict[str, list[str]]:
         loop_only += ["--rt-priority", str(args.rt_priority)]
     if args.spin is not None:
         loop_only += ["--spin", str(args.spin)]
-    if args.warm is not None:
-        loop_only += ["--warm", args.warm]
+    if args.warm_caches is not None:
+        loop_only += ["--warm-caches", args.warm_caches]
     if args.cpu_latency is not None:
         loop_only += ["--cpu-latency", str(args.cpu_latency)]
     return {
