@@ -120,3 +120,17 @@ def test_a_killed_service_s_zombie_is_not_running():
     finally:
         child.kill()
         child.wait()
+
+
+def test_up_hands_the_loop_only_the_timing_flags_it_was_given():
+    from vicmpc.services.loop.arguments import parser as loop_parser
+    from vicmpc.services.supervisor.cli import parser
+    from vicmpc.services.supervisor.lifecycle import _service_commands
+
+    given = ["--spin", "0.0003", "--warm-caches", "off", "--rt-priority", "70"]
+    loop = _service_commands(parser().parse_args(["up", *given]))["loop"]
+    module = loop.index("vicmpc.services.loop.main")
+    args = loop_parser().parse_args(loop[module + 1:])  # the loop itself accepts them
+    assert (args.spin, args.warm_caches, args.rt_priority) == (0.0003, "off", 70)
+    plain = _service_commands(parser().parse_args(["up"]))["loop"]
+    assert not {"--spin", "--warm-caches", "--rt-priority"} & set(plain)  # the loop's defaults

@@ -105,11 +105,6 @@ def test_realtime_loop_with_mpc(realtime):
     assert mpc["period"] == REST > 0
     assert mpc["counts"]["solves"] <= (loop["t"] + 1.0) / REST
     assert loop["warm_caches"] is True  # the default --spin leaves room for warming the caches
-    available = os.sched_getaffinity(0)
-    if len(available) >= 2:  # --cpus auto: none of the MPC's threads on the loop's CPU
-        task = f"/proc/{realtime.pids()['mpc']}/task"
-        assert all(max(available) not in os.sched_getaffinity(int(tid))
-                   for tid in os.listdir(task))
 
 
 def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):

@@ -36,7 +36,10 @@ def test_a_plan_arriving_while_the_loop_waits_is_checked_before_the_deadline():
 
 
 def test_the_wait_warms_the_caches_at_the_spin_s_start_unless_told_not_to(monkeypatch):
-    for flags, warms in (((), 1), (("--warm-caches", "off"), 0), (("--spin", "0.00005"), 0)):
+    # a long spin: this process's wake-ups, at the normal scheduler, come up to 0.1 ms late
+    wide = ("--spin", "0.0005")
+    for flags, warms in ((wide, 1), ((*wide, "--warm-caches", "off"), 0),
+                         (("--spin", "0.00005"), 0)):
         with in_process_loop(*flags) as loop:
             calls: list[float] = []
             monkeypatch.setattr(loop.core, "warm_caches", lambda calls=calls: calls.append(
@@ -45,6 +48,23 @@ def test_the_wait_warms_the_caches_at_the_spin_s_start_unless_told_not_to(monkey
             loop._wait_until(deadline, 1.0)
             assert len(calls) == warms, flags
             assert all(c >= deadline - loop.args.spin for c in calls)  # after the sleep
+            assert loop.warming == bool(warms)
+    with in_process_loop(clock="sim") as loop:  # no deadlines to wait for: nothing to warm
+        assert not loop.warming
+
+
+def test_a_warm_without_room_before_the_deadline_is_skipped_and_an_error_counted():
+    with in_process_loop() as loop:
+        late = time.perf_counter() + 0.5 * pacing.WARM_BUDGET  # this close: straight on
+        loop._warm(late)
+        assert loop.warm_skipped == 1 and loop.warm_times.summary()["count"] == 0
+
+        def failing():
+            raise FloatingPointError("warming failed")
+
+        loop.core.warm_caches = failing
+        loop._warm(time.perf_counter() + 1.0)  # never raised: counted like a stopped tick's
+        assert loop.safety.errors == {"FloatingPointError": 1} and loop.warm_skipped == 1
 
 
 @pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.W_OK),

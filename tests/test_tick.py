@@ -213,7 +213,7 @@ def test_warming_between_ticks_leaves_every_tick_bit_equal():
                                   _warm_trace(scenario, 300, warm=False))
 
 
-def test_warming_rewrites_the_last_tick_s_terms_with_the_same_values():
+def test_warming_recomputes_the_last_tick_s_terms_from_its_own_state():
     scenario = make_scenario("paper-fr3")
     core = LoopCore(scenario, make_strategy("naive", scenario))
     core.warm_caches()  # before a first tick: nothing to warm, nothing raised
@@ -224,7 +224,10 @@ def test_warming_rewrites_the_last_tick_s_terms_with_the_same_values():
     k = core.kernel
     names = ("M", "Minv", "J", "Jdot_qd", "Lambda", "x_err", "xd_err", "gravity", "position")
     before = {name: getattr(k, name).copy() for name in names}
-    plant.step(np.zeros(scenario.robot.n))  # the plant moves on; warm reads the last tick's
+    # Pinocchio's data at another state and the kernel's outputs wiped: warming must redo both
+    core.dynamics.update(state.q + 0.1, state.qd + 0.5)
+    for name in names:
+        getattr(k, name)[...] = 0.0
     core.warm_caches()
     for name in names:
         np.testing.assert_array_equal(getattr(k, name), before[name], err_msg=name)

@@ -35,6 +35,12 @@ def spin_seconds(text: str) -> float:
     return value
 
 
+def warms_caches(args: argparse.Namespace, clock: str) -> bool:
+    """Whether the loop warms its caches before each deadline: ``--warm-caches on``, on the
+    realtime clock (the only one that waits for deadlines), with a spin that leaves room."""
+    return args.warm_caches == "on" and clock == "realtime" and args.spin >= WARM_SPIN
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vicmpc-loop", description="the 1 kHz impedance loop")
     p.add_argument("--scenario", choices=SCENARIOS, default="paper-fr3-contact")

@@ -38,7 +38,7 @@ from ..transport import (
     publisher,
     serve,
 )
-from .arguments import WARM_SPIN, parser
+from .arguments import parser, warms_caches
 from .commands import Commands
 from .inbox import PlanInbox
 from .inputs import Inputs
@@ -79,8 +79,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.shutdown = False
         self.status_period = args.status_period
         self.decimation = max(1, args.decimation)
-        # for the realtime clock's waits, when its spin leaves room
-        self.warm_caches = args.warm_caches == "on" and args.spin >= WARM_SPIN
+        self.warming = warms_caches(args, self.clock)
         self.plan_max_age = args.plan_max_age
         self.rejections: collections.Counter = collections.Counter()
         self.accepted: collections.Counter = collections.Counter()
@@ -126,10 +125,10 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
         self.tick_times, self.periods = RingStats(), RingStats()
-        self.command_times = RingStats()
+        self.command_times, self.warm_times = RingStats(), RingStats()
         self.tick_start: float | None = None  # perf_counter [s] at the running tick's start
         self._outgoing: tuple | None = None  # the encoded state sample, until the command
-        self.misses = self.overruns = self.sim_timeouts = 0
+        self.misses = self.overruns = self.sim_timeouts = self.warm_skipped = 0
         self._rate_mark = (0, time.monotonic())  # ticks and time at the last status
         self._tau_peak = np.zeros(self.scenario.robot.n)  # largest |τ| per joint since reset
         self._offer_settings()
@@ -230,11 +229,12 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
             **self._config(),
             "ticks": self.k, "rate_hz": rate, "fault": self.fault, "scheduling": self.scheduling,
             "threads": self.threads, "memory": self.memory, "affinity": self.affinity,
-            "cpu_latency": self.cpu_latency, "warm_caches": self.warm_caches,
+            "cpu_latency": self.cpu_latency, "warm_caches": self.warming,
             "steal": self.steal.summary() if self.steal is not None else "n/a",
             "gc": self.collector.summary() if self.collector is not None else "n/a",
             "misses": self.misses, "overruns": self.overruns, "sim_timeouts": self.sim_timeouts,
             "tick_us": self.tick_times.summary(), "command_us": self.command_times.summary(),
+            "warm_us": self.warm_times.summary(), "warm_skipped": self.warm_skipped,
             "period_us": self.periods.summary(),
             "state_to_gains_ms": self.latency.summary(scale=1e3),
             "plan_check_us": self.inbox.check_cost(),
@@ -294,7 +294,6 @@ def main(argv: list[str] | None = None) -> int:
     return serve(service, session, f"vicmpc-loop: {service.scenario.name}, "
                  f"{service.strategy_name}, clock {args.clock}, plant {args.plant}, "
                  f"robot {args.robot}")
-
 
 
 if __name__ == "__main__":

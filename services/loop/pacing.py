@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from ..affinity import apply_affinity, pin_other_threads
+from .arguments import WARM_SPIN
 from .inputs import INPUT_EVERY
 from .realtime import (
     SlackCollector,
@@ -21,6 +22,9 @@ from .realtime import (
     realtime_priority,
 )
 
+#: Least time before a deadline [s] in which the caches are warmed (about what a cold warming
+#: costs): a later wake-up goes straight to the tick.
+WARM_BUDGET = 5e-5
 #: Seconds between the young generation's collections (in the slack; the fewer objects each
 #: finds, the shorter it holds the loop).
 COLLECT_PERIOD = 0.1
@@ -46,6 +50,10 @@ class Pacing:
             self.memory = lock_memory()
             self._hold_cpu_latency(True)
             self.steal = StealMeter(os.sched_getaffinity(0))
+            if self.clock == "realtime" and self.args.warm_caches == "on" and not self.warming:
+                print(f"vicmpc-loop: --warm-caches on has no room in a --spin of "
+                      f"{self.args.spin:g} s (at least {WARM_SPIN:g}): not warming",
+                      file=sys.stderr, flush=True)
             # a zenoh callback that holds the interpreter (commands, settings) hands it back
             # to the loop within 0.1 ms of its deadline, not after the default 5 ms
             sys.setswitchinterval(1e-4)
@@ -114,6 +122,21 @@ class Pacing:
                 self.cpu_latency += " while running"
             self._cpu_latency_fd, self._cpu_latency_asked = None, False
 
+    def _warm(self, deadline: float) -> None:
+        """Warm the caches for the tick (:meth:`LoopCore.warm_caches`, timed: ``warm_us``)
+        when at least :data:`WARM_BUDGET` is left before its ``deadline``, else count it
+        ``warm_skipped`` (a late wake-up goes straight to the tick); an error in it is counted
+        in ``safety_errors``, never raised (it runs outside the tick's own guard)."""
+        start = time.perf_counter()
+        if deadline - start < WARM_BUDGET:
+            self.warm_skipped += 1
+            return
+        try:
+            self.core.warm_caches()
+        except Exception as exc:  # noqa: BLE001 — the loop must outlive it, as any tick
+            self.safety.errors[type(exc).__name__] += 1
+        self.warm_times.add(time.perf_counter() - start)
+
     def _wait_until(self, deadline: float, dt: float) -> float:
         """Sleep (checking the plans that arrive meanwhile), then spin the last ``--spin``
         seconds, to ``deadline``, warming the caches at the spin's start
@@ -123,8 +146,8 @@ class Pacing:
         while (remaining := spin_from - time.perf_counter()) > 0:
             if self.inbox.wait(remaining):  # a plan came: check it now, in the slack
                 self.inbox.drain(until=spin_from)
-        if self.warm_caches:
-            self.core.warm_caches()
+        if self.warming:
+            self._warm(deadline)
         while time.perf_counter() < deadline:
             pass
         late = time.perf_counter() - deadline

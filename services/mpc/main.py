@@ -239,8 +239,8 @@ class MpcService:
 
     def run(self) -> None:
         self.affinity = apply_affinity(self.args.cpus, "mpc")
-        if self.affinity.startswith("pinned"):  # zenoh's threads too, its callbacks with
-            pin_other_threads(os.sched_getaffinity(0))  # them: off the loop's CPU
+        if self.args.clock == "sim" and self.affinity.startswith("pinned"):
+            pin_other_threads(os.sched_getaffinity(0))  # zenoh's too: off the loop's CPU
         next_status = time.monotonic()
         next_solve = time.monotonic()
         while not self.shutdown:

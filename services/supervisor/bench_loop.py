@@ -109,19 +109,22 @@ def _time_ticks(strategy: str, ticks: int, paced: int) -> tuple[list[dict], list
 
 def _time_paced(service: LoopService, controller: MpcController | None,
                 ticks: int) -> list[dict]:
-    """Whole ticks on the service's own waits (1 ms period), warming on every other one."""
+    """Whole ticks on the service's own waits (1 ms period), warming on every other one; a
+    tick after an in-process solve counts in neither (the solve, not the wait, evicted)."""
     period, dt = service.period_ticks, service.scenario.robot.dt
     times = {False: [], True: []}
     clock = time.perf_counter
     deadline = clock() + dt
     for k in range(ticks):
-        if controller is not None and service.k % period == 0:
+        solved = controller is not None and service.k % period == 0
+        if solved:
             _feed_plan(service, controller)
-        service.warm_caches = warm = bool(k % 2)
+        service.warming = warm = bool(k % 2)
         deadline = service._wait_until(deadline, dt)
         t0 = clock()
         service.tick()
-        times[warm].append(clock() - t0)
+        if not solved:
+            times[warm].append(clock() - t0)
         deadline += dt
     return [{**_percentiles("tick", service.strategy_name, np.array(times[warm])),
              "warm_caches": warm} for warm in (False, True)]
@@ -200,7 +203,8 @@ def _sim_speed(scenarios: tuple[str, ...]) -> list[dict]:
 
 def run_bench(quick: bool, ticks: int | None = None,
               sim_scenarios: tuple[str, ...] | None = None) -> dict:
-    """The report: ``rows`` (parts and whole tick per strategy), ``floor``, ``sim``."""
+    """The report: ``rows`` (parts and whole tick per strategy), ``floor``, ``paced`` (whole
+    ticks warmed and not, and the floor, one every period), ``sim``."""
     ticks = ticks or (3000 if quick else 10_000)
     paced_ticks = ticks // 2
     rows, paced, floors, paced_floors = [], [], [], []
