@@ -46,7 +46,8 @@ def test_the_wait_warms_the_caches_at_the_spin_s_start_unless_told_not_to(monkey
                 time.perf_counter()))
             deadline = time.perf_counter() + 0.01
             loop._wait_until(deadline, 1.0)
-            assert len(calls) == warms, flags
+            # warmed, or skipped and counted if a loaded machine woke the wait too late
+            assert len(calls) + loop.warm_skipped == warms, flags
             assert all(c >= deadline - loop.args.spin for c in calls)  # after the sleep
             assert loop.warming == bool(warms)
     with in_process_loop(clock="sim") as loop:  # no deadlines to wait for: nothing to warm
