@@ -60,7 +60,7 @@ class _Optimiser:
                         solution.iterations, solution.status)
         self.pending.append((t + _latency_of(self.latency, solution), solution))
 
-    def deliver(self, t: float, strategy) -> None:
+    def deliver(self, t: float, strategy: MpcStrategy) -> None:
         """Hand the strategy, in order, the plans whose latency has passed at ``t`` [s]."""
         if not self.pending:
             return
