@@ -14,7 +14,7 @@ import numpy as np
 from .horizon import prepare
 from .kref import TimedSchedule
 from .ocp import OcpBounds, OcpProblem
-from .solution import Solution
+from .solution import OnPlan, Solution
 from .solvers import DEFAULT_SOLVER, make_solver
 
 
@@ -111,12 +111,14 @@ class MpcController:
         """Build the solver for task dimension m and the configured N (before the first solve)."""
         self.solver.build(m, self.settings.N)
 
-    def solve(self, problem: OcpProblem) -> Solution:
-        """Solve one problem, warm-started from the last found plan unless it is stale."""
+    def solve(self, problem: OcpProblem, on_plan: OnPlan | None = None) -> Solution:
+        """Solve one problem, warm-started from the last found plan unless it is stale;
+        ``on_plan`` receives the first plan of a solve that goes on for a lower cost (the
+        backend's, :class:`~.solvers.Solver`)."""
         warm = self.last_found
         if self.consecutive_failures >= self.settings.cold_after_failures:
             warm = None
-        solution = self.solver.solve(prepare(problem), warm)
+        solution = self.solver.solve(prepare(problem), warm, on_plan=on_plan)
         self.solves += 1
         if solution.found:
             self.last_found = solution

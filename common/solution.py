@@ -7,6 +7,7 @@ problem's t_j (or starts from the references without one).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,6 +81,11 @@ class Solution:
             "K": self.stiffness_plan().tolist(),
             "D": self.damping_plan().tolist(),
         }
+
+
+#: What a solve hands an interim plan to (``solve(..., on_plan=...)``): a found plan the
+#: caller may use while the solve's further starts look for a lower cost.
+OnPlan = Callable[[Solution], None]
 
 
 def make_solution(

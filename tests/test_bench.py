@@ -7,6 +7,7 @@ from vicmpc.common.horizon import predict, prepare
 from vicmpc.common.solvers import make_solver
 from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, TIMED_OUT
 from vicmpc.services.supervisor.bench import (
+    Record,
     _own_closed_loops,
     _ratios,
     _row,
@@ -23,7 +24,7 @@ def test_rows_compare_against_the_reference_and_fit_the_growth():
     row = _row("reference", "closed-loop", 3, 10, "warm", results, results)
     assert row["cost_ratio_median"] == 1.0 and row["no_worse_fraction"] == 1.0
     assert row["terminal_ok_fraction"] == 1.0 and row["problems"] == 2
-    worse = [(r[0], r[1], 2.0 * r[2] + 1.0, r[3], r[4]) for r in results]
+    worse = [r._replace(cost=2.0 * r.cost + 1.0) for r in results]
     assert _row("x", "closed-loop", 3, 10, "warm", worse, results)["no_worse_fraction"] == 0.0
     linear = [{"solver": "s", "family": "f", "m": 1, "start": "cold", "N": N,
                "median_ms": 0.5 * N} for N in (10, 30, 100)]
@@ -40,7 +41,7 @@ def test_speedups_are_reported_for_every_solver_against_the_reference():
 def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_problems():
     fast = make_solver("fast", max_wall_s=60.0)
     loop = closed_loop(fast, 3, 10, 3)
-    first, plan = loop[0]
+    first, plan, _ = loop[0]
     assert plan.found
     assert np.allclose(loop[1][0].z0, predict(prepare(first), plan.v, plan.xi)[1], atol=1e-12)
     instances = {"reference": make_solver("reference", max_wall_s=60.0), "fast": fast}
@@ -58,8 +59,8 @@ def test_own_closed_loop_follows_the_solvers_plan_and_is_compared_on_the_same_pr
 def test_rows_compare_against_fatrop_when_it_runs():
     problems = closed_loop_problems(3, 10, 2)
     records = _solve_all(make_solver("reference", max_wall_s=60.0), problems, warm=False)
-    lost = [(r[0], r[1], r[2], False, *r[4:]) for r in records[:1]] + records[1:]
-    worse = [(r[0], r[1], 3.0 * r[2] + 1.0, *r[3:]) for r in records]
+    lost = [r._replace(found=False) for r in records[:1]] + records[1:]
+    worse = [r._replace(cost=3.0 * r.cost + 1.0) for r in records]
     row = _row("fast", "closed-loop", 3, 10, "cold", lost, records, yardstick=records)
     assert row["found_where_fatrop_found"] == 0.5 and row["no_worse_fatrop_fraction"] == 0.5
     assert row["cost_ratio_fatrop_median"] == 1.0
@@ -71,17 +72,20 @@ def test_rows_compare_against_fatrop_when_it_runs():
     assert robustness([row, {**row, "solver": "fatrop"}]) == [{
         key: row[key] for key in ("solver", "family", "m", "N", "start", "problems",
                                   "found_where_fatrop_found", "no_worse_fatrop_fraction",
-                                  "better_than_fatrop_fraction", "fatrop_timeouts")}]
+                                  "better_than_fatrop_fraction", "fatrop_timeouts",
+                                  "median_ms", "first_median_ms")}]
     assert "no_worse_fatrop_fraction" not in _row("fast", "f", 3, 10, "cold", records, records)
 
 
 def test_fatrop_solves_cut_at_the_timeout_are_counted_on_its_rows_and_the_rows_against_it():
     """A cut solve (its status says so; one at its iteration cap that took half the timeout
     is not one) is not found and has no plan (cost inf)."""
-    ours = [(0.001, 8, 1.0, True, True, "Solve_Succeeded")] * 3
-    fatrop = [(0.002, 12, 1.0, True, True, "Solve_Succeeded"),
-              (SOLVE_TIMEOUT_S + 0.01, 0, np.inf, False, False, TIMED_OUT),
-              (0.5 * SOLVE_TIMEOUT_S, 1000, 2.0, False, True, "Maximum_Iterations_Exceeded")]
+    ours = [Record(0.001, 8, 1.0, True, True, "Solve_Succeeded", 0.001)] * 3
+    fatrop = [Record(0.002, 12, 1.0, True, True, "Solve_Succeeded", 0.002),
+              Record(SOLVE_TIMEOUT_S + 0.01, 0, np.inf, False, False, TIMED_OUT,
+                     SOLVE_TIMEOUT_S + 0.01),
+              Record(0.5 * SOLVE_TIMEOUT_S, 1000, 2.0, False, True,
+                     "Maximum_Iterations_Exceeded", 0.5 * SOLVE_TIMEOUT_S)]
     row = _row("fatrop", "closed-loop", 1, 10, "own-fast", fatrop, ours, yardstick=fatrop)
     assert row["timeouts"] == 1 and row["fatrop_timeouts"] == 1
     versus = _row("fast", "closed-loop", 1, 10, "own", ours, ours, yardstick=fatrop)

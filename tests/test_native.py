@@ -191,13 +191,14 @@ def test_without_a_compiler_the_iteration_runs_casadis_functions(fresh_build, mo
 
 
 def _own_loop(loop_in_c: bool, m: int, N: int, count: int):
-    from vicmpc.common.solvers.interior import InteriorPointSolver, InteriorSettings
+    from vicmpc.common.solvers.interior import InteriorPointSolver
+    from vicmpc.common.solvers.starts import InteriorSettings
     from vicmpc.services.supervisor.bench_problems import closed_loop
 
     # every start runs, however long the slower Python loop takes
     settings = InteriorSettings(improve_within=1.0)
     solver = InteriorPointSolver(max_wall_s=60.0, settings=settings, loop_in_c=loop_in_c)
-    return [solution for _, solution in closed_loop(solver, m, N, count)]
+    return [solution for _, solution, _ in closed_loop(solver, m, N, count)]
 
 
 @pytest.mark.parametrize("m, N", [(6, 30), (1, 100)])

@@ -93,9 +93,9 @@ def test_fast_multistart_in_its_own_closed_loop_is_as_robust_as_fatrop():
     from vicmpc.services.supervisor.bench_problems import closed_loop
 
     loop = closed_loop(make_solver("fast-multistart", max_wall_s=30.0), 1, 10, 21)
-    ours = _warm_part([_record(problem, solution) for problem, solution in loop], True)
+    ours = _warm_part([_record(*solved) for solved in loop], True)
     fatrop = _warm_part(_solve_all(make_solver("fatrop", max_wall_s=30.0),
-                                   [problem for problem, _ in loop], True), True)
+                                   [problem for problem, _, _ in loop], True), True)
     assert _as_robust_as_fatrop(ours, fatrop) >= 0.95
 
 

@@ -7,8 +7,9 @@ import pytest
 
 from vicmpc.common.horizon import predict, prepare, terminal_excess
 from vicmpc.common.ocp import OcpProblem
-from vicmpc.common.solvers.interior import MULTISTART, InteriorPointSolver, InteriorSettings
+from vicmpc.common.solvers.interior import InteriorPointSolver
 from vicmpc.common.solvers.reference import ReferenceSolver
+from vicmpc.common.solvers.starts import MULTISTART, InteriorSettings
 
 from .support.problems import fr3_like_problem
 
@@ -131,6 +132,30 @@ def test_no_start_for_a_lower_cost_begins_past_its_share_of_the_wall_limit():
     assert alone.found and cut.found
     assert (cut.iterations, cut.cost) == (alone.iterations, alone.cost)
     assert every.iterations > alone.iterations and every.cost <= alone.cost
+
+
+def test_the_first_plan_is_handed_on_once_while_starts_for_a_lower_cost_run():
+    """``on_plan`` gets the first start's plan, once, before the next start; the solve's own
+    plan is the same as without it and no costlier. A solve that runs no further start
+    (one start; the others cut at ``improve_within``) hands nothing on."""
+    horizon = prepare(_scenario_a(14.0, [-0.00968, 0.00946], N=10))
+    first = replace(MULTISTART, cold_starts=MULTISTART.cold_starts[:1])
+    alone = InteriorPointSolver(max_wall_s=30.0, settings=first).solve(horizon)
+    plain = InteriorPointSolver(max_wall_s=30.0, settings=MULTISTART).solve(horizon)
+    handed: list = []
+    every = InteriorPointSolver(max_wall_s=30.0, settings=MULTISTART).solve(
+        horizon, on_plan=handed.append)
+    assert len(handed) == 1 and handed[0].found
+    assert np.array_equal(handed[0].v, alone.v) and np.array_equal(handed[0].xi, alone.xi)
+    assert handed[0].iterations == alone.iterations and handed[0].wall_s <= every.wall_s
+    assert np.array_equal(every.v, plain.v) and np.array_equal(every.xi, plain.xi)
+    assert every.iterations == plain.iterations > alone.iterations
+    assert every.cost <= handed[0].cost
+    for settings in (first, replace(MULTISTART, improve_within=0.0)):
+        nothing: list = []
+        InteriorPointSolver(max_wall_s=30.0, settings=settings).solve(horizon,
+                                                                      on_plan=nothing.append)
+        assert nothing == []
 
 
 def test_rescue_starts_run_only_when_no_start_found_a_plan():

@@ -1,6 +1,7 @@
 """Solver backends for the OCP of eq. 12–13, one module per backend, one result type.
 
-Every backend has ``name``, ``build(m, N)`` and ``solve(horizon, warm=None) -> Solution``
+Every backend has ``name``, ``build(m, N)`` and
+``solve(horizon, warm=None, on_plan=None) -> Solution``
 (:class:`vicmpc.common.solution.Solution`). Use :func:`make_solver` to pick one by name.
 """
 
@@ -10,7 +11,7 @@ from typing import Protocol
 
 from ..errors import ProblemError
 from ..horizon import Horizon
-from ..solution import Solution
+from ..solution import OnPlan, Solution
 
 
 class Solver(Protocol):
@@ -26,8 +27,14 @@ class Solver(Protocol):
         """
         ...
 
-    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
-        """Solve one prepared problem, optionally warm-started from the previous plan."""
+    def solve(self, horizon: Horizon, warm: Solution | None = None,
+              on_plan: OnPlan | None = None) -> Solution:
+        """Solve one prepared problem, optionally warm-started from the previous plan.
+
+        A backend that looks for a lower cost after a first plan (``fast-multistart``) calls
+        ``on_plan`` with that plan once, before it goes on; one that returns its first plan
+        never calls it.
+        """
         ...
 
 
@@ -42,14 +49,15 @@ def make_solver(name: str = DEFAULT_SOLVER, *, max_wall_s: float = 1.0) -> Solve
     Args:
         name: ``"fast"`` (:mod:`.interior`: an interior point with exact Newton steps by a
             Riccati recursion, compiled kernels; deterministic), ``"fast-multistart"`` (the
-            same with several starts, :data:`.interior.MULTISTART`), ``"reference"``
+            same with several starts, :data:`.starts.MULTISTART`), ``"reference"``
             (:mod:`.reference`: CasADi + Ipopt on the paper's formulation) or ``"fatrop"``
             (:mod:`.fatrop`: the same formulation stage-ordered, solved by FATROP, the
             yardstick of ``fast``).
         max_wall_s: hard wall-time limit of one solve in [s]; a later answer is not found.
     """
     if name in ("fast", "fast-multistart"):
-        from .interior import MULTISTART, InteriorPointSolver
+        from .interior import InteriorPointSolver
+        from .starts import MULTISTART
 
         if name == "fast":
             return InteriorPointSolver(max_wall_s=max_wall_s)

@@ -24,7 +24,7 @@ from multiprocessing.connection import Connection, wait
 import numpy as np
 
 from ..horizon import Horizon
-from ..solution import Solution, make_solution
+from ..solution import OnPlan, Solution, make_solution
 from . import make_solver
 
 SOLVE_TIMEOUT_S = 30.0  # [s] several times FATROP's slowest bench solve at its iteration cap
@@ -78,7 +78,8 @@ class BoundedSolver:
             self._call(("build", m, N), None)
             self._built.add((m, N))
 
-    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+    def solve(self, horizon: Horizon, warm: Solution | None = None,
+              on_plan: OnPlan | None = None) -> Solution:
         """The backend's solve in the worker, or, cut at ``timeout_s``, a solve not found
         with no plan (status :data:`TIMED_OUT`, ``wall_s`` the time waited)."""
         self.build(horizon.m, horizon.N)

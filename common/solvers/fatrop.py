@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..horizon import Horizon, predict
-from ..solution import Solution, initial_guess, make_solution
+from ..solution import OnPlan, Solution, initial_guess, make_solution
 from .nlp import NlpSolver
 from .transcription import (
     plan_parameter_symbols,
@@ -99,7 +99,8 @@ class FatropSolver(NlpSolver):
                 "error_on_fail": False, "show_eval_warnings": False}
         return ca.nlpsol(f"vicmpc_fatrop_{m}_{N}", "fatrop", nlp, opts)
 
-    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+    def solve(self, horizon: Horizon, warm: Solution | None = None,
+              on_plan: OnPlan | None = None) -> Solution:
         """Solve the prepared problem from the shifted previous plan if given (primal only:
         CasADi's FATROP plugin takes no multipliers), else from the references."""
         p, m, N = horizon.problem, horizon.m, horizon.N

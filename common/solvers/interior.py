@@ -44,81 +44,16 @@ gives the figures.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..horizon import Horizon
-from ..solution import Solution, initial_guess, plan_shift, shift_rows
+from ..solution import OnPlan, Solution
 from .condensed import finish, references_meet_box, scaled_plan
 from .interior_loop import Iterate, iterate
 from .iteration_kernel import iteration_kernel
 from .kernels import rollout_kernel
-
-#: Starts from the references, each (μ_0, objective curvature), tried while no start of a
-#: solve has found a plan: the rescue starts of ``fast``, and of ``fast-multistart`` where
-#: its own starts have not run them.
-REFERENCE_STARTS = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
-
-
-@dataclass(frozen=True)
-class InteriorSettings:
-    """Settings of :class:`InteriorPointSolver`.
-
-    Attributes:
-        tol: convergence tolerance on the scaled KKT conditions (the box is [−1, 1]).
-        max_iter: iteration cap of a start from the references.
-        max_iter_warm: iteration cap of a warm start (a warm start that far from converging
-            is usually stuck; the cold starts follow).
-        cold_starts: the starts from the references, each (initial barrier parameter μ_0,
-            objective curvature: the objective is scaled so that its median curvature is
-            this). The problem is not convex and each start's central path may end in
-            another local optimum: a cold solve runs every one, a warm solve the first
-            ``cold_starts_when_warm`` after its warm start (the first alone if none and the
-            warm start is not found), and the lowest cost found is kept. The first start
-            also sets the warm start's scaling.
-        cold_starts_when_warm: how many cold starts a warm solve runs after its warm start.
-        recentred_warm: (μ_0, objective curvature) of a second start from the shifted
-            previous plan, right after the warm start, without the previous multipliers
-            (they start at μ_0 / distance to the bounds); None: no such start. A larger μ_0
-            lets the iterate leave the previous plan's basin.
-        rescue_starts: starts from the references, each (μ_0, objective curvature), that
-            run only while no start of the solve has found a plan: they change no plan that
-            is found without them.
-        improve_within: once a plan is found, a further start begins, and runs, only until
-            this share of ``max_wall_s`` has passed since the solve began (a start cut
-            there is dropped); the starts before a plan is found have all of it.
-        mu_warm: initial barrier parameter from a shifted previous plan.
-        bound_push: how far a starting point is moved inside its bounds, relative: by
-            ``bound_push`` × min(max(1, |lower bound|), upper − lower bound).
-        max_corrections: second-order corrections per iteration.
-        warm_duals: warm-start the bound multipliers too (shifted like the plan), not only
-            the terminal multipliers.
-    """
-
-    tol: float = 1e-8
-    max_iter: int = 200
-    max_iter_warm: int = 50
-    cold_starts: tuple[tuple[float, float], ...] = ((1e-1, 10.0),)
-    cold_starts_when_warm: int = 0
-    recentred_warm: tuple[float, float] | None = None
-    rescue_starts: tuple[tuple[float, float], ...] = REFERENCE_STARTS
-    improve_within: float = 0.5
-    mu_warm: float = 1e-6
-    bound_push: float = 1e-2
-    max_corrections: int = 4
-    warm_duals: bool = True
-
-
-#: The ``fast-multistart`` backend: a cold solve from the references at (μ_0, curvature) =
-#: (1e-3, 100) and (1e-1, 100); a warm one from its warm start (at curvature 100), the plan
-#: re-centred at (1, 100) and the first cold start; starting points 10× as far inside the
-#: bounds as ``fast``'s; its rescue starts are the :data:`REFERENCE_STARTS` not yet run. Chosen
-#: against FATROP on the bench's families and on held-out closed loops (N = 16, 40, 75); the
-#: same plans on every machine unless a start is cut at ``improve_within``.
-MULTISTART = InteriorSettings(
-    cold_starts=((1e-3, 100.0), (1e-1, 100.0)), cold_starts_when_warm=1,
-    recentred_warm=(1.0, 100.0), bound_push=1e-1)
+from .starts import InteriorSettings, runs, starting_point
 
 
 class _Problem:
@@ -186,11 +121,14 @@ class InteriorPointSolver:
         rollout_kernel(m, N, self.compiled)  # the exact check of :func:`.condensed.finish`
         iteration_kernel(m, N, self.compiled)
 
-    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+    def solve(self, horizon: Horizon, warm: Solution | None = None,
+              on_plan: OnPlan | None = None) -> Solution:
         """Solve the prepared problem, warm-started from the shifted previous plan if given,
         and from the references by each of ``settings.cold_starts`` (see
         :class:`InteriorSettings`), all within the wall-time limit; the lowest cost found
-        is kept."""
+        is kept. ``on_plan`` is called once, with the first plan found, when further starts
+        look for a lower cost (a caller can use that plan while they run; the plan returned
+        is then it or a lower-cost one)."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
@@ -203,18 +141,21 @@ class InteriorPointSolver:
         problems: dict[float, _Problem] = {}
         attempts: list[tuple[Solution, Iterate, float]] = []  # and the objective's scale
         iterations = 0
-        for guess, duals, mu, curvature, cap, rescue in self._runs(warm):
-            found = any(attempt[0].found for attempt in attempts)
+        for guess, duals, mu, curvature, cap, rescue in runs(settings, warm):
+            found = [attempt[0] for attempt in attempts if attempt[0].found]
             wall = settings.improve_within * self.max_wall_s if found else self.max_wall_s
             if attempts and (time.perf_counter() - start > wall or (rescue and found)):
                 break
+            if found and on_plan is not None:  # only starts for a lower cost follow
+                on_plan(found[0])
+                on_plan = None
             if curvature not in problems:
                 problems[curvature] = _Problem(horizon, self.compiled, curvature)
             problem = problems[curvature]
             problem.load()
             it, converged, status, more = iterate(
-                problem.kernel, self._starting_point(horizon, problem, guess,
-                                                     previous if duals else None, mu),
+                problem.kernel, starting_point(settings, horizon, problem, guess,
+                                               previous if duals else None, mu),
                 start, cap, wall, tol=settings.tol, max_corrections=settings.max_corrections,
                 in_c=self.loop_in_c)
             iterations += more
@@ -232,56 +173,6 @@ class InteriorPointSolver:
         final = Iterate(w=it.w, y=it.y * ratio, zl=it.zl * ratio, zu=it.zu * ratio)
         return self._result(horizon, np.hstack([best.v, best.xi]), best.found,
                             best.status, iterations, start, final)
-
-    def _runs(self, warm: Solution | None) -> list[tuple]:
-        """The starts of one solve, in order, each (plan to start from or None for the
-        references, with the previous solve's multipliers, μ_0, objective curvature,
-        iteration cap, whether it runs only while no plan is found). The rescue starts are
-        last: a plan found stops the solve before them."""
-        settings = self.settings
-        cold = settings.cold_starts
-        runs = []
-        rescue_cold = False  # a warm solve's cold starts are a rescue unless asked for
-        if warm is not None:
-            runs.append((warm, True, *cold[0], settings.max_iter_warm, False))
-            if settings.recentred_warm is not None:
-                runs.append((warm, False, *settings.recentred_warm, settings.max_iter, False))
-            cold = cold[: max(1, settings.cold_starts_when_warm)]
-            rescue_cold = settings.cold_starts_when_warm == 0
-        runs += [(None, False, mu, curvature, settings.max_iter, rescue_cold)
-                 for mu, curvature in cold]
-        tried = {(run[2], run[3]) for run in runs if run[0] is None}
-        runs += [(None, False, mu, curvature, settings.max_iter, True)
-                 for mu, curvature in settings.rescue_starts if (mu, curvature) not in tried]
-        return runs
-
-    def _starting_point(self, horizon, problem, warm, previous, mu_cold: float
-                        ) -> tuple[Iterate, float]:
-        """The shifted plan (or the references) strictly inside the bounds; the previous
-        solve's multipliers shifted alike, else μ / distance; and the initial μ
-        (``mu_cold`` without the previous solve's multipliers)."""
-        mu = self.settings.mu_warm if previous is not None else mu_cold
-        push = self.settings.bound_push
-        v0, xi0 = initial_guess(horizon, warm)
-        x = np.hstack([v0 / horizon.v_ref, xi0])
-        w = np.concatenate([x.ravel(), problem.kernel.terminal_residual(x)])
-        lower, upper = problem.lower, problem.upper
-        margin = push * np.minimum(np.maximum(1.0, np.abs(lower)), upper - lower)
-        w = np.clip(w, lower + margin, upper - margin)
-        zl, zu = mu / (w - lower), mu / (upper - w)
-        if previous is None:
-            return Iterate(w=w, y=np.zeros(problem.eps.size), zl=zl, zu=zu), mu
-        y = previous.y.copy()
-        if self.settings.warm_duals:
-            shift = plan_shift(horizon, warm)
-
-            def shifted(z):
-                return np.concatenate([shift_rows(problem.plan(z), shift).ravel(),
-                                       problem.slack(z)])
-
-            zl = np.maximum(shifted(previous.zl), 1e-3 * zl)
-            zu = np.maximum(shifted(previous.zu), 1e-3 * zu)
-        return Iterate(w=w, y=y, zl=zl, zu=zu), mu
 
     def _result(self, horizon, u, converged, status, iterations, start, final) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..horizon import Horizon, predict
-from ..solution import Solution, initial_guess, make_solution
+from ..solution import OnPlan, Solution, initial_guess, make_solution
 from .nlp import NlpSolver
 from .transcription import (
     plan_parameter_symbols,
@@ -82,7 +82,8 @@ class ReferenceSolver(NlpSolver):
         opts = {"ipopt": self.ipopt_options, "print_time": False, "error_on_fail": False}
         return ca.nlpsol(f"vicmpc_ref_{m}_{N}", "ipopt", _build(m, N), opts)
 
-    def solve(self, horizon: Horizon, warm: Solution | None = None) -> Solution:
+    def solve(self, horizon: Horizon, warm: Solution | None = None,
+              on_plan: OnPlan | None = None) -> Solution:
         """Solve the prepared problem; warm-start from the shifted previous plan if given."""
         p, m, N = horizon.problem, horizon.m, horizon.N
         solver = self._solver(m, N)

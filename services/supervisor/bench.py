@@ -31,6 +31,7 @@ import os
 import platform
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -41,29 +42,39 @@ from vicmpc.common.solution import Solution
 from vicmpc.common.solvers import make_solver
 from vicmpc.common.solvers.bounded import SOLVE_TIMEOUT_S, TIMED_OUT, BoundedSolver
 
-from .bench_problems import closed_loop, closed_loop_problems, load_recorded
+from .bench_problems import closed_loop, closed_loop_problems, load_recorded, solve_timed
 
 GRID_N = (10, 26, 30, 50, 100)
 GRID_M = (1, 3, 6)
 WALL_S = 60.0  # every backend's wall-time limit of one solve [s]
 
 
-def _record(problem: OcpProblem, solution: Solution) -> tuple:
-    """(wall time, iterations, cost, found, terminal box met under the exact dynamics,
-    status)."""
+class Record(NamedTuple):
+    """One solve of the bench."""
+
+    wall_s: float  #: the solve's wall time [s]
+    iterations: int
+    cost: float
+    found: bool
+    terminal_ok: bool  #: the terminal box met under the exact dynamics
+    status: str
+    first_s: float  #: wall time to its first plan [s] (:func:`.bench_problems.solve_timed`)
+
+
+def _record(problem: OcpProblem, solution: Solution, first_s: float) -> Record:
     horizon = prepare(problem)
     excess = terminal_excess(horizon, predict(horizon, solution.v, solution.xi)[-1])
-    return (solution.wall_s, solution.iterations, solution.cost, solution.found,
-            bool(np.all(excess <= 1e-3 * problem.eps)), solution.status)
+    return Record(solution.wall_s, solution.iterations, solution.cost, solution.found,
+                  bool(np.all(excess <= 1e-3 * problem.eps)), solution.status, first_s)
 
 
-def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[tuple]:
+def _solve_all(solver, problems: list[OcpProblem], warm: bool) -> list[Record]:
     out, previous = [], None
     for problem in problems:
-        solution: Solution = solver.solve(prepare(problem), previous if warm else None)
+        solution, first = solve_timed(solver, prepare(problem), previous if warm else None)
         if warm:
             previous = solution if solution.found else None
-        out.append(_record(problem, solution))
+        out.append(_record(problem, solution, first))
     return out
 
 
@@ -71,32 +82,35 @@ def _cost_ratio(results, other) -> np.ndarray:
     """(c + 1e-9) / (c_other + 1e-9) per problem; NaN where both are inf (neither has a plan:
     neither is no worse)."""
     with np.errstate(invalid="ignore"):
-        return ((np.array([r[2] for r in results]) + 1e-9)
-                / (np.array([r[2] for r in other]) + 1e-9))
+        return ((np.array([r.cost for r in results]) + 1e-9)
+                / (np.array([r.cost for r in other]) + 1e-9))
 
 
 def _row(solver: str, family: str, m: int, N: int, start: str, results, reference,
          yardstick=None) -> dict:
     """One row; ``yardstick``: FATROP's records on the same problems, if it ran."""
-    wall = 1e3 * np.array([r[0] for r in results])
+    wall = 1e3 * np.array([r.wall_s for r in results])
+    first = 1e3 * np.array([r.first_s for r in results])
     ratio = _cost_ratio(results, reference)
-    found = np.array([r[3] for r in results])
+    found = np.array([r.found for r in results])
     row = {
         "solver": solver, "family": family, "m": m, "N": N, "start": start,
         "problems": len(results),
         "median_ms": float(np.median(wall)), "p90_ms": float(np.percentile(wall, 90)),
         "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
-        "iterations_median": float(np.median([r[1] for r in results])),
+        "first_median_ms": float(np.median(first)),
+        "first_p90_ms": float(np.percentile(first, 90)),
+        "iterations_median": float(np.median([r.iterations for r in results])),
         "cost_ratio_median": float(np.median(ratio)),
         "no_worse_fraction": float(np.mean(ratio <= 1.01)),
         "found_fraction": float(np.mean(found)),
-        "terminal_ok_fraction": float(np.mean([r[4] for r in results])),
+        "terminal_ok_fraction": float(np.mean([r.terminal_ok for r in results])),
     }
     if solver == "fatrop":
         row["timeouts"] = _timeouts(results)
     if yardstick is not None:
         versus = _cost_ratio(results, yardstick)
-        fatrop_found = np.array([r[3] for r in yardstick])
+        fatrop_found = np.array([r.found for r in yardstick])
         row.update({
             "cost_ratio_fatrop_median": float(np.median(versus)),
             "no_worse_fatrop_fraction": float(np.mean(found & (versus <= 1.01))),
@@ -109,7 +123,7 @@ def _row(solver: str, family: str, m: int, N: int, start: str, results, referenc
 
 def _timeouts(fatrop) -> int:
     """FATROP's solves cut at SOLVE_TIMEOUT_S among its records (their status says so)."""
-    return int(sum(r[5] == TIMED_OUT for r in fatrop))
+    return int(sum(r.status == TIMED_OUT for r in fatrop))
 
 
 def run_bench(quick: bool, solvers: list[str], problems_file: Path | None,
@@ -171,8 +185,8 @@ def _own_closed_loops(instances: dict, m: int, N: int, count: int, log) -> list[
         if name == "reference":
             continue
         loop = closed_loop(solver, m, N, count + 1)
-        problems = [p for p, _ in loop]
-        own = _warm_part([_record(problem, solution) for problem, solution in loop], True)
+        problems = [p for p, _, _ in loop]
+        own = _warm_part([_record(*solved) for solved in loop], True)
         others = {other: _warm_part(_solve_all(instances[other], problems, warm=True), True)
                   for other in ("reference", "fatrop") if other in instances and other != name}
         yardstick = others.get("fatrop")
@@ -189,7 +203,7 @@ def _format(row: dict) -> str:
     return (f"{row['solver']:<10}{row['family']:<12}m={row['m']:<2} N={row['N']:<4}"
             f"{row['start']:<14} median {row['median_ms']:9.3f} ms  p90 {row['p90_ms']:9.3f}  "
             f"p99 {row['p99_ms']:9.3f}  max {row['max_ms']:9.3f}  "
-            f"it {row['iterations_median']:5.0f}"
+            f"first {row['first_median_ms']:9.3f}  it {row['iterations_median']:5.0f}"
             f"  found {row['found_fraction']:.2f}"
             f"  cost ratio {row['cost_ratio_median']:.4f}  no worse {row['no_worse_fraction']:.2f}"
             f"  terminal ok {row['terminal_ok_fraction']:.2f}"
@@ -226,7 +240,8 @@ def robustness(rows: list[dict], solvers: tuple[str, ...] = ("fast", "fast-multi
     its own, better or worse)."""
     return [{key: r[key] for key in ("solver", "family", "m", "N", "start", "problems",
                                      "found_where_fatrop_found", "no_worse_fatrop_fraction",
-                                     "better_than_fatrop_fraction", "fatrop_timeouts")}
+                                     "better_than_fatrop_fraction", "fatrop_timeouts",
+                                     "median_ms", "first_median_ms")}
             for r in rows if r["solver"] in solvers and "no_worse_fatrop_fraction" in r]
 
 
@@ -271,7 +286,8 @@ def cmd_bench(args) -> int:
         print(f"  {r['solver']:<16}{r['family']:<12} m={r['m']:<2} N={r['N']:<4} {r['start']:<10} "
               f"{r['problems']:3d} problems  found {r['found_where_fatrop_found']:.2f}  "
               f"no worse {r['no_worse_fatrop_fraction']:.2f}  better "
-              f"{r['better_than_fatrop_fraction']:.2f}  FATROP cut {r['fatrop_timeouts']}")
+              f"{r['better_than_fatrop_fraction']:.2f}  FATROP cut {r['fatrop_timeouts']}  "
+              f"median {r['median_ms']:.2f} ms, to the first plan {r['first_median_ms']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(report["rows"] if args.rows_only else report,
                                               indent=2))

@@ -53,9 +53,19 @@ def _family(m: int):
             np.sqrt(0.5), scenario.mpc.eps)
 
 
-def closed_loop(solver, m: int, N: int, count: int) -> list[tuple[OcpProblem, Solution]]:
+def solve_timed(solver, horizon, warm: Solution | None) -> tuple[Solution, float]:
+    """A solve, and the wall time [s] to its first plan: the one it hands on while it looks
+    for a lower cost (``on_plan``), else its own."""
+    early: list[Solution] = []
+    solution = solver.solve(horizon, warm, on_plan=early.append)
+    return solution, early[0].wall_s if early else solution.wall_s
+
+
+def closed_loop(solver, m: int, N: int,
+                count: int) -> list[tuple[OcpProblem, Solution, float]]:
     """``count`` problems of family m, each starting one step Δt later from the state that
-    ``solver``'s plan predicts for it, with that solver's (warm-started) solutions."""
+    ``solver``'s plan predicts for it, with that solver's (warm-started) solutions and the
+    time to each one's first plan [s] (:func:`solve_timed`)."""
     Lambda, z0, K_ref, T, w, eta, xi_ref, eps = _family(m)
     out, previous = [], None
     dt = T / N
@@ -66,8 +76,8 @@ def closed_loop(solver, m: int, N: int, count: int) -> list[tuple[OcpProblem, So
         problem = OcpProblem(Lambda=Lambda, z0=z0, F_ext=np.zeros(m), K_ref=K, T=T, w=w,
                              eta=eta, xi_ref=xi_ref, eps=eps, H0=H0, t0=t0)
         horizon = prepare(problem)
-        solution = solver.solve(horizon, previous)
-        out.append((problem, solution))
+        solution, first = solve_timed(solver, horizon, previous)
+        out.append((problem, solution, first))
         previous = solution if solution.found else None
         plan = (solution.v, solution.xi) if solution.found else (horizon.v_ref, problem.xi_ref)
         z0 = predict(horizon, *plan)[1]
@@ -77,7 +87,7 @@ def closed_loop(solver, m: int, N: int, count: int) -> list[tuple[OcpProblem, So
 def closed_loop_problems(m: int, N: int, count: int) -> list[OcpProblem]:
     """The fixed sequence of family m: the closed loop of the reference solver."""
     reference = make_solver("reference", max_wall_s=60.0)
-    return [problem for problem, _ in closed_loop(reference, m, N, count)]
+    return [problem for problem, _, _ in closed_loop(reference, m, N, count)]
 
 
 def load_recorded(path: Path) -> list[OcpProblem]:
