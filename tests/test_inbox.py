@@ -118,6 +118,21 @@ def test_a_plan_must_be_solved_for_a_state_sample_this_loop_sent():
     assert latency.count == 1 and 0.0 <= latency.values[0] < 1.0
 
 
+def test_a_lower_cost_plan_for_the_same_state_replaces_the_first_and_is_not_timed_again():
+    """The MPC hands on a solve's first plan and then, for the same state sample, a cheaper
+    one: the loop follows the second, and the state→gains latency is the first's alone."""
+    latency = RingStats()
+    inbox = _inbox(latency)
+    _send(inbox, 3, 1.0)
+    _put(inbox, _gains(1, t0=1.0, xi=0.7))
+    _put(inbox, _gains(2, t0=1.0, xi=0.8))
+    assert inbox.take().xi[0, 0] == 0.8
+    assert latency.count == 1 and inbox.counts["gains_superseded"] == 1
+    _send(inbox, 4, 1.1)
+    _put(inbox, _gains(3, t0=1.1, state_seq=4))
+    assert latency.count == 2
+
+
 def test_each_bound_of_the_settings_is_a_reason_of_its_own():
     inbox = _inbox()
     _send(inbox, 3, 1.0)

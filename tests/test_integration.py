@@ -28,8 +28,8 @@ pytestmark = pytest.mark.integration
 
 
 @contextlib.contextmanager
-def running(tmp_path, clock):
-    system = System(tmp_path, clock)
+def running(tmp_path, clock, *up_flags):
+    system = System(tmp_path, clock, *up_flags)
     system.up()
     try:
         yield system
@@ -105,6 +105,28 @@ def test_realtime_loop_with_mpc(realtime):
     assert mpc["period"] == REST > 0
     assert mpc["counts"]["solves"] <= (loop["t"] + 1.0) / REST
     assert loop["warm_caches"] is True  # the default --spin leaves room for warming the caches
+
+
+def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp_path):
+    """``fast-multistart`` on the realtime clock, in scenario B's transient (its solves
+    iterate): a solve's first plan goes to the loop at once, the solve's own only where it is
+    cheaper; the loop times the first alone."""
+    with running(tmp_path, "realtime", "--solver", "fast-multistart") as system:
+        system.cli("scenario", "run", "paper-fr3", "--duration", "2", "--quiet", "--timeout",
+                   "60", *system.zenoh_flags())
+        status = system.status()
+    loop, mpc = _loop(status), status["status"]["mpc"]
+    counts = mpc["counts"]
+    print(f"\nmulti-start: counts {counts}\n first plan ms {mpc['first_plan_ms']['run']}\n "
+          f"solve ms {mpc['solve_ms']['run']}\n state→gains ms {loop['state_to_gains_ms']}")
+    assert mpc["solver"] == "fast-multistart"
+    assert 0 < counts["early_plans"] <= counts["solves"] == counts["found"]
+    assert 0 < counts.get("improved_plans", 0) <= counts["early_plans"]
+    # each solve's first plan comes no later than its end
+    assert mpc["first_plan_ms"]["run"]["p99"] <= mpc["solve_ms"]["run"]["p99"]
+    assert loop["accepted"]["gains"] > counts["early_plans"]
+    # the reset before the run renumbers no plan: none is refused as a replay
+    assert loop["rejections"].get("gains:replay", 0) == 0
 
 
 def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):

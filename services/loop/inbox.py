@@ -51,7 +51,8 @@ class PlanInbox:
     """The newest valid plan, and what was refused on the way (:meth:`configure` first).
 
     Args:
-        latency: where the state→gains latency [s] of each valid plan is added (``add``).
+        latency: where the state→gains latency [s] is added (``add``): of each state
+            sample's first valid plan (a lower-cost one for the same sample may follow).
     """
 
     def __init__(self, latency):
@@ -65,6 +66,7 @@ class PlanInbox:
         # per slot: (seq, t [s], perf_counter when sent [s], Λ, H, v_ref) of a state sample
         self._sent: list[tuple | None] = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
+        self._timed_seq = -1  # the state sample whose first plan was timed last
         self._plan: Plan | None = None
         self._queue: collections.deque[tuple[bytes, float]] = collections.deque()
         self._dropped = 0  # written by zenoh's thread only
@@ -94,6 +96,7 @@ class PlanInbox:
         self._queue.clear()
         self._sent = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
+        self._timed_seq = -1
         self._arrived.clear()
 
     def __call__(self, sample) -> None:
@@ -131,7 +134,9 @@ class PlanInbox:
         except P.ProtocolError as exc:
             self.rejections[f"gains:{exc.reason}"] += 1
             return
-        self.latency.add(arrived - sent[2])
+        if sent[0] != self._timed_seq:
+            self._timed_seq = sent[0]
+            self.latency.add(arrived - sent[2])
         if self._plan is not None:
             self.counts["gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],

@@ -12,7 +12,8 @@ rather than solve for another K_ref.
   ``--period S`` (default 5 ms) spaces solve starts by at least S, and the solve after the
   rest takes the next sample to arrive, so a plan is as fresh as without the rest while the
   optimiser's CPU mostly idles. With ``--cpus auto`` the optimiser runs on the CPUs the loop
-  does not use.
+  does not use. A solve that looks for a lower cost after its first plan publishes that plan
+  at once (:mod:`.solving`).
 - ``sim`` clock: every state sample flagged ``solve`` is solved, in order, so a run gives the
   same trace on any machine; the requests are picked out on zenoh's thread
   (:mod:`.requests`), which wakes the optimiser when one arrives.
@@ -31,15 +32,12 @@ import collections
 import os
 import sys
 import time
-from dataclasses import replace
 
-import numpy as np
 import zenoh
 
 from vicmpc.common import protocol as P
-from vicmpc.common.errors import ProblemError, ScheduleError
 from vicmpc.common.loop_settings import LoopSettings
-from vicmpc.common.mpc import MpcController, build_problem
+from vicmpc.common.mpc import MpcController
 
 from ..affinity import apply_affinity, pin_other_threads
 from ..loop.realtime import SLOW_BINS, RingStats
@@ -55,9 +53,10 @@ from .arguments import parse_arguments
 from .hang_guard import HangGuard
 from .loop_link import LoopSender, SettingsLink
 from .requests import NewestState, SolveRequests
+from .solving import Solving
 
 
-class MpcService:
+class MpcService(Solving):
     def __init__(self, args: argparse.Namespace, session: zenoh.Session):
         self.args = args
         self.robot = args.robot
@@ -87,6 +86,9 @@ class MpcService:
         self.affinity = "n/a"
         self.controller: MpcController | None = None
         self._problem_key: tuple | None = None
+        # the plans' numbers rise for the process's life: a loop that forgot this sender at
+        # its reset, before ours, would refuse plans numbered anew as replays
+        self.seq = 0
         self.reset()
         settings = self.link.fetch(None)  # at start; else at the first state sample
         if settings is not None:
@@ -103,40 +105,11 @@ class MpcService:
         if self.settings is not None:
             self.controller = self._controller(self.settings)
         self.state_guard = P.SequenceGuard()
-        self.seq = 0
         self.wall = RingStats(2048, **SLOW_BINS)
+        self.first_wall = RingStats(2048, **SLOW_BINS)  # to a solve's first plan
         self.counts: collections.Counter = collections.Counter()
         self.last_t0: float | None = None
         self.last_status = "none"
-
-    def _controller(self, settings: LoopSettings) -> MpcController:
-        """A controller for the loop's settings with this MPC's solver and deadline, built
-        (compiled before the first deadline)."""
-        mpc = replace(settings.mpc, solver=self.args.solver,
-                      max_wall_s=self.args.max_wall or settings.mpc.period)
-        controller = MpcController(mpc)
-        controller.build(settings.m)
-        return controller
-
-    def _adopt(self, settings: LoopSettings) -> None:
-        """Solve for ``settings`` from now on; a new controller when the problem changed
-        beyond K_ref (another scenario), else the warm start carries on."""
-        if self.controller is None or self._problem_key != settings.problem_key():
-            self.controller = self._controller(settings)
-        self._problem_key = settings.problem_key()
-        self.counts["settings_fetched"] += 1
-
-    def _current(self, state: dict) -> bool:
-        """Whether the MPC holds the loop's schedules as of ``state`` (fetching them when
-        not); a sample it may not solve is counted as ``stale_schedules``."""
-        if self.link.current(state["sender"], state["kref_version"]):
-            return True
-        settings = self.link.fetch(state["sender"])
-        if settings is None:
-            self.counts["stale_schedules"] += 1
-            return False
-        self._adopt(settings)
-        return True
 
     def _read_loop_status(self) -> None:
         while (sample := self.loop_status_sub.try_recv()) is not None:
@@ -163,40 +136,6 @@ class MpcService:
             self.rejections[f"state:{exc.reason}"] += 1
             return None
 
-    def solve(self, state: dict) -> None:
-        """Solve eq. 12–13 for ``state`` and publish the plan, if the MPC holds the loop's
-        schedules as of it."""
-        if not self._current(state):
-            return
-        settings, controller = self.settings, self.controller
-        try:
-            problem = build_problem(
-                controller.settings, state["t"], state["x_err"], state["xd_err"],
-                state["Lambda"], state["F_ext_hat"], settings.kref, state["H"],
-            )
-        except (ProblemError, ScheduleError) as exc:
-            self.rejections[f"state:problem ({type(exc).__name__})"] += 1
-            return
-        self.guard.started_at = time.monotonic()
-        solution = controller.solve(problem)
-        self.guard.started_at = None
-        self.wall.add(solution.wall_s)
-        self.counts["solves"] += 1
-        self.counts["found" if solution.found else "not_found"] += 1
-        if solution.wall_s > controller.settings.max_wall_s:
-            self.counts["late"] += 1
-        self.last_status = solution.status
-        self.last_t0 = state["t"]
-        self.seq += 1
-        self.gains_pub.put(P.encode(
-            "gains", seq=self.seq, t=state["t"], sender=self.sender, t0=solution.t0,
-            dt=solution.dt, N=solution.N, m=settings.m, v=solution.v, xi=solution.xi,
-            found=solution.found, status=solution.status, solver=solution.solver,
-            wall_s=solution.wall_s, iterations=solution.iterations,
-            cost=solution.cost if np.isfinite(solution.cost) else -1.0,
-            state_seq=state["seq"],
-        ))
-
     def _commands(self) -> None:
         for verb, queryable in (("reset", self.reset_q), ("config", self.config_q)):
             query = queryable.try_recv()
@@ -222,7 +161,8 @@ class MpcService:
             "scenario": settings.scenario if settings else None, "solver": self.args.solver,
             "clock": self.args.clock, "period": self.args.period, "affinity": self.affinity,
             "max_wall_s": controller.settings.max_wall_s if controller else None,
-            "solve_ms": self.wall.summary(scale=1e3), "counts": dict(self.counts),
+            "solve_ms": self.wall.summary(scale=1e3),
+            "first_plan_ms": self.first_wall.summary(scale=1e3), "counts": dict(self.counts),
             "consecutive_failures": controller.consecutive_failures if controller else 0,
             "warm": controller is not None and controller.last_found is not None
             and controller.consecutive_failures < controller.settings.cold_after_failures,

@@ -23,7 +23,8 @@ class System:
     """The three services brought up by ``vicmpc up`` on a loopback port of their own, and the
     CLI and a zenoh session to drive them (shared by the integration tests)."""
 
-    def __init__(self, tmp_path, clock):
+    def __init__(self, tmp_path, clock, *up_flags):
+        self.up_flags = up_flags  # more of ``vicmpc up``'s flags
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.run_dir = tmp_path / "live"
@@ -42,7 +43,7 @@ class System:
     def up(self):
         try:
             self.cli("up", "--clock", self.clock, "--run-dir", str(self.run_dir),
-                     "--listen", self.endpoint, *self.zenoh_flags())
+                     "--listen", self.endpoint, *self.zenoh_flags(), *self.up_flags)
         except BaseException:
             self.down()
             raise

@@ -1,0 +1,16 @@
+"""The MPC service's state across a reset (services/mpc/main.py)."""
+
+from vicmpc.services.mpc.arguments import parse_arguments
+from vicmpc.services.mpc.main import MpcService
+
+
+def test_a_reset_keeps_the_plans_numbers_rising(peer_sessions):
+    """cmd/reset reaches the loop and the MPC in either order; the loop forgets the MPC's
+    sequence at its own reset, so plans numbered from 1 again after the MPC's reset would be
+    replays to a loop that saw one of the old numbers in between."""
+    session, _ = peer_sessions
+    service = MpcService(parse_arguments(["--settings-timeout", "0.01"]), session)
+    service.seq = 41
+    service.counts["solves"] = 3
+    service.reset()
+    assert service.seq == 41 and service.counts == {}
