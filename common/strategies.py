@@ -184,10 +184,12 @@ class MpcStrategy:
         self._prepared: object = None  # the plan whose later elements :meth:`prepare` checked
 
     def accept(self, plan: Plan | Solution) -> bool:
-        """Take a newly solved plan; only a found plan newer than the current is taken."""
-        if not plan.found:
+        """Take a newly solved plan: a found one, for the current plan's sample instant or a
+        later one (the optimiser may follow a plan with a cheaper one for the same instant;
+        an older instant is refused)."""
+        if not plan.found or plan is self.plan:
             return False
-        if self.plan is not None and plan.t0 <= self.plan.t0:
+        if self.plan is not None and plan.t0 < self.plan.t0:
             return False
         self.plan, self._accepted = plan, True
         return True

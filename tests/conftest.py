@@ -13,12 +13,17 @@ import numpy as np
 import pytest
 import zenoh
 
+from vicmpc.common import protocol as P
+from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.robot import load_robot
+from vicmpc.common.scenarios import make_scenario
+from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 
 from .support import REPO
 from .support.franka_sim import FrankaSim, first_line, franka_sim_unavailable, off_the_loops_cpu
 from .support.hosts import TwoHosts
 from .support.system import free_port
+from .support.zenoh_io import wait_reachable
 
 
 @pytest.fixture(scope="session")
@@ -91,6 +96,29 @@ def peer_sessions():
     finally:
         for session in sessions:
             session.close()
+
+
+@pytest.fixture
+def loop_settings(peer_sessions):
+    """A loop's ``cmd/settings`` answered on the listener session as ``loop-1`` at version 0:
+    call it with a scenario's name; it returns (the loop's session, the MPC's)."""
+    loop, mpc = peer_sessions
+    queryables = []
+
+    def serve(scenario_name: str):
+        scenario = make_scenario(scenario_name)
+        store = TimedSchedule(scenario.schedule)
+        server = SettingsServer("loop-1")
+        server.offer(Snapshot(store.version, 0.0, scenario.name, scenario.task.m, scenario.mpc,
+                              store.entries()))
+        key = P.key("fr3", "cmd/settings")
+        queryables.append(loop.declare_queryable(key, server))
+        wait_reachable(mpc, key)
+        return loop, mpc
+
+    yield serve
+    for queryable in queryables:
+        queryable.undeclare()
 
 
 @pytest.fixture

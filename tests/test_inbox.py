@@ -120,7 +120,8 @@ def test_a_plan_must_be_solved_for_a_state_sample_this_loop_sent():
 
 def test_a_lower_cost_plan_for_the_same_state_replaces_the_first_and_is_not_timed_again():
     """The MPC hands on a solve's first plan and then, for the same state sample, a cheaper
-    one: the loop follows the second, and the state→gains latency is the first's alone."""
+    one: the inbox hands on the second (the first not taken yet is superseded), and the
+    state→gains latency is the first's alone."""
     latency = RingStats()
     inbox = _inbox(latency)
     _send(inbox, 3, 1.0)

@@ -110,7 +110,7 @@ def test_realtime_loop_with_mpc(realtime):
 def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp_path):
     """``fast-multistart`` on the realtime clock, in scenario B's transient (its solves
     iterate): a solve's first plan goes to the loop at once, the solve's own only where it is
-    cheaper; the loop times the first alone."""
+    cheaper, and the loop follows that one in its place."""
     with running(tmp_path, "realtime", "--solver", "fast-multistart") as system:
         system.cli("scenario", "run", "paper-fr3", "--duration", "2", "--quiet", "--timeout",
                    "60", *system.zenoh_flags())
@@ -124,7 +124,9 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     assert 0 < counts.get("improved_plans", 0) <= counts["early_plans"]
     # each solve's first plan comes no later than its end
     assert mpc["first_plan_ms"]["run"]["p99"] <= mpc["solve_ms"]["run"]["p99"]
-    assert loop["accepted"]["gains"] > counts["early_plans"]
+    # the loop takes the cheaper plans for the instants it already had one for
+    assert 0 < loop["accepted"].get("gains_same_instant", 0) <= counts["improved_plans"]
+    assert loop["rejections"].get("gains:older", 0) == 0
     # the reset before the run renumbers no plan: none is refused as a replay
     assert loop["rejections"].get("gains:replay", 0) == 0
 

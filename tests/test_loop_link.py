@@ -6,28 +6,15 @@ import msgpack
 import pytest
 
 from vicmpc.common import protocol as P
-from vicmpc.common.kref import TimedSchedule
-from vicmpc.common.scenarios import make_scenario
-from vicmpc.services.loop.settings_server import SettingsServer, Snapshot
 from vicmpc.services.mpc.loop_link import LoopSender, SettingsLink
-
-from .support.zenoh_io import wait_reachable
 
 KEY = P.key("fr3", "cmd/settings")
 
 
 @pytest.fixture
-def loop_side(peer_sessions):
+def loop_side(loop_settings):
     """The listener session answering cmd/settings as loop-1 at version 0, and the other."""
-    loop, mpc = peer_sessions
-    scenario = make_scenario("paper-fr3-contact")
-    store = TimedSchedule(scenario.schedule)
-    server = SettingsServer("loop-1")
-    server.offer(Snapshot(store.version, 0.0, scenario.name, 6, scenario.mpc, store.entries()))
-    queryable = loop.declare_queryable(KEY, server)
-    wait_reachable(mpc, KEY)
-    yield loop, mpc
-    queryable.undeclare()
+    return loop_settings("paper-fr3-contact")
 
 
 def test_fetch_holds_the_loop_s_answer_by_sender_and_version(loop_side):

@@ -1,5 +1,7 @@
 """Gain strategies and the loop-side watchdog."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from vicmpc.common.diagonalisation import ModeTracker, stiffness
@@ -63,6 +65,19 @@ def test_failed_or_older_plans_are_refused():
     assert s.accept(_plan(t0=1.0))
     assert not s.accept(_plan(t0=0.5))
     assert s.gains(0.0, _modes(), K_REF).source == "hold"  # t before the plan: not applied
+
+
+def test_a_plan_for_the_same_instant_replaces_the_current_one():
+    """The optimiser hands on a solve's first plan, then a cheaper one for the same t_j: the
+    strategy follows the second from its next tick; the plan it holds is not taken twice."""
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    first = _plan()
+    assert s.accept(first)
+    assert np.allclose(s.gains(0.05, _modes(), K_REF).xi, 0.7)
+    cheaper = replace(_plan(), xi=np.full((5, 2), 0.9))
+    assert s.accept(cheaper) and not s.accept(cheaper)
+    g = s.gains(0.06, _modes(), K_REF)
+    assert g.source == "plan" and np.allclose(g.xi, 0.9)
 
 
 def test_initial_gains_before_any_plan_are_the_reference():

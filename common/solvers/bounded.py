@@ -81,7 +81,8 @@ class BoundedSolver:
     def solve(self, horizon: Horizon, warm: Solution | None = None,
               on_plan: OnPlan | None = None) -> Solution:
         """The backend's solve in the worker, or, cut at ``timeout_s``, a solve not found
-        with no plan (status :data:`TIMED_OUT`, ``wall_s`` the time waited)."""
+        with no plan (status :data:`TIMED_OUT`, ``wall_s`` the time waited). One plan per
+        solve: the worker's first plan is not handed on (``on_plan`` is never called)."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()
         solution = self._call(("solve", horizon, warm), self.timeout_s)

@@ -20,16 +20,17 @@ The method (a compact relative of Ipopt that knows the problem's structure):
 - **Filter line search** (Wächter & Biegler 2006) with second-order corrections against the
   Maratos effect, and a fraction τ to the boundary.
 - **Warm start** from the previous plan shifted to t_j, its multipliers and a small μ.
-- **Several starts** (:data:`MULTISTART`). The problem is not convex: in the transient the
-  central path from the references may end in a worse local optimum than FATROP's
-  (:mod:`.fatrop`, the yardstick) or Ipopt's, and a warm start stays in the basin of the
-  previous plan after another one has become better. Other starts reach other optima: from
-  the references with other first barriers μ_0 and objective scalings, and from the
+- **Several starts** (:data:`.starts.MULTISTART`). The problem is not convex: in the
+  transient the central path from the references may end in a worse local optimum than
+  FATROP's (:mod:`.fatrop`, the yardstick) or Ipopt's, and a warm start stays in the basin of
+  the previous plan after another one has become better. Other starts reach other optima:
+  from the references with other first barriers μ_0 and objective scalings, and from the
   shifted plan re-centred (a larger μ_0, multipliers μ / distance instead of the previous
-  ones); the lowest cost found is kept (:class:`InteriorSettings`). While no start has
-  found a plan, the rescue starts follow (:data:`REFERENCE_STARTS`); the starts that only
-  look for a lower cost end within a share of the wall-time limit (``improve_within``), so
-  they never make a found plan late.
+  ones); the lowest cost found is kept (:class:`.starts.InteriorSettings`). While no start
+  has found a plan, the rescue starts follow (:data:`.starts.REFERENCE_STARTS`); the starts
+  that only look for a lower cost end within a share of the wall-time limit
+  (``improve_within``), so they never make a found plan late, and the first plan found can
+  be handed on before they run (``on_plan``).
 - **Compiled iterations.** One iteration is a few calls of compiled code (:mod:`.iteration`:
   derivatives and KKT error; the Newton step; trial points; the step to the next iterate),
   hand-written C where a compiler is present (:mod:`.native`), with the control flow (μ
@@ -128,7 +129,8 @@ class InteriorPointSolver:
         :class:`InteriorSettings`), all within the wall-time limit; the lowest cost found
         is kept. ``on_plan`` is called once, with the first plan found, when further starts
         look for a lower cost (a caller can use that plan while they run; the plan returned
-        is then it or a lower-cost one)."""
+        is then the lowest-cost plan found, that one or a cheaper one, found as it was when
+        its start ended)."""
         self.build(horizon.m, horizon.N)
         start = time.perf_counter()  # the one-time kernel build is not part of a solve
         rollout = rollout_kernel(horizon.m, horizon.N, self.compiled)
@@ -171,12 +173,16 @@ class InteriorPointSolver:
         ratio = problems[settings.cold_starts[0][1]].objective_scale / scale \
             if settings.cold_starts[0][1] in problems else 1.0
         final = Iterate(w=it.w, y=it.y * ratio, zl=it.zl * ratio, zu=it.zu * ratio)
+        # found or not within the limit as its start ended: a stall after a cut start for a
+        # lower cost does not undo a plan already handed on
         return self._result(horizon, np.hstack([best.v, best.xi]), best.found,
-                            best.status, iterations, start, final)
+                            best.status, iterations, start, final, max_wall_s=np.inf)
 
-    def _result(self, horizon, u, converged, status, iterations, start, final) -> Solution:
+    def _result(self, horizon, u, converged, status, iterations, start, final,
+                max_wall_s: float | None = None) -> Solution:
         solution = finish(horizon, u, solver=self.name, converged=converged, status=status,
-                          iterations=iterations, start=start, max_wall_s=self.max_wall_s,
+                          iterations=iterations, start=start,
+                          max_wall_s=self.max_wall_s if max_wall_s is None else max_wall_s,
                           compiled=self.compiled)
         self._last = (solution, final) if final is not None else None
         return solution

@@ -20,7 +20,7 @@ REFERENCE_STARTS = ((1e-3, 10.0), (1e-2, 1.0), (1e-1, 100.0))
 
 @dataclass(frozen=True)
 class InteriorSettings:
-    """Settings of :class:`InteriorPointSolver`.
+    """Settings of :class:`.interior.InteriorPointSolver`.
 
     Attributes:
         tol: convergence tolerance on the scaled KKT conditions (the box is [−1, 1]).

@@ -35,9 +35,18 @@ class Inputs:
         return plan
 
     def _apply_plan(self, plan: Plan | None) -> None:
-        if plan is not None and isinstance(self.strategy, MpcStrategy):
-            if self.strategy.accept(plan):
-                self.accepted["gains"] += 1
+        """Hand a checked plan to an MPC strategy: counted as accepted (and as
+        ``gains_same_instant`` where it replaces a plan for the same t_j), or refused as
+        ``gains:older`` (for an instant before the current plan's)."""
+        if plan is None or not isinstance(self.strategy, MpcStrategy):
+            return
+        current = self.strategy.plan
+        if not self.strategy.accept(plan):
+            self._reject("gains", "older")
+            return
+        self.accepted["gains"] += 1
+        if current is not None and plan.t0 == current.t0:
+            self.accepted["gains_same_instant"] += 1
 
     def _read_inputs(self, plans: bool = True) -> None:
         """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks

@@ -101,7 +101,8 @@ class MpcService(Solving):
         return self.link.held
 
     def reset(self) -> None:
-        """A cold start (cmd/reset): no warm start, guards and counters cleared."""
+        """A cold start (cmd/reset): no warm start, guards and counters cleared (the plans'
+        numbers go on rising)."""
         if self.settings is not None:
             self.controller = self._controller(self.settings)
         self.state_guard = P.SequenceGuard()

@@ -71,9 +71,11 @@ class Solving:
             early.append(plan)
             self._publish_plan(plan, state)
 
-        # the sim clock's request gets one plan, the solve's last: a run is the same anywhere
-        solution = controller.solve(problem, None if self.args.clock == "sim" else publish_early)
-        self.guard.started_at = None
+        try:  # the sim clock's request gets one plan, the solve's: a run is the same anywhere
+            solution = controller.solve(problem,
+                                        None if self.args.clock == "sim" else publish_early)
+        finally:
+            self.guard.started_at = None
         self.wall.add(solution.wall_s)
         self.first_wall.add(early[0].wall_s if early else solution.wall_s)
         self.counts["solves"] += 1

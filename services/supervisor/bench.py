@@ -13,7 +13,9 @@ for the other solvers' loops) solving the same problems warm as ``start = "own-<
 Cost ratios compare a solver's cost with the reference's on the same problem and start
 ((c + 1e-9) / (c_ref + 1e-9), so two zero costs compare as 1) and, when ``fatrop`` runs,
 with FATROP's (the yardstick of ``fast``: the ``*_fatrop`` fields and :func:`robustness`);
-``terminal_ok`` re-simulates each plan with the exact dynamics. With
+``terminal_ok`` re-simulates each plan with the exact dynamics; ``first_median_ms`` and
+``first_p90_ms`` time a solve's first plan (the one a backend hands on while it looks for a
+cheaper one, else its own). With
 ``--problems FILE`` (default ``tests/data/ocp_problems.json.gz`` when present) the recorded
 closed-loop problems are solved too (rows with ``family = recorded``).
 
