@@ -19,7 +19,8 @@ rather than solve for another K_ref.
   (:mod:`.requests`), which wakes the optimiser when one arrives.
 
 Latency watchdog: each solve has a deadline (the solver's wall-time limit, ``--max-wall``); a
-late or failed solve is counted and not published as found; the warm start is dropped after
+solve with no plan found within it is counted and not published as found (one that ends past
+it after a plan found in time is counted ``late``); the warm start is dropped after
 consecutive failures (in the controller). A solver can hang inside native code, so a guard
 thread ends the process if one solve exceeds ``--hang-limit`` seconds (the supervisor or
 systemd restarts it; meanwhile the loop's watchdog holds constant gains).
