@@ -60,6 +60,8 @@ class Plan:
         found: only found plans are applied.
         verify: ``verify(i)`` is None where element i may be applied, else the reason it may
             not (asked once per element, before it first applies; None: nothing to ask).
+        sender: the optimiser that sent it (only its own later plan for the same t_j
+            replaces it).
     """
 
     t0: float
@@ -68,6 +70,7 @@ class Plan:
     xi: np.ndarray
     found: bool = True
     verify: Callable[[int], str | None] | None = field(default=None, compare=False)
+    sender: str = ""
 
     @property
     def N(self) -> int:
@@ -184,12 +187,15 @@ class MpcStrategy:
         self._prepared: object = None  # the plan whose later elements :meth:`prepare` checked
 
     def accept(self, plan: Plan | Solution) -> bool:
-        """Take a newly solved plan: a found one, for the current plan's sample instant or a
-        later one (the optimiser may follow a plan with a cheaper one for the same instant;
-        an older instant is refused)."""
+        """Take a newly solved plan: a found one for a later sample instant than the current
+        plan's, or for the same instant from the same optimiser (which may follow a solve's
+        first plan with a cheaper one); an earlier instant, or another sender's plan for the
+        same one, is refused."""
         if not plan.found or plan is self.plan:
             return False
-        if self.plan is not None and plan.t0 < self.plan.t0:
+        current = self.plan
+        if current is not None and (plan.t0 < current.t0 or (
+                plan.t0 == current.t0 and _sender(plan) != _sender(current))):
             return False
         self.plan, self._accepted = plan, True
         return True
@@ -249,3 +255,8 @@ class MpcStrategy:
             self._set_state(t, "hold")
         h = self._held
         return Gains(h.K, h.D, h.v, h.xi, "hold" if self._accepted else "initial")
+
+
+def _sender(plan: Plan | Solution) -> str:
+    """Who sent a plan ("" for one solved in this process)."""
+    return getattr(plan, "sender", "")

@@ -8,13 +8,25 @@ from pathlib import Path
 import pytest
 
 from vicmpc.services.loop.arguments import parser as loop_parser
-from vicmpc.services.mpc.arguments import parser as mpc_parser
+from vicmpc.services.mpc.arguments import parse_arguments as parse_mpc
+from vicmpc.services.plant_flags import choose_clock
 from vicmpc.services.supervisor.cli import parser as cli_parser
 
 from .support import REPO
 
 UNITS = sorted((REPO / "deploy" / "systemd").glob("*.service"))
-PARSERS = {"vicmpc-loop": loop_parser, "vicmpc-mpc": mpc_parser, "vicmpc": cli_parser}
+
+
+def _parse_loop(argv: list[str]):
+    """The loop's flags as its main takes them (the clock chosen from the plant)."""
+    args = loop_parser().parse_args(argv)
+    args.clock = choose_clock(args.plant, args.clock, args.robot_ip)
+    return args
+
+
+#: each program's parse, with its checks after parsing (an error exits: a test error)
+PARSE = {"vicmpc-loop": _parse_loop, "vicmpc-mpc": parse_mpc,
+         "vicmpc": lambda argv: cli_parser().parse_args(argv)}
 TEMPLATES = [REPO / "deploy" / "systemd" / "vicmpc.env", REPO / "deploy" / "systemd" / "mpc.env",
              REPO / "deploy" / "secure" / "zenoh.env"]
 
@@ -52,13 +64,13 @@ def test_every_unit_starts_a_command_its_program_takes(unit):
         for variable, value in values.items():
             line = line.replace(f"${variable}", value)
         argv = shlex.split(line)
-        parser = PARSERS[Path(argv[0]).name]()
-        parser.parse_args(argv[1:])  # exits (a test error) on a flag it does not take
+        PARSE[Path(argv[0]).name](argv[1:])
 
 
 def test_the_mpc_unit_takes_its_solver_from_its_env_file():
-    command = _exec_start(REPO / "deploy" / "systemd" / "vicmpc-mpc@.service")
+    unit = REPO / "deploy" / "systemd" / "vicmpc-mpc@.service"
+    assert "EnvironmentFile=-/etc/vicmpc/mpc.env" in unit.read_text()
     assert "--solver fast-multistart" in _offered("VICMPC_MPC_FLAGS")
-    line = command.replace("$VICMPC_ZENOH", "").replace("$VICMPC_MPC_FLAGS",
-                                                         "--solver fast-multistart")
-    assert mpc_parser().parse_args(shlex.split(line)[1:]).solver == "fast-multistart"
+    line = _exec_start(unit).replace("$VICMPC_ZENOH", "").replace("$VICMPC_MPC_FLAGS",
+                                                                  "--solver fast-multistart")
+    assert parse_mpc(shlex.split(line)[1:]).solver == "fast-multistart"

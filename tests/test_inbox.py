@@ -134,6 +134,21 @@ def test_a_lower_cost_plan_for_the_same_state_replaces_the_first_and_is_not_time
     assert latency.count == 2
 
 
+def test_a_plan_past_its_first_element_has_its_horizon_checked_as_it_arrives():
+    """A cheaper plan for an instant already passed (its element 1 applies at once): its
+    boxes are computed in the slack, when it is checked, not in the tick that takes it; a
+    plan still in its first element waits for the strategy's ``prepare``."""
+    inbox = _inbox(now=1.0 + 0.5 * SETTINGS.T / SETTINGS.N)
+    _send(inbox, 3, 1.0)
+    _put(inbox, _gains(1, t0=1.0))
+    assert inbox.check_cost()["count"] == 0
+    inbox.now = 1.0 + 1.5 * SETTINGS.T / SETTINGS.N  # element 1's time
+    _put(inbox, _gains(2, t0=1.0, xi=0.8))
+    assert inbox.check_cost()["count"] == 1
+    plan = inbox.take()
+    assert plan.verify(1) is None and inbox.check_cost()["count"] == 1 and plan.sender == "mpc-1"
+
+
 def test_each_bound_of_the_settings_is_a_reason_of_its_own():
     inbox = _inbox()
     _send(inbox, 3, 1.0)

@@ -1,5 +1,6 @@
 """The interior-point backend against the reference, and on the 1-DoF scenario A."""
 
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -156,6 +157,25 @@ def test_the_first_plan_is_handed_on_once_while_starts_for_a_lower_cost_run():
         InteriorPointSolver(max_wall_s=30.0, settings=settings).solve(horizon,
                                                                       on_plan=nothing.append)
         assert nothing == []
+
+
+def test_a_plan_handed_on_in_time_stays_found_when_the_solve_ends_late():
+    """A stall after the first plan (here in the caller's own ``on_plan``) past the wall-time
+    limit: the later starts are not run, and the solve returns that plan found, its
+    ``wall_s`` past the limit (the MPC counts it late)."""
+    horizon = prepare(_scenario_a(14.0, [-0.00968, 0.00946], N=10))
+    limit = 0.2
+    handed: list = []
+
+    def stall(plan):
+        handed.append(plan)
+        time.sleep(1.5 * limit)
+
+    solution = InteriorPointSolver(max_wall_s=limit, settings=MULTISTART).solve(
+        horizon, on_plan=stall)
+    assert len(handed) == 1 and handed[0].found and handed[0].wall_s < limit
+    assert solution.found and solution.wall_s > limit
+    assert np.array_equal(solution.v, handed[0].v) and solution.cost == handed[0].cost
 
 
 def test_rescue_starts_run_only_when_no_start_found_a_plan():

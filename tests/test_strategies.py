@@ -80,6 +80,18 @@ def test_a_plan_for_the_same_instant_replaces_the_current_one():
     assert g.source == "plan" and np.allclose(g.xi, 0.9)
 
 
+def test_another_senders_plan_for_the_same_instant_does_not_replace_the_current_one():
+    """Two optimisers for one loop (a restarted one beside a stalled one): only the sender of
+    the plan followed replaces it for its instant; a later instant is taken from either."""
+    s = MpcStrategy(xi_ref=np.full(2, 0.7))
+    mine = Plan(t0=0.0, dt=0.1, v=_plan().v, xi=_plan().xi, sender="mpc-1")
+    assert s.accept(mine)
+    assert not s.accept(replace(mine, xi=np.full((5, 2), 0.9), sender="mpc-2"))
+    assert s.accept(replace(mine, xi=np.full((5, 2), 0.8)))
+    assert np.allclose(s.gains(0.05, _modes(), K_REF).xi, 0.8)
+    assert s.accept(replace(mine, t0=0.1, sender="mpc-2"))
+
+
 def test_initial_gains_before_any_plan_are_the_reference():
     s = MpcStrategy(xi_ref=np.full(2, 0.7))
     g = s.gains(0.0, _modes(), K_REF)

@@ -53,7 +53,8 @@ def make_solver(name: str = DEFAULT_SOLVER, *, max_wall_s: float = 1.0) -> Solve
             (:mod:`.reference`: CasADi + Ipopt on the paper's formulation) or ``"fatrop"``
             (:mod:`.fatrop`: the same formulation stage-ordered, solved by FATROP, the
             yardstick of ``fast``).
-        max_wall_s: hard wall-time limit of one solve in [s]; a later answer is not found.
+        max_wall_s: hard wall-time limit of one solve in [s]; a plan not converged within
+            it is not found.
     """
     if name in ("fast", "fast-multistart"):
         from .interior import InteriorPointSolver

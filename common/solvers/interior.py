@@ -99,7 +99,8 @@ class InteriorPointSolver:
     """Primal–dual interior point with Riccati-based Newton steps (module docstring).
 
     Args:
-        max_wall_s: hard wall-time limit per solve in [s]; past it the solve is not found.
+        max_wall_s: hard wall-time limit per solve in [s]; a plan not converged within it
+            is not found.
         settings: tolerances, starting rules and scaling.
         compiled: use compiled kernels (falls back to CasADi's virtual machine).
         loop_in_c: with the hand-written kernels, run the loop of

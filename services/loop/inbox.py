@@ -140,7 +140,10 @@ class PlanInbox:
         if self._plan is not None:
             self.counts["gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],
-                          verify=self._later_elements(msg, sent))
+                          verify=self._later_elements(msg, sent), sender=msg["sender"])
+        index = int(np.floor((self.now - msg["t0"]) / msg["dt"] + 1e-9))
+        if 1 <= index < msg["N"]:  # past its first element already (a cheaper plan for an
+            self._plan.verify(index)  # instant passed): its boxes now, in the slack
 
     def _check(self, msg: dict) -> tuple:
         """The sent sample a found plan was solved for, once the plan is one the optimiser

@@ -36,16 +36,18 @@ class Inputs:
 
     def _apply_plan(self, plan: Plan | None) -> None:
         """Hand a checked plan to an MPC strategy: counted as accepted (and as
-        ``gains_same_instant`` where it replaces a plan for the same t_j), or refused as
-        ``gains:older`` (for an instant before the current plan's)."""
+        ``gains_same_instant`` where its optimiser replaces its plan for the same t_j), or
+        refused as ``gains:older`` (an instant before the current plan's) or
+        ``gains:other_sender`` (another optimiser's plan for the same instant)."""
         if plan is None or not isinstance(self.strategy, MpcStrategy):
             return
         current = self.strategy.plan
+        same_instant = current is not None and plan.t0 == current.t0
         if not self.strategy.accept(plan):
-            self._reject("gains", "older")
+            self._reject("gains", "other_sender" if same_instant else "older")
             return
         self.accepted["gains"] += 1
-        if current is not None and plan.t0 == current.t0:
+        if same_instant:
             self.accepted["gains_same_instant"] += 1
 
     def _read_inputs(self, plans: bool = True) -> None:

@@ -15,6 +15,10 @@ from vicmpc.common.loop_settings import LoopSettings
 from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.solution import Solution
 
+#: A solve's own plan follows its first one only where it is cheaper by more than this share:
+#: most later starts that end lower reach the first plan's optimum again, to round-off.
+IMPROVEMENT = 1e-6
+
 
 class Solving:
     """The schedules, the solve and its plans (for :class:`~.main.MpcService`)."""
@@ -52,7 +56,7 @@ class Solving:
         """Solve eq. 12–13 for ``state`` and publish the plan, if the MPC holds the loop's
         schedules as of it. Off the sim clock, a solve that looks for a lower cost after its
         first plan (``fast-multistart``) publishes that plan at once, and its own after it
-        only if that is cheaper (``improved_plans``) or not found."""
+        only where that is cheaper by more than :data:`IMPROVEMENT` (``improved_plans``)."""
         if not self._current(state):
             return
         settings, controller = self.settings, self.controller
@@ -84,11 +88,11 @@ class Solving:
             self.counts["late"] += 1
         self.last_status = solution.status
         self.last_t0 = state["t"]
-        if early:
+        if early:  # the solve's plan is found: the first one at least (found when it ended)
             self.counts["early_plans"] += 1
-            if solution.found and solution.cost >= early[0].cost:
-                return  # the plan published is the solve's
-            self.counts["improved_plans" if solution.found else "not_found_after_early"] += 1
+            if solution.cost >= early[0].cost * (1.0 - IMPROVEMENT):
+                return  # the plan published, or its optimum reached again by another start
+            self.counts["improved_plans"] += 1
         self._publish_plan(solution, state)
 
     def _publish_plan(self, solution: Solution, state: dict) -> None:
