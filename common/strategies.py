@@ -191,11 +191,7 @@ class MpcStrategy:
         plan's, or for the same instant from the same optimiser (which may follow a solve's
         first plan with a cheaper one); an earlier instant, or another sender's plan for the
         same one, is refused."""
-        if not plan.found or plan is self.plan:
-            return False
-        current = self.plan
-        if current is not None and (plan.t0 < current.t0 or (
-                plan.t0 == current.t0 and _sender(plan) != _sender(current))):
+        if not plan.found or plan is self.plan or refusal(plan.t0, _sender(plan), self.plan):
             return False
         self.plan, self._accepted = plan, True
         return True
@@ -255,6 +251,17 @@ class MpcStrategy:
             self._set_state(t, "hold")
         h = self._held
         return Gains(h.K, h.D, h.v, h.xi, "hold" if self._accepted else "initial")
+
+
+def refusal(t0: float, sender: str, current: Plan | Solution | None) -> str | None:
+    """Why a plan for sample instant ``t0`` [s] from ``sender`` may not replace ``current``:
+    ``"older"`` (an earlier instant), ``"other_sender"`` (another optimiser's plan for the
+    same instant), or None (it may)."""
+    if current is None or t0 > current.t0:
+        return None
+    if t0 < current.t0:
+        return "older"
+    return None if sender == _sender(current) else "other_sender"
 
 
 def _sender(plan: Plan | Solution) -> str:

@@ -149,6 +149,20 @@ def test_a_plan_past_its_first_element_has_its_horizon_checked_as_it_arrives():
     assert plan.verify(1) is None and inbox.check_cost()["count"] == 1 and plan.sender == "mpc-1"
 
 
+def test_a_plan_held_is_not_pushed_out_by_an_older_one_or_another_senders():
+    """Two optimisers for one loop: a slow one's plan for an earlier sample, or its plan for
+    the sample of the one held, leaves the held plan in place (as the strategy would)."""
+    inbox = _inbox()
+    _send(inbox, 3, 1.0)
+    _send(inbox, 4, 1.1)
+    _put(inbox, _gains(1, t0=1.1, state_seq=4, sender="mpc-1"))
+    _put(inbox, _gains(1, t0=1.0, state_seq=3, sender="mpc-2"))
+    _put(inbox, _gains(2, t0=1.1, state_seq=4, sender="mpc-2"))
+    assert inbox.rejections == {"gains:older": 1, "gains:other_sender": 1}
+    plan = inbox.take()
+    assert (plan.t0, plan.sender) == (1.1, "mpc-1")
+
+
 def test_each_bound_of_the_settings_is_a_reason_of_its_own():
     inbox = _inbox()
     _send(inbox, 3, 1.0)

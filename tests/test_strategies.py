@@ -8,7 +8,7 @@ from vicmpc.common.diagonalisation import ModeTracker, stiffness
 from vicmpc.common.dynamics import TaskSpace
 from vicmpc.common.safety import GainLimits, SafetySettings
 from vicmpc.common.solution import Solution
-from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan
+from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan, refusal
 
 LAMBDA = np.diag([3.0, 2.0])
 K_REF = np.diag([300.0, 100.0])
@@ -90,6 +90,15 @@ def test_another_senders_plan_for_the_same_instant_does_not_replace_the_current_
     assert s.accept(replace(mine, xi=np.full((5, 2), 0.8)))
     assert np.allclose(s.gains(0.05, _modes(), K_REF).xi, 0.8)
     assert s.accept(replace(mine, t0=0.1, sender="mpc-2"))
+
+
+def test_the_refusal_names_why_a_plan_may_not_replace_the_current_one():
+    current = Plan(t0=1.0, dt=0.1, v=_plan().v, xi=_plan().xi, sender="mpc-1")
+    assert refusal(0.9, "mpc-1", current) == "older"
+    assert refusal(1.0, "mpc-2", current) == "other_sender"
+    assert refusal(1.0, "mpc-1", current) is None and refusal(1.1, "mpc-2", current) is None
+    assert refusal(0.0, "x", None) is None
+    assert refusal(1.0, "", _plan(t0=1.0)) is None  # solved in this process: no sender
 
 
 def test_initial_gains_before_any_plan_are_the_reference():

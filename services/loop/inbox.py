@@ -38,7 +38,7 @@ from vicmpc.common.errors import VicmpcError
 from vicmpc.common.horizon import reference_modes
 from vicmpc.common.mpc import MpcSettings, horizon_times
 from vicmpc.common.safety import PlanLimits
-from vicmpc.common.strategies import Plan
+from vicmpc.common.strategies import Plan, refusal
 
 #: State samples remembered for the state→gains latency and the plan checks.
 SENT_SLOTS = 4096
@@ -131,6 +131,11 @@ class PlanInbox:
                 self.counts["gains_not_found"] += 1
                 return
             sent = self._check(msg)
+            reason = refusal(msg["t0"], msg["sender"], self._plan)
+            if reason is not None:  # the held plan stays (as the strategy's would)
+                raise P.ProtocolError(reason, f"plan for t0 = {msg['t0']} from "
+                                              f"{msg['sender']!r}: the one held is "
+                                              f"{self._plan.sender!r}'s for {self._plan.t0}")
         except P.ProtocolError as exc:
             self.rejections[f"gains:{exc.reason}"] += 1
             return

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from vicmpc.common import protocol as P
 from vicmpc.common.kref import StartTooLate, TooManySchedules
-from vicmpc.common.strategies import MpcStrategy, Plan
+from vicmpc.common.strategies import MpcStrategy, Plan, refusal
 
 from .settings_server import Snapshot
 
@@ -37,17 +37,17 @@ class Inputs:
     def _apply_plan(self, plan: Plan | None) -> None:
         """Hand a checked plan to an MPC strategy: counted as accepted (and as
         ``gains_same_instant`` where its optimiser replaces its plan for the same t_j), or
-        refused as ``gains:older`` (an instant before the current plan's) or
-        ``gains:other_sender`` (another optimiser's plan for the same instant)."""
+        refused by :func:`~vicmpc.common.strategies.refusal`'s reason (``gains:older``,
+        ``gains:other_sender``)."""
         if plan is None or not isinstance(self.strategy, MpcStrategy):
             return
         current = self.strategy.plan
-        same_instant = current is not None and plan.t0 == current.t0
-        if not self.strategy.accept(plan):
-            self._reject("gains", "other_sender" if same_instant else "older")
+        reason = refusal(plan.t0, plan.sender, current)
+        if reason is not None or not self.strategy.accept(plan):
+            self._reject("gains", reason or "not_taken")
             return
         self.accepted["gains"] += 1
-        if same_instant:
+        if current is not None and plan.t0 == current.t0:
             self.accepted["gains_same_instant"] += 1
 
     def _read_inputs(self, plans: bool = True) -> None:
