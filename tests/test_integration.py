@@ -122,8 +122,8 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     assert mpc["solver"] == "fast-multistart"
     assert 0 < counts["early_plans"] <= counts["solves"] == counts["found"]
     assert 0 < counts.get("improved_plans", 0) <= counts["early_plans"]
-    # each solve's first plan comes no later than its end
-    assert mpc["first_plan_ms"]["run"]["p99"] <= mpc["solve_ms"]["run"]["p99"]
+    # the solves that went on handed their first plan on well before their end
+    assert mpc["first_plan_ms"]["run"]["p99"] < mpc["solve_ms"]["run"]["p99"]
     # the loop takes the cheaper plans for the instants it already had one for
     assert 0 < loop["accepted"].get("gains_same_instant", 0) <= counts["improved_plans"]
     assert loop["rejections"].get("gains:older", 0) == 0

@@ -58,13 +58,13 @@ def test_recorded_closed_loop_problems_are_solved_no_worse_than_the_reference():
     assert no_worse >= 0.95 * len(problems)
 
 
-def _as_robust_as_fatrop(ours: list[tuple], fatrop: list[tuple]) -> float:
+def _as_robust_as_fatrop(ours: list, fatrop: list) -> float:
     """The share of problems where ours is no worse than FATROP's (cost ≤ 1.01 × FATROP's,
-    ``bench._cost_ratio``'s 1e-9), after asserting it found wherever FATROP found (records
-    of ``bench._record``)."""
+    ``bench._cost_ratio``'s 1e-9), after asserting it found wherever FATROP found (each a
+    ``bench.Record``)."""
     pairs = list(zip(ours, fatrop, strict=True))
-    assert all(mine[3] or not theirs[3] for mine, theirs in pairs)
-    return float(np.mean([mine[3] and mine[2] + 1e-9 <= 1.01 * (theirs[2] + 1e-9)
+    assert all(mine.found or not theirs.found for mine, theirs in pairs)
+    return float(np.mean([mine.found and mine.cost + 1e-9 <= 1.01 * (theirs.cost + 1e-9)
                           for mine, theirs in pairs]))
 
 

@@ -43,12 +43,12 @@ class Inputs:
             return
         current = self.strategy.plan
         reason = refusal(plan.t0, plan.sender, current)
-        if reason is not None or not self.strategy.accept(plan):
-            self._reject("gains", reason or "not_taken")
-            return
-        self.accepted["gains"] += 1
-        if current is not None and plan.t0 == current.t0:
-            self.accepted["gains_same_instant"] += 1
+        if reason is not None:
+            self._reject("gains", reason)
+        elif self.strategy.accept(plan):  # the inbox's plans are found and new: taken
+            self.accepted["gains"] += 1
+            if current is not None and plan.t0 == current.t0:
+                self.accepted["gains_same_instant"] += 1
 
     def _read_inputs(self, plans: bool = True) -> None:
         """The newest plan (unless ``plans`` is False: stopped), and every INPUT_EVERY ticks
