@@ -65,9 +65,12 @@ class CartesianHold:
             rotation=self.rotation,
         )
 
-    def torque(self, s) -> np.ndarray:
+    def torque(self, s, task=None) -> np.ndarray:
+        """τ_c [Nm] (7,) at state ``s``; ``task`` is its task dynamics where the caller has
+        them already (evaluating them again is half the law's cost, inside the robot's 1 ms)."""
         ref = self.reference(s.t)
-        task = self.dynamics.evaluate(s.q, s.qd, ref)
+        if task is None:
+            task = self.dynamics.evaluate(s.q, s.qd, ref)
         modes = double_diagonalise(task.Lambda, self.K)
         D = damping(modes.H, modes.v, np.full(6, 0.7))
         return control_torque(task, s.q, s.qd, self.K, D,
@@ -335,7 +338,7 @@ def test_a_push_through_the_simulator_is_seen_by_our_observer(plant, fr3, franka
     try:
         while s.t < law.t0 + 1.5 and s.fault is None:
             task = law.dynamics.evaluate(s.q, s.qd, law.reference(s.t))
-            next_state = plant.step(law.torque(s))
+            next_state = plant.step(law.torque(s, task))
             residual = observer.update(task, s.qd, next_state.tau)
             estimates.append(MomentumObserver.task_wrench(task, residual)[:3])
             robot_estimates.append(next_state.F_ext_robot)
