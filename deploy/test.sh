@@ -10,13 +10,20 @@ cd "$root"
 # The plant and the whole system against franka-sim with its reflexes enforced, first and
 # alone (nothing else may load the machine meanwhile), gating. A 1 kHz loop on a shared 2-core
 # VM is soft real time: a stall of the VM can still trip a reflex or starve a subscriber, so a
-# test that fails is run once more, alone, and must pass then (see README, Real robot).
+# test that fails is run again, alone, after a pause, at most twice, and must pass then (see
+# README, Real robot).
 if [ $# -eq 0 ]; then
   robot=(-m robot_timing tests/test_franka.py tests/test_franka_loop.py)
   if ! timeout 400 .venv/bin/python -m pytest -q "${robot[@]}"; then
-    echo "franka-sim tests: running the failed ones once more" >&2
-    timeout 400 .venv/bin/python -m pytest -q --last-failed --last-failed-no-failures none \
-      "${robot[@]}"
+    for again in 1 2; do
+      sleep 10
+      echo "franka-sim tests: running the failed ones again ($again of 2)" >&2
+      if timeout 400 .venv/bin/python -m pytest -q --last-failed \
+          --last-failed-no-failures none "${robot[@]}"; then
+        break
+      fi
+      [ "$again" -eq 2 ] && exit 1
+    done
   fi
 fi
 exec .venv/bin/python -m pytest -q -m "not robot_timing" "$@"

@@ -14,6 +14,7 @@ from vicmpc.common.loopcore import tick_fields
 from vicmpc.common.passivity import PASSIVITY_FIELDS
 
 from .support.loop import in_process_loop
+from .support.zenoh_io import PayloadSample
 
 
 @pytest.fixture
@@ -90,3 +91,22 @@ def test_a_refusal_carries_the_loops_configuration_and_is_counted(service):
     assert answer["ok"] is False and "name must be one of" in answer["message"]
     assert answer["clock"] == "sim" and answer["strategy"] == "constant"
     assert service.rejections["cmd/strategy:refused"] == 1
+
+
+
+def test_a_reset_starts_the_runs_counts_afresh(service):
+    """status/loop counts a run's own: after cmd/reset no refusal, acceptance or latency
+    from before it (the MPC's counts start again at the same reset)."""
+    _ticks(service, 20)
+    assert _ask(service, "strategy", {"name": "nope"})["ok"] is False
+    service.inbox(PayloadSample(b"\x93not a plan"))
+    assert service.inbox.drain() == 1
+    before = service.rejections + service.inbox.refused()
+    assert before["cmd/strategy:refused"] == 1 and sum(before.values()) == 2
+    answer = _ask(service, "reset", {"scenario": "paper-fr3-contact", "strategy": "mpc"})
+    assert answer["ok"] and service.k == 0
+    assert not service.rejections and not service.inbox.refused() and not service.accepted
+    assert not service.inbox.counts and service.latency.count == 0
+    # where the MPC strategy counts its refusals and the inbox times the plans
+    assert service.strategy.rejections is service.rejections
+    assert service.inbox.latency is service.latency

@@ -43,6 +43,10 @@ STOP_S = 3.0
 #: Longest the test's zenoh links may lag the loop's [s] (seen: 7 ms): a state sample heard
 #: this long after a moment was sent after it.
 LINK_LAG = 0.02
+#: How much newer [s] than the newest plan this test heard the loop's may be after a SIGKILL:
+#: a plan put as the kill lands can reach the loop and not this session (its fan-out cut),
+#: one solve later (the MPC rests 5 ms between solve starts by default).
+KILL_RACE = 0.01
 #: How close to 1 the median v/v_ref of the first plans followed after a restart must be
 #: (plans solved for another K_ref than the loop's give the ratio of the two: 1/1.5 here).
 RATIO_TOLERANCE = 0.15
@@ -249,7 +253,7 @@ def test_a_restarted_mpc_follows_the_loop_s_schedule_within_3_s(faults):
           f"kill ({hold[2] - t0:.3f} s loop time after the newest plan's t_j); restarted MPC's "
           f"token → plans followed "
           f"{resumed[0] - up:.2f} s; median v/v_ref {ratio:.3f}; the loop's K_ref {K_ref}")
-    assert hold[2] <= t0 + T + 0.002 + 1e-9
+    assert hold[2] <= t0 + T + KILL_RACE + 0.002 + 1e-9
     assert np.allclose(K_ref, K)  # the schedule set before the kill is the loop's
     assert resumed[0] - up <= 3.0
     assert abs(ratio - 1.0) <= RATIO_TOLERANCE  # solved for the loop's K_ref

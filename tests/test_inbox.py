@@ -120,18 +120,22 @@ def test_a_plan_must_be_solved_for_a_state_sample_this_loop_sent():
 
 def test_a_lower_cost_plan_for_the_same_state_replaces_the_first_and_is_not_timed_again():
     """The MPC hands on a solve's first plan and then, for the same state sample, a cheaper
-    one: the inbox hands on the second (the first not taken yet is superseded), and the
-    state→gains latency is the first's alone."""
+    one: the inbox hands on the second (the first, not taken yet, counted as replaced for
+    its instant, not as superseded by a newer one), and the state→gains latency is the
+    first's alone."""
     latency = RingStats()
     inbox = _inbox(latency)
     _send(inbox, 3, 1.0)
     _put(inbox, _gains(1, t0=1.0, xi=0.7))
     _put(inbox, _gains(2, t0=1.0, xi=0.8))
     assert inbox.take().xi[0, 0] == 0.8
-    assert latency.count == 1 and inbox.counts["gains_superseded"] == 1
+    assert latency.count == 1 and inbox.counts == {"gains_same_instant": 1}
     _send(inbox, 4, 1.1)
     _put(inbox, _gains(3, t0=1.1, state_seq=4))
-    assert latency.count == 2
+    _send(inbox, 5, 1.2)
+    _put(inbox, _gains(4, t0=1.2, state_seq=5))
+    assert latency.count == 3
+    assert inbox.counts == {"gains_same_instant": 1, "gains_superseded": 1}
 
 
 def test_a_plan_past_its_first_element_has_its_horizon_checked_as_it_arrives():
@@ -218,12 +222,18 @@ def test_a_later_element_out_of_its_box_is_refused_by_the_strategy_before_it_app
     assert strategy.plan is None and strategy.state == "hold"
 
 
-def test_reset_forgets_the_plan_the_samples_and_the_senders():
+def test_reset_forgets_the_plan_the_samples_the_senders_and_the_counts():
     inbox = _inbox()
     _send(inbox, 3, 1.0)
     _put(inbox, _gains(9))
+    _put(inbox, _gains(9))  # a replay
+    for seq in range(10, QUEUE + 12):
+        inbox(_gains(seq))
+    assert inbox.drain() == QUEUE
+    assert inbox.refused() == {"gains:replay": 1, "gains:queue_full": 2}
+    assert inbox.counts["gains_same_instant"] == QUEUE
     inbox.reset()
-    assert inbox.take() is None
+    assert inbox.take() is None and not inbox.counts and not inbox.refused()
     _put(inbox, _gains(1))  # seq 1 again is fine from a fresh start, the sample is forgotten
     assert inbox.rejections == {"gains:unknown_state": 1}
     _send(inbox, 3, 1.0)
@@ -250,5 +260,5 @@ def test_a_flood_is_dropped_at_a_full_queue_and_counted():
     for seq in range(1, QUEUE + 11):
         inbox(_gains(seq))
     assert inbox.refused() == {"gains:queue_full": 10}
-    assert inbox.drain() == QUEUE and inbox.counts["gains_superseded"] == QUEUE - 1
+    assert inbox.drain() == QUEUE and inbox.counts["gains_same_instant"] == QUEUE - 1
     assert inbox.take().t0 == 1.0

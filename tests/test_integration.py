@@ -111,9 +111,10 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     """``fast-multistart`` on the realtime clock, in scenario B's transient (its solves
     iterate): a solve's first plan goes to the loop at once, the solve's own only where it is
     cheaper, and the loop refuses none of them. How many are cheaper varies from run to run
-    (1–6 of ≈ 190 in twelve runs), and one that comes within the period of its first is taken
-    from the inbox, not as a replacement: ``tests/test_mpc_solving.py``, ``test_inbox.py``
-    and ``test_strategies.py`` pin those rules."""
+    (1–6 of ≈ 190 in twelve runs), and the two services' counts start at a reset each gets
+    in either order (and the last plan may follow the last status): no count is asserted
+    equal here; ``tests/test_mpc_solving.py``, ``test_inbox.py`` and ``test_strategies.py``
+    pin those rules."""
     with running(tmp_path, "realtime", "--solver", "fast-multistart") as system:
         system.cli("scenario", "run", "paper-fr3", "--duration", "2", "--quiet", "--timeout",
                    "60", *system.zenoh_flags())
@@ -127,7 +128,7 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     assert counts.get("improved_plans", 0) <= counts["early_plans"]
     # the solves that went on handed their first plan on well before their end
     assert mpc["first_plan_ms"]["run"]["p99"] < mpc["solve_ms"]["run"]["p99"]
-    # a replacement for an instant the loop follows is a cheaper plan, and none is refused
+    # a replacement for an instant (held or followed) is a cheaper plan; none is refused
     assert loop["accepted"].get("gains_same_instant", 0) <= counts.get("improved_plans", 0)
     assert loop["rejections"].get("gains:older", 0) == 0
     assert loop["rejections"].get("gains:other_sender", 0) == 0

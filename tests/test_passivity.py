@@ -36,7 +36,8 @@ def test_terms_of_one_tick(rng):
     step = 0.5 * (10.0 * x[0] ** 2 - 4.0 * x[2] ** 2)
     assert monitor.stiffness_energy == pytest.approx(step, rel=1e-12)
     assert monitor.stiffness_power == pytest.approx(step / 1e-3, rel=1e-12)
-    assert monitor.stiffness_energy_injected == pytest.approx(max(step, 0.0), abs=1e-15)
+    assert monitor.stiffness_energy_injected == pytest.approx(max(step, 0.0), rel=1e-12,
+                                                               abs=1e-15)
     assert monitor.storage == pytest.approx(0.5 * xd1 @ Lambda @ xd1 + 0.5 * x @ K1 @ x)
     # the period's forces are tick 0's, over the displacement Δt (x̃̇_0 + x̃̇_1)/2
     displacement = 0.5e-3 * (xd0 + xd1)

@@ -24,7 +24,7 @@ from vicmpc.common.safety import (
 from vicmpc.common.sampled_oscillator import sampled_v_max
 from vicmpc.common.scenarios import make_scenario
 
-H = 1e-3
+from .support import H
 
 
 def _limits(bounds=None):

@@ -8,7 +8,7 @@ from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.sampled_oscillator import sampled_cap, sampled_v_max
 from vicmpc.common.scenarios import make_scenario
 
-H = 1e-3
+from .support import H
 
 
 def _roots(v, xi, h=H):

@@ -293,17 +293,12 @@ def _counters(system: SecureSystem) -> dict:
             "decimation": loop["decimation"], "strategy": loop["strategy"]}
 
 
-def _delta(after: dict, before: dict) -> dict:
-    return {k: after.get(k, 0) - before.get(k, 0) for k in set(after) | set(before)}
-
-
 @pytest.mark.integration
 def test_strangers_and_the_observer_cannot_command_the_robot(credentials, tmp_path):
     rogue = _make_credentials(tmp_path / "rogue")
     system = SecureSystem(tmp_path, "sim", credentials)
     system.up()
     try:
-        start = _counters(system)
         clean = _record(system, tmp_path / "clean")
         after_clean = _counters(system)
         observer = system.identity_session(credentials, "observer")
@@ -326,8 +321,8 @@ def test_strangers_and_the_observer_cannot_command_the_robot(credentials, tmp_pa
     print(f"\nattack: {attacker.sent} samples put ({attacker.during_run} rounds while the loop "
           f"ran), {len(attacker.queries)} queries, {replies} replies; observer read "
           f"{attacker.states} state samples; strangers joined {joined}\n"
-          f"clean run {_delta(after_clean['accepted'], start['accepted'])}, attacked run "
-          f"{_delta(after_attack['accepted'], after_clean['accepted'])}; loop rejections "
+          f"clean run {after_clean['accepted']}, attacked run "
+          f"{after_attack['accepted']}; loop rejections "
           f"{after_attack['rejections']}, MPC rejections {after_attack['mpc_rejections']}")
     # every forged sample is one the receivers would have taken
     assert P.decode("gains", forged["gains"], {"m": 6})["found"]
@@ -339,14 +334,14 @@ def test_strangers_and_the_observer_cannot_command_the_robot(credentials, tmp_pa
     for name in COMPARED:
         assert np.array_equal(attacked[name], clean[name]), name
     assert np.array_equal(attacked["solve_t"], clean["solve_t"])
-    # the loop runs on past the recorded span until 'stop' arrives, so plan counts vary;
-    # what was put by the supervisor and every rejection are exact
-    attacked_accepted = _delta(after_attack["accepted"], after_clean["accepted"])
-    clean_accepted = _delta(after_clean["accepted"], start["accepted"])
+    # each run's counts are its own (from its reset); the loop runs on past the recorded span
+    # until 'stop' arrives, so plan counts vary; what the supervisor put and every rejection
+    # are exact
+    attacked_accepted, clean_accepted = after_attack["accepted"], after_clean["accepted"]
     assert attacked_accepted["kref"] == clean_accepted["kref"] == 1
     assert attacker.control_sent and attacked_accepted.get("wrench", 0) == 1  # the control
     assert clean_accepted.get("wrench", 0) == 0
     assert attacked_accepted["gains"] >= len(attacked["solve_t"])
-    assert after_attack["rejections"] == start["rejections"]
-    assert after_attack["mpc_rejections"] == start["mpc_rejections"]
+    assert after_attack["rejections"] == after_clean["rejections"] == {}
+    assert after_attack["mpc_rejections"] == after_clean["mpc_rejections"]
     assert (after_attack["decimation"], after_attack["strategy"]) == (1, "mpc")

@@ -70,6 +70,7 @@ class PlanInbox:
         self._plan: Plan | None = None
         self._queue: collections.deque[tuple[bytes, float]] = collections.deque()
         self._dropped = 0  # written by zenoh's thread only
+        self._dropped_before = 0  # of them, before the last reset
         self._arrived = threading.Event()
         # plans whose v box was recomputed: how many, their total and longest time [s]
         self._checks, self._check_total, self._check_max = 0, 0.0, 0.0
@@ -91,7 +92,12 @@ class PlanInbox:
         self._sent[seq % SENT_SLOTS] = (seq, t, time.perf_counter(), Lambda, H, v_ref)
 
     def reset(self) -> None:
-        """Forget the held plan, the samples sent and the senders' sequences."""
+        """Forget the held plan, the samples sent, the senders' sequences and the counts (a
+        reset starts a run: status/loop counts its own)."""
+        self.rejections.clear()
+        self.counts.clear()
+        self._dropped_before = self._dropped
+        self._checks, self._check_total, self._check_max = 0, 0.0, 0.0
         self._plan = None
         self._queue.clear()
         self._sent = [None] * SENT_SLOTS
@@ -119,7 +125,8 @@ class PlanInbox:
 
     def refused(self) -> collections.Counter:
         """The rejections so far, by ``gains:<reason>`` (status/loop)."""
-        return self.rejections + collections.Counter({"gains:queue_full": self._dropped})
+        dropped = self._dropped - self._dropped_before
+        return self.rejections + collections.Counter({"gains:queue_full": dropped})
 
     def _receive(self, payload: bytes, arrived: float) -> None:
         """Check one plan that arrived at ``arrived`` (perf_counter [s]); keep it if valid."""
@@ -142,8 +149,9 @@ class PlanInbox:
         if sent[0] != self._timed_seq:
             self._timed_seq = sent[0]
             self.latency.add(arrived - sent[2])
-        if self._plan is not None:
-            self.counts["gains_superseded"] += 1
+        if self._plan is not None:  # never followed: a newer instant's, or a cheaper one
+            same = self._plan.t0 == msg["t0"]
+            self.counts["gains_same_instant" if same else "gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],
                           verify=self._later_elements(msg, sent), sender=msg["sender"])
         index = int(np.floor((self.now - msg["t0"]) / msg["dt"] + 1e-9))

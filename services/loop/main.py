@@ -53,6 +53,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
     """The loop process: one :class:`LoopCore` and its zenoh wiring."""
 
     plant_name = "mujoco"
+    #: the percentiles' rings (a robot's compute their summaries between its cycles)
+    Stats = RingStats
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session):
         self.args = args
@@ -64,8 +66,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.state_pub = publisher(session, self.robot, "state", blocking=self.clock == "sim")
         self.status_pub = publisher(session, self.robot, "status/loop")
         ring = zenoh.handlers.RingChannel
-        self.latency = RingStats(**LATENCY_BINS)
-        self.inbox = PlanInbox(self.latency)  # configured by reset()
+        self.inbox = PlanInbox(RingStats(**LATENCY_BINS))  # configured by reset()
         self.safety = SafetyStop(SafetySettings().non_finite_ticks)  # outlives a reset
         self.kref_sub = session.declare_subscriber(P.key(self.robot, "kref"), ring(64))
         self.wrench_sub = session.declare_subscriber(P.key(self.robot, "wrench"), ring(64))
@@ -81,8 +82,6 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.decimation = max(1, args.decimation)
         self.warming = warms_caches(args, self.clock)
         self.plan_max_age = args.plan_max_age
-        self.rejections: collections.Counter = collections.Counter()
-        self.accepted: collections.Counter = collections.Counter()
         self.seq = 0
         self.status_seq = 0
         self.scheduling = self.threads = "n/a"
@@ -99,6 +98,9 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
 
     # -- lifecycle ------------------------------------------------------------------------
     def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
+        # what status/loop counts, from this reset on (the MPC's counts start again too)
+        self.rejections: collections.Counter = collections.Counter()
+        self.accepted: collections.Counter = collections.Counter()
         self.scenario, self.plant = self.start_plant(make_scenario(scenario, friction=friction))
         self.strategy_name = strategy
         self.friction = self.scenario.friction
@@ -121,11 +123,12 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.inbox.configure(self.m, self.scenario.mpc, PlanLimits.for_scenario(self.scenario),
                              self.kref.at_many)
         self.inbox.reset()
+        self.latency = self.inbox.latency = self.Stats(**LATENCY_BINS)
         self.kref_guard = P.SequenceGuard()
         self.fault: str | None = None
         self.period_ticks = max(1, int(round(self.scenario.mpc.period / self.scenario.robot.dt)))
-        self.tick_times, self.periods = RingStats(), RingStats()
-        self.command_times, self.warm_times = RingStats(), RingStats()
+        self.tick_times, self.periods = self.Stats(), self.Stats()
+        self.command_times, self.warm_times = self.Stats(), self.Stats()
         self.tick_start: float | None = None  # perf_counter [s] at the running tick's start
         self._outgoing: tuple | None = None  # the encoded state sample, until the command
         self.misses = self.overruns = self.sim_timeouts = self.warm_skipped = 0

@@ -45,7 +45,6 @@ from vicmpc.common.scenarios import Scenario, make_scenario
 
 from .approach import Approach
 from .main import LoopService
-from .realtime import LATENCY_BINS
 from .robot_start import CachedStats, rehearse, restart_core
 
 #: Ticks between two refreshes of status/loop's percentiles (one ring at a time).
@@ -74,6 +73,7 @@ class FrankaLoopService(LoopService):
     """:class:`LoopService` on a :class:`FrankaPlant`, clocked by the robot."""
 
     plant_name = "franka"
+    Stats = CachedStats
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session, plant: FrankaPlant):
         self.franka = plant
@@ -86,7 +86,6 @@ class FrankaLoopService(LoopService):
         self._clock_at_start = False  # a reset's time 0 is its first start's
         self.recoveries: list[dict] = []
         super().__init__(args, session)
-        self.latency = self.inbox.latency = CachedStats(**LATENCY_BINS)
 
     # -- torque control runs exactly while the loop runs ------------------------------------
     @property
@@ -145,10 +144,7 @@ class FrankaLoopService(LoopService):
     def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
         """A new scenario from the robot's state; a reflex the robot still holds stays the
         loop's fault (only ``cmd/recover`` clears it)."""
-        super().reset(scenario, strategy, friction)
-        # command_us, on the robot: from its state to our command
-        self.tick_times, self.periods, self.command_times = (CachedStats(), CachedStats(),
-                                                             CachedStats())
+        super().reset(scenario, strategy, friction)  # command_us: from its state to ours
         restart_core(self.core, self.plant_state.tau)
         if self.franka.fault is not None:
             self.fault = self.franka.fault.describe()

@@ -82,7 +82,6 @@ class MpcService(Solving):
         self.guard = HangGuard(args.hang_limit)
         self.guard.start()
         self.shutdown = False
-        self.rejections: collections.Counter = collections.Counter()
         self.status_seq = 0
         self.affinity = "n/a"
         self.controller: MpcController | None = None
@@ -110,6 +109,8 @@ class MpcService(Solving):
         self.wall = RingStats(2048, **SLOW_BINS)
         self.first_wall = RingStats(2048, **SLOW_BINS)  # to a solve's first plan
         self.counts: collections.Counter = collections.Counter()
+        self.rejections: collections.Counter = collections.Counter()
+        self.link.rejections.clear()
         self.last_t0: float | None = None
         self.last_status = "none"
 

@@ -4,3 +4,6 @@ from pathlib import Path
 
 #: The repository's root.
 REPO = Path(__file__).resolve().parents[2]
+
+#: The loop's period on the FR3 [s] (1 kHz), for tests of the sampled law.
+H = 1e-3
