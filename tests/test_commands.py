@@ -12,6 +12,7 @@ import pytest
 from vicmpc.common import protocol as P
 from vicmpc.common.loopcore import tick_fields
 from vicmpc.common.passivity import PASSIVITY_FIELDS
+from vicmpc.services.loop.inbox import QUEUE
 
 from .support.loop import in_process_loop
 from .support.zenoh_io import PayloadSample
@@ -93,20 +94,35 @@ def test_a_refusal_carries_the_loops_configuration_and_is_counted(service):
     assert service.rejections["cmd/strategy:refused"] == 1
 
 
-
 def test_a_reset_starts_the_runs_counts_afresh(service):
-    """status/loop counts a run's own: after cmd/reset no refusal, acceptance or latency
-    from before it (the MPC's counts start again at the same reset)."""
-    _ticks(service, 20)
+    """status/loop counts a run's own: after cmd/reset no refusal, acceptance, drop or
+    latency from before it (the MPC's counts start again at the same reset)."""
+    kref = P.encode("kref", seq=1, t=0.0, sender="cli-test", start=0.0,
+                    schedule={"kind": "constant", "K": [600.0] * 3 + [80.0] * 3})
+    service.session.put(P.key(service.robot, "kref"), kref)
+    deadline = time.monotonic() + 5.0
+    while not service.accepted["kref"] and time.monotonic() < deadline:
+        _ticks(service, 1)
+        time.sleep(0.001)
+    assert service.accepted["kref"] == 1
     assert _ask(service, "strategy", {"name": "nope"})["ok"] is False
-    service.inbox(PayloadSample(b"\x93not a plan"))
-    assert service.inbox.drain() == 1
+    for _ in range(QUEUE + 1):  # a flood of junk plans: one dropped, the rest refused
+        service.inbox(PayloadSample(b"\x93not a plan"))
+    assert service.inbox.drain() == QUEUE
     before = service.rejections + service.inbox.refused()
-    assert before["cmd/strategy:refused"] == 1 and sum(before.values()) == 2
+    assert before["cmd/strategy:refused"] == 1 and before["gains:queue_full"] == 1
+    assert sum(before.values()) == QUEUE + 2
     answer = _ask(service, "reset", {"scenario": "paper-fr3-contact", "strategy": "mpc"})
     assert answer["ok"] and service.k == 0
     assert not service.rejections and not service.inbox.refused() and not service.accepted
-    assert not service.inbox.counts and service.latency.count == 0
+    assert answer["kref_accepted"] == 0 and answer["kref_rejected"] == {}
     # where the MPC strategy counts its refusals and the inbox times the plans
     assert service.strategy.rejections is service.rejections
-    assert service.inbox.latency is service.latency
+    assert service.inbox.latency is service.latency and service.latency.count == 0
+
+
+def test_a_refused_reset_keeps_the_runs_counts(service):
+    assert _ask(service, "strategy", {"name": "nope"})["ok"] is False
+    answer = _ask(service, "reset", {"scenario": "no-such-scenario"})
+    assert answer["ok"] is False
+    assert service.rejections["cmd/strategy:refused"] == 1

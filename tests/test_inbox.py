@@ -1,6 +1,7 @@
 """The loop's plan inbox (services/loop/inbox.py): what it keeps, refuses and counts."""
 
 import numpy as np
+import pytest
 
 from vicmpc.common import protocol as P
 from vicmpc.common.diagonalisation import ModeTracker
@@ -222,8 +223,26 @@ def test_a_later_element_out_of_its_box_is_refused_by_the_strategy_before_it_app
     assert strategy.plan is None and strategy.state == "hold"
 
 
+def test_a_backlog_past_its_first_elements_has_the_boxes_of_the_plan_kept_only():
+    """Plans that waited in the queue until past their first element (a loop short of
+    slack): each is checked, but the horizon's boxes — the costly part — are computed once,
+    for the plan that is kept, so a backlog costs no more to clear than it took to build."""
+    dt = SETTINGS.T / SETTINGS.N
+    inbox = _inbox(now=1.0 + 0.5 * dt)
+    for k in range(8):
+        _send(inbox, 3 + k, 1.0 + 0.1 * dt * k)
+        inbox(_gains(1 + k, t0=1.0 + 0.1 * dt * k, state_seq=3 + k))
+    inbox.now = 1.0 + 2.5 * dt  # the loop comes back to the queue: all past element 1
+    assert inbox.drain() == 8 and inbox.counts["gains_superseded"] == 7
+    assert inbox.check_cost()["count"] == 1
+    plan = inbox.take()
+    assert plan.t0 == pytest.approx(1.0 + 0.7 * dt) and plan.verify(2) is None
+    assert inbox.check_cost()["count"] == 1
+    assert inbox.drain(until=0.0) == 0 and inbox.check_cost()["count"] == 1
+
+
 def test_reset_forgets_the_plan_the_samples_the_senders_and_the_counts():
-    inbox = _inbox()
+    inbox = _inbox(now=1.0 + 1.5 * SETTINGS.T / SETTINGS.N)  # the plans past element 0
     _send(inbox, 3, 1.0)
     _put(inbox, _gains(9))
     _put(inbox, _gains(9))  # a replay
@@ -231,9 +250,10 @@ def test_reset_forgets_the_plan_the_samples_the_senders_and_the_counts():
         inbox(_gains(seq))
     assert inbox.drain() == QUEUE
     assert inbox.refused() == {"gains:replay": 1, "gains:queue_full": 2}
-    assert inbox.counts["gains_same_instant"] == QUEUE
+    assert inbox.counts["gains_same_instant"] == QUEUE and inbox.check_cost()["count"] == 2
     inbox.reset()
     assert inbox.take() is None and not inbox.counts and not inbox.refused()
+    assert inbox.check_cost() == {"count": 0, "mean": None, "max": 0.0}
     _put(inbox, _gains(1))  # seq 1 again is fine from a fresh start, the sample is forgotten
     assert inbox.rejections == {"gains:unknown_state": 1}
     _send(inbox, 3, 1.0)

@@ -3,6 +3,8 @@
 from vicmpc.services.mpc.arguments import parse_arguments
 from vicmpc.services.mpc.main import MpcService
 
+from .support.zenoh_io import PayloadSample
+
 
 def test_a_reset_keeps_the_plans_numbers_rising_and_starts_the_counts_afresh(peer_sessions):
     """cmd/reset reaches the loop and the MPC in either order; the loop forgets the MPC's
@@ -15,6 +17,11 @@ def test_a_reset_keeps_the_plans_numbers_rising_and_starts_the_counts_afresh(pee
     service.counts["solves"] = 3
     service.rejections["state:replay"] = 2
     service.link.rejections["settings:sender"] = 1
+    service.requests(PayloadSample(b"\xc1"))  # a solve request that is no msgpack
+    assert service.requests.rejections == {"state:malformed": 1}
     service.reset()
     assert service.seq == 41 and service.counts == {}
     assert not service.rejections and not service.link.rejections
+    service._publish_status()  # what status/mpc says: nothing refused in this run yet
+    service.requests(PayloadSample(b"\xc1"))
+    assert service._requests_refused() - service._requests_before == {"state:malformed": 1}

@@ -52,6 +52,13 @@ def test_steal_meter_files_misses_by_whether_the_period_had_steal(tmp_path):
     assert summary["misses_in_periods_without"] == 3
     assert summary["misses_in_periods_with_steal"] == 2
     assert abs(summary["stolen_ms"] - 2 * tick_ms) < 1e-9
+    meter.restart()  # a reset: the loop's missed slots count from 0 again
+    _stat_file(stat, {0: 9, 1: 13})
+    meter.period(1)
+    summary = meter.summary()
+    assert summary["misses_in_periods_with_steal"] == 1
+    assert summary["misses_in_periods_without"] == 0
+    assert abs(summary["stolen_ms"] - tick_ms) < 1e-9
 
 
 def test_steal_meter_reads_the_steal_column_of_this_machine_s_cpus():

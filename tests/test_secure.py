@@ -334,14 +334,13 @@ def test_strangers_and_the_observer_cannot_command_the_robot(credentials, tmp_pa
     for name in COMPARED:
         assert np.array_equal(attacked[name], clean[name]), name
     assert np.array_equal(attacked["solve_t"], clean["solve_t"])
-    # each run's counts are its own (from its reset); the loop runs on past the recorded span
-    # until 'stop' arrives, so plan counts vary; what the supervisor put and every rejection
-    # are exact
+    # each run's counts are its own (from its reset); plan counts vary from run to run, what
+    # the supervisor put and every rejection are exact
     attacked_accepted, clean_accepted = after_attack["accepted"], after_clean["accepted"]
     assert attacked_accepted["kref"] == clean_accepted["kref"] == 1
     assert attacker.control_sent and attacked_accepted.get("wrench", 0) == 1  # the control
     assert clean_accepted.get("wrench", 0) == 0
     assert attacked_accepted["gains"] >= len(attacked["solve_t"])
     assert after_attack["rejections"] == after_clean["rejections"] == {}
-    assert after_attack["mpc_rejections"] == after_clean["mpc_rejections"]
+    assert after_attack["mpc_rejections"] == after_clean["mpc_rejections"] == {}
     assert (after_attack["decimation"], after_attack["strategy"]) == (1, "mpc")

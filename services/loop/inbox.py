@@ -68,6 +68,7 @@ class PlanInbox:
         self._guard = P.SequenceGuard()
         self._timed_seq = -1  # the state sample whose first plan was timed last
         self._plan: Plan | None = None
+        self._boxes_due = False  # the held plan is new since the last drain
         self._queue: collections.deque[tuple[bytes, float]] = collections.deque()
         self._dropped = 0  # written by zenoh's thread only
         self._dropped_before = 0  # of them, before the last reset
@@ -98,7 +99,7 @@ class PlanInbox:
         self.counts.clear()
         self._dropped_before = self._dropped
         self._checks, self._check_total, self._check_max = 0, 0.0, 0.0
-        self._plan = None
+        self._plan, self._boxes_due = None, False
         self._queue.clear()
         self._sent = [None] * SENT_SLOTS
         self._guard = P.SequenceGuard()
@@ -121,10 +122,24 @@ class PlanInbox:
         while self._queue and time.perf_counter() < until:
             self._receive(*self._queue.popleft())
             checked += 1
+        if self._boxes_due and time.perf_counter() < until:
+            self._boxes_due = False
+            self._early_boxes()
         return checked
 
+    def _early_boxes(self) -> None:
+        """The held plan's horizon boxes where it is past its first element already (a
+        cheaper plan for an instant passed, or one that waited in a backlog): computed here,
+        in the slack, for the plan kept, not for each one a backlog replaces, nor in the tick
+        that takes it."""
+        plan = self._plan
+        if plan is not None:
+            index = int(np.floor((self.now - plan.t0) / plan.dt + 1e-9))
+            if 1 <= index < plan.N:
+                plan.verify(index)
+
     def refused(self) -> collections.Counter:
-        """The rejections so far, by ``gains:<reason>`` (status/loop)."""
+        """The rejections since the last reset, by ``gains:<reason>`` (status/loop)."""
         dropped = self._dropped - self._dropped_before
         return self.rejections + collections.Counter({"gains:queue_full": dropped})
 
@@ -154,9 +169,7 @@ class PlanInbox:
             self.counts["gains_same_instant" if same else "gains_superseded"] += 1
         self._plan = Plan(t0=msg["t0"], dt=msg["dt"], v=msg["v"], xi=msg["xi"],
                           verify=self._later_elements(msg, sent), sender=msg["sender"])
-        index = int(np.floor((self.now - msg["t0"]) / msg["dt"] + 1e-9))
-        if 1 <= index < msg["N"]:  # past its first element already (a cheaper plan for an
-            self._plan.verify(index)  # instant passed): its boxes now, in the slack
+        self._boxes_due = True
 
     def _check(self, msg: dict) -> tuple:
         """The sent sample a found plan was solved for, once the plan is one the optimiser
@@ -206,8 +219,8 @@ class PlanInbox:
             self._check_max = max(self._check_max, seconds)
 
     def check_cost(self) -> dict:
-        """The plans' horizon boxes recomputed so far: count, mean and max time [µs]
-        (status/loop)."""
+        """The plans' horizon boxes computed since the last reset: count, mean and max time
+        [µs] (status/loop)."""
         count = self._checks
         return {"count": count, "mean": 1e6 * self._check_total / count if count else None,
                 "max": 1e6 * self._check_max}

@@ -82,6 +82,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.decimation = max(1, args.decimation)
         self.warming = warms_caches(args, self.clock)
         self.plan_max_age = args.plan_max_age
+        self.rejections: collections.Counter = collections.Counter()
+        self.accepted: collections.Counter = collections.Counter()
         self.seq = 0
         self.status_seq = 0
         self.scheduling = self.threads = "n/a"
@@ -98,10 +100,13 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
 
     # -- lifecycle ------------------------------------------------------------------------
     def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
-        # what status/loop counts, from this reset on (the MPC's counts start again too)
-        self.rejections: collections.Counter = collections.Counter()
-        self.accepted: collections.Counter = collections.Counter()
         self.scenario, self.plant = self.start_plant(make_scenario(scenario, friction=friction))
+        # what status/loop counts, from here on (the MPC's counts start again too); cleared in
+        # place, where the strategy counts too, once the new plant stands (a refusal keeps them)
+        self.rejections.clear()
+        self.accepted.clear()
+        if self.steal is not None:
+            self.steal.restart()
         self.strategy_name = strategy
         self.friction = self.scenario.friction
         if self.kref is None:

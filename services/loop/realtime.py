@@ -185,6 +185,10 @@ class StealMeter:
         self.names = {f"cpu{c}" for c in cpus}
         self.stat = stat
         self.tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+        self.restart()
+
+    def restart(self) -> None:
+        """Count from now on, from no missed slot (a reset: status/loop counts a run)."""
         self.start = self.last = self._read()
         self.last_misses = 0
         self.misses_stolen = self.misses_clean = 0

@@ -144,7 +144,7 @@ class FrankaLoopService(LoopService):
     def reset(self, scenario: str, strategy: str, friction: bool | None) -> None:
         """A new scenario from the robot's state; a reflex the robot still holds stays the
         loop's fault (only ``cmd/recover`` clears it)."""
-        super().reset(scenario, strategy, friction)  # command_us: from its state to ours
+        super().reset(scenario, strategy, friction)
         restart_core(self.core, self.plant_state.tau)
         if self.franka.fault is not None:
             self.fault = self.franka.fault.describe()

@@ -111,8 +111,13 @@ class MpcService(Solving):
         self.counts: collections.Counter = collections.Counter()
         self.rejections: collections.Counter = collections.Counter()
         self.link.rejections.clear()
+        self._requests_before = self._requests_refused()  # zenoh's thread counts those
         self.last_t0: float | None = None
         self.last_status = "none"
+
+    def _requests_refused(self) -> collections.Counter:
+        """The solve requests refused so far (a copy: zenoh's thread may add to them)."""
+        return collections.Counter(dict(self.requests.rejections))
 
     def _read_loop_status(self) -> None:
         while (sample := self.loop_status_sub.try_recv()) is not None:
@@ -171,7 +176,7 @@ class MpcService(Solving):
             and controller.consecutive_failures < controller.settings.cold_after_failures,
             "last_status": self.last_status, "last_t0": self.last_t0,
             "rejections": dict(self.rejections + self.link.rejections
-                               + self.requests.rejections),
+                               + (self._requests_refused() - self._requests_before)),
             "loop": settings.sender if settings else None,
             "kref_version": settings.version if settings else None,
             "kref_ids": settings.kref.ids() if settings else [],
