@@ -43,7 +43,7 @@ def _send_confirmed(link: Link, kind: str, config: dict, start: float,
             return config
         if now_accepted < accepted:  # counts start again at a reset, which drops the schedules
             raise VicmpcError(f"the loop was reset while the {kind} was on its way (a reset "
-                              f"starts from the scenario's schedules): send it again")
+                              "starts from the scenario's schedules): send it again")
         refused = sorted(reason for reason, n in config[f"{kind}_rejected"].items()
                          if n > rejected.get(reason, 0))
         if refused:
