@@ -9,8 +9,10 @@ limit, the stop latches, the loop keeps publishing and ``vicmpc recover`` clears
 """
 
 import json
+import threading
 import time
 
+import msgpack
 import numpy as np
 import pytest
 import zenoh
@@ -106,6 +108,34 @@ def test_a_non_finite_torque_for_k_ticks_latches_and_is_not_held_forever():
         stopped = _run(loop, 100)
         assert np.isfinite(stopped).all() and np.abs(stopped - held[0]).max() > 1.0
         assert np.abs(np.diff(stopped, axis=0)).max() <= RATE_STEP + 1e-9  # ...then the stop
+
+
+def test_a_reset_while_a_sim_tick_waits_for_its_plan_ends_that_tick_only():
+    """Sim clock, no MPC: the tick at a sample instant asks for its plan and answers commands
+    while it waits. A cmd/reset among them starts a new run at once; the old run's tick
+    neither waits out ``--sim-wait`` nor steps the new plant with the old state (which
+    latched an error stop), nor counts a time-out in the new run."""
+    with in_process_loop("--sim-wait", "20", clock="sim", strategy="mpc") as loop:
+        replies = []
+
+        def reset_soon():
+            time.sleep(0.3)
+            payload = msgpack.packb({"start": True}, use_bin_type=True)
+            for answer in loop.session.get(P.key(loop.robot, "cmd/reset"), payload=payload,
+                                           timeout=5.0):
+                if answer.ok is not None:
+                    replies.append(msgpack.unpackb(answer.ok.payload.to_bytes(), raw=False))
+
+        asker = threading.Thread(target=reset_soon)
+        asker.start()
+        started = time.monotonic()
+        loop.tick()
+        waited = time.monotonic() - started
+        asker.join()
+        assert [r["ok"] for r in replies] == [True]
+        assert waited < 5.0  # not the 20 s wait for a plan that the reset made moot
+        assert loop.safety.reason == "" and loop.sim_timeouts == 0
+        assert loop.k == 0 and loop.plant_state.t == 0.0  # the new run, not stepped yet
 
 
 def test_a_joint_past_its_velocity_limit_stops_at_that_tick():

@@ -203,29 +203,6 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         LoopService._publish_state(self, fields, solve)
         self._send_state()
 
-    def _solve_request(self) -> None:
-        """Sim clock: publish this tick's state as a solve request and wait for its plan."""
-        core, t = self.core, self.plant_state.t
-        fields = {"t": t, "x_err": core.state.x_err, "xd_err": core.state.xd_err,
-                  "K_d": np.zeros((self.m, self.m)), "D_d": np.zeros((self.m, self.m)),
-                  "K_ref": core.K_ref, "tau": self.plant_state.tau, "q": self.plant_state.q,
-                  "qd": self.plant_state.qd, "F_ext_hat": core.F_ext_hat,
-                  "v": np.full(self.m, np.nan), "xi": np.full(self.m, np.nan),
-                  "v_ref": core.modes.v, "ee_position": core.state.position}
-        self._put_state(fields, solve=True)
-        deadline = time.monotonic() + self.args.sim_wait
-        while time.monotonic() < deadline and not self.shutdown:
-            self.inbox.drain()
-            plan = self._timely(self.inbox.take())
-            if plan is None:
-                self._handle_commands()
-                self.inbox.wait(0.001)
-                continue
-            self._apply_plan(plan)
-            if plan is not None and abs(plan.t0 - t) < 1e-9:
-                return
-        self.sim_timeouts += 1
-
     def _publish_status(self) -> None:
         self.status_seq += 1
         strategy = self.strategy

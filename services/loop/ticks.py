@@ -1,8 +1,10 @@
 """The loop's tick, and its safety stop (:mod:`vicmpc.common.safety`).
 
-A tick is a period under the strategy's gains, watched by the reflexes; a reflex, or any error
-inside a tick, latches the safety stop, whose periods command gravity and joint-space damping
-only, through the torque guard (saturated, rate-limited: no jump), until ``cmd/recover``.
+A tick is a period under the strategy's gains, watched by the reflexes (on the sim clock, an
+MPC strategy's tick at a sample instant first asks for its plan and waits for it); a reflex,
+or any error inside a tick, latches the safety stop, whose periods command gravity and
+joint-space damping only, through the torque guard (saturated, rate-limited: no jump), until
+``cmd/recover``.
 
 A mixin of :class:`~.main.LoopService`. While stopped the loop keeps its period and keeps
 publishing: state samples say ``safety`` (the reason), ``gain_source`` ``safety`` and zero task
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -62,8 +65,8 @@ class Ticks:
             self._stop_tick()
             return
         if (self.clock == "sim" and isinstance(self.strategy, MpcStrategy)
-                and self.k % self.period_ticks == 0):
-            self._solve_request()
+                and self.k % self.period_ticks == 0 and not self._solve_request()):
+            return  # reset while it waited for its plan: the new run starts at its own tick
         tick = self.core.act(plant_state)
         non_finite = self.core.guard.counters.non_finite
         run = self.safety.torque(non_finite == self._non_finite_seen)
@@ -74,6 +77,33 @@ class Ticks:
         if self.k % self.decimation == 0:
             self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
         self.step_plant(tick.tau, wrench)
+
+    def _solve_request(self) -> bool:
+        """Sim clock: publish this tick's state as a solve request and wait for its plan;
+        False where a ``cmd/reset`` answered meanwhile ended the run this tick belongs to."""
+        core, t = self.core, self.plant_state.t
+        fields = {"t": t, "x_err": core.state.x_err, "xd_err": core.state.xd_err,
+                  "K_d": np.zeros((self.m, self.m)), "D_d": np.zeros((self.m, self.m)),
+                  "K_ref": core.K_ref, "tau": self.plant_state.tau, "q": self.plant_state.q,
+                  "qd": self.plant_state.qd, "F_ext_hat": core.F_ext_hat,
+                  "v": np.full(self.m, np.nan), "xi": np.full(self.m, np.nan),
+                  "v_ref": core.modes.v, "ee_position": core.state.position}
+        self._put_state(fields, solve=True)
+        deadline = time.monotonic() + self.args.sim_wait
+        while time.monotonic() < deadline and not self.shutdown:
+            self.inbox.drain()
+            plan = self._timely(self.inbox.take())
+            if plan is None:
+                self._handle_commands()
+                if self.core is not core:  # reset: a new plant, core and inbox
+                    return False
+                self.inbox.wait(0.001)
+                continue
+            self._apply_plan(plan)
+            if plan is not None and abs(plan.t0 - t) < 1e-9:
+                return True
+        self.sim_timeouts += 1
+        return True
 
     def _prepare(self, plant_state) -> None:
         """The core's task state and modes; a K_ref schedule that is not SPD here is dropped
