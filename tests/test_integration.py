@@ -112,8 +112,9 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     iterate): a solve's first plan goes to the loop at once, the solve's own only where it is
     cheaper, and the loop refuses none of them. How many are cheaper varies from run to run
     (a few, or none), and the two services' counts start at a reset each gets in either
-    order (and the last plan may follow the last status): no count is asserted equal here; ``tests/test_mpc_solving.py``, ``test_inbox.py`` and ``test_strategies.py``
-    pin those rules."""
+    order (and the last plan may follow the last status): no count is asserted equal here;
+    ``tests/test_mpc_solving.py``, ``test_inbox.py`` and ``test_strategies.py`` pin those
+    rules."""
     with running(tmp_path, "realtime", "--solver", "fast-multistart") as system:
         system.cli("scenario", "run", "paper-fr3", "--duration", "2", "--quiet", "--timeout",
                    "60", *system.zenoh_flags())
