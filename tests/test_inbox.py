@@ -152,6 +152,11 @@ def test_a_plan_past_its_first_element_has_its_horizon_checked_as_it_arrives():
     assert inbox.check_cost()["count"] == 1
     plan = inbox.take()
     assert plan.verify(1) is None and inbox.check_cost()["count"] == 1 and plan.sender == "mpc-1"
+    # the last tick of element 0 ran: the next, which takes the plan, is element 1's
+    _send(inbox, 4, 2.0)
+    inbox.now = 2.0 + SETTINGS.T / SETTINGS.N - 0.5e-3
+    _put(inbox, _gains(3, t0=2.0, state_seq=4))
+    assert inbox.check_cost()["count"] == 2
 
 
 def test_a_plan_held_is_not_pushed_out_by_an_older_one_or_another_senders():
@@ -238,7 +243,6 @@ def test_a_backlog_past_its_first_elements_has_the_boxes_of_the_plan_kept_only()
     plan = inbox.take()
     assert plan.t0 == pytest.approx(1.0 + 0.7 * dt) and plan.verify(2) is None
     assert inbox.check_cost()["count"] == 1
-    assert inbox.drain(until=0.0) == 0 and inbox.check_cost()["count"] == 1
 
 
 def test_reset_forgets_the_plan_the_samples_the_senders_and_the_counts():

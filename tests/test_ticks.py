@@ -138,6 +138,26 @@ def test_a_reset_while_a_sim_tick_waits_for_its_plan_ends_that_tick_only():
         assert loop.k == 0 and loop.plant_state.t == 0.0  # the new run, not stepped yet
 
 
+def test_the_tick_a_reset_cut_short_is_not_counted_in_the_new_run():
+    """The same reset under ``run()``: the cut tick's time (its wait) is neither a tick nor an
+    overrun nor a period of the new run, which is stopped and ticks no more."""
+    with in_process_loop("--sim-wait", "20", clock="sim", strategy="mpc") as loop:
+
+        def reset_then_shut_down():
+            time.sleep(0.3)
+            payload = msgpack.packb({"strategy": "naive"}, use_bin_type=True)
+            list(loop.session.get(P.key(loop.robot, "cmd/reset"), payload=payload, timeout=5.0))
+            time.sleep(0.3)
+            loop.shutdown = True
+
+        asker = threading.Thread(target=reset_then_shut_down)
+        asker.start()
+        loop.run()
+        asker.join()
+        assert loop.strategy_name == "naive" and not loop.running
+        assert loop.tick_times.count == 0 and loop.periods.count == 0 and loop.overruns == 0
+
+
 def test_a_joint_past_its_velocity_limit_stops_at_that_tick():
     with in_process_loop() as loop:
         _run(loop, 30)

@@ -6,7 +6,8 @@ ticks it overlapped (the tick waited for the interpreter). :class:`PlanInbox` is
 subscriber's callback but only queues the payload and its arrival time; the loop checks what
 is queued (:meth:`PlanInbox.drain`) in its slack — while it waits for its next deadline, or for
 the robot's next packet, or (sim clock) before it takes a plan — and keeps the newest valid
-plan. A tick only takes it (one reference) and checks its age again. Rejections are counted by
+plan (for an instant it holds a plan for, only a plan from the same sender replaces it). A
+tick only takes it (one reference) and checks its age again. Rejections are counted by
 reason here; the loop merges them into its own.
 
 What a plan must be (:class:`vicmpc.common.safety.PlanLimits`): the layout, shapes and
@@ -20,8 +21,10 @@ The box of the first element is the sample's own v_ref (what the tick sent: eq. 
 same Λ and K_ref(t_j)), checked on arrival at no cost. The boxes of the later elements take
 eq. 6 over the whole horizon: they are recomputed once per plan, between ticks, before the
 tick where its second element is first to apply (:attr:`~vicmpc.common.strategies.Plan.verify`,
-called early by :meth:`~vicmpc.common.strategies.MpcStrategy.prepare`). While the optimiser
-keeps up, every plan is superseded within its first element and none is recomputed.
+called early by :meth:`~vicmpc.common.strategies.MpcStrategy.prepare`), or by :meth:`drain`
+for the plan it keeps where the next tick is past that plan's first element already (a
+cheaper plan for an instant passed, or one that waited in a backlog). While the optimiser
+keeps up, nearly every plan is superseded within its first element and never recomputed.
 """
 
 from __future__ import annotations
@@ -116,7 +119,8 @@ class PlanInbox:
 
     def drain(self, until: float = float("inf")) -> int:
         """Check the queued plans, oldest first, while ``time.perf_counter()`` is before
-        ``until`` [s]; returns how many were checked."""
+        ``until`` [s], then (if still before it) the horizon's boxes of the plan kept where
+        due (:meth:`_early_boxes`); returns how many were checked."""
         self._arrived.clear()
         checked = 0
         while self._queue and time.perf_counter() < until:
@@ -133,8 +137,9 @@ class PlanInbox:
         in the slack, for the plan kept, not for each one a backlog replaces, nor in the tick
         that takes it."""
         plan = self._plan
-        if plan is not None:
-            index = int(np.floor((self.now - plan.t0) / plan.dt + 1e-9))
+        if plan is not None:  # the next tick's time: the drains between ticks precede it
+            t = self.now + self.limits.loop_dt
+            index = int(np.floor((t - plan.t0) / plan.dt + 1e-9))
             if 1 <= index < plan.N:
                 plan.verify(index)
 

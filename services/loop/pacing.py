@@ -101,7 +101,11 @@ class Pacing:
             if last_start is not None:
                 self.periods.add(start - last_start)
             last_start = self.tick_start = start
+            core = self.core
             self.tick()
+            if self.core is not core:  # a reset inside it (sim clock): the new run's first
+                last_start = None      # tick is still to come, and this one is not its own
+                continue
             elapsed = time.perf_counter() - start
             self.tick_times.add(elapsed)
             if elapsed > dt:
