@@ -67,7 +67,7 @@ class CartesianHold:
 
     def torque(self, s, task=None) -> np.ndarray:
         """τ_c [Nm] (7,) at state ``s``; ``task`` is its task dynamics where the caller has
-        them already (evaluating them again is half the law's cost, inside the robot's 1 ms)."""
+        them already (evaluating them twice per period costs the robot's 1 ms dearly)."""
         ref = self.reference(s.t)
         if task is None:
             task = self.dynamics.evaluate(s.q, s.qd, ref)

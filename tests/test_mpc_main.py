@@ -22,6 +22,5 @@ def test_a_reset_keeps_the_plans_numbers_rising_and_starts_the_counts_afresh(pee
     service.reset()
     assert service.seq == 41 and service.counts == {}
     assert not service.rejections and not service.link.rejections
-    service._publish_status()  # what status/mpc says: nothing refused in this run yet
     service.requests(PayloadSample(b"\xc1"))
     assert service._requests_refused() - service._requests_before == {"state:malformed": 1}
