@@ -9,13 +9,45 @@ and the terminal check of eq. 13.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from .diagonalisation import ModeTracker
+from .errors import GainError
 from .ocp import OcpProblem
 from .oscillator import modal_step_np, transition_np
-from .tick import horizon_modes
+from .tick import CONSTANTS, STEPS_MAX, TickKernel, tick_kernel
+
+
+@lru_cache(maxsize=8)
+def _horizon_kernel(m: int) -> TickKernel | None:
+    return tick_kernel(m, m)
+
+
+def horizon_modes(Lambda: np.ndarray, K: np.ndarray,
+                  H0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Eq. 6 for one Λ and each K of a stack (N+1, m, m), slots continuing H0 and then each
+    previous step (what :meth:`.diagonalisation.ModeTracker.update_many` computes, to
+    round-off): H (N+1, m, m) and v (N+1, m); None where the kernel cannot be built or the
+    stack has more than :data:`STEPS_MAX` steps.
+
+    Raises:
+        GainError: Λ or a K of the stack is not positive definite (naming the step).
+    """
+    m, steps = Lambda.shape[0], len(K)
+    kernel = _horizon_kernel(m)
+    if kernel is None or steps > STEPS_MAX:
+        return None
+    kernel.Lambda[:] = Lambda
+    kernel.H[:] = H0
+    kernel.K_stack[:steps] = K
+    kernel.context.steps = steps
+    status = kernel.modes_stack()
+    if status != CONSTANTS["OK"]:
+        what = "Λ" if status == CONSTANTS["SINGULAR"] else f"K_ref[{kernel.context.failed_step}]"
+        raise GainError(f"{what} is not positive definite")
+    return kernel.H_stack[:steps].copy(), kernel.v_stack[:steps].copy()
 
 
 @dataclass(frozen=True)

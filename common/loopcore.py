@@ -4,7 +4,7 @@ and the 1 kHz loop service: eq. 2, eq. 6/14 through the strategy, eq. 3, guards,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,19 +14,23 @@ from .dynamics import TaskDynamics, TaskState
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
+from .kernel_views import KernelModes, KernelPassivity
 from .kref import TimedSchedule
 from .observer import MomentumObserver
 from .passivity import PassivityMonitor
 from .plant import PlantState
+from .safety import Reflexes
 from .scenarios import Scenario
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
 from .tick import CONSTANTS as TICK
-from .tick import SINGULAR_INERTIA, TickKernel, tick_kernel
+from .tick import SINGULAR_INERTIA, tick_kernel
 
 STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
 SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety", *BASELINES)
 
 _SINGULAR = "the arm reached a singular configuration (Λ diverges)"
+#: The kernel's dynamics statuses with the tick's outputs computed.
+_DYNAMICS_DONE = (TICK["OK"], TICK["REFLEX"])
 
 
 def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -> Strategy:
@@ -41,16 +45,6 @@ def make_strategy(name: str, scenario: Scenario, current: Gains | None = None) -
     if name in BASELINES:
         return make_baseline(name, scenario, current)
     raise ScenarioError(f"unknown strategy {name!r}: choose one of {', '.join(STRATEGIES)}")
-
-
-@dataclass(frozen=True)
-class KernelModes(Modes):
-    """Modes whose gains (eq. 8, 9) the tick kernel computes (numpy's to round-off)."""
-
-    kernel: TickKernel = field(repr=False, compare=False)
-
-    def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.kernel.modal_gains(self.H, v, xi)
 
 
 @dataclass
@@ -100,7 +94,10 @@ class LoopCore:
         self.modes = None
         self.K_ref = None
         self.gains: Gains | None = None  #: the gains of the last tick
-        self.monitor = PassivityMonitor(robot.dt)
+        self.reflexes: Reflexes | None = None
+        self._past_limit = False  # the kernel's test of the reflexes' limits, this tick
+        self.monitor = (PassivityMonitor(robot.dt) if self.kernel is None else
+                        KernelPassivity(self.kernel, robot.dt))
         self._attach(strategy)
 
     def _configure_kernel(self) -> None:
@@ -138,11 +135,32 @@ class LoopCore:
         gains = self.strategy.gains(plant.t, self.modes, self.K_ref)
         tau = self.command(plant, gains)
         self.observe(plant, tau)
-        state = self.state
-        self.monitor.update(state.x_err, state.xd_err, state.Lambda, gains.K, gains.D,
-                            self.F_ext_hat)
+        if self.kernel is None:  # the kernel's observe booked the terms
+            state = self.state
+            self.monitor.update(state.x_err, state.xd_err, state.Lambda, gains.K, gains.D,
+                                self.F_ext_hat)
         self.gains = gains
         return TickResult(tau, gains, self.K_ref, self.modes.v, self.F_ext_hat)
+
+    def watch(self, reflexes: Reflexes) -> None:
+        """Test the measured state against ``reflexes`` each tick (:meth:`reflex`); with the
+        kernel its dynamics tests the limits, and :meth:`.Reflexes.check` runs only to name
+        the one a state is past."""
+        self.reflexes = reflexes
+        k = self.kernel
+        if k is not None:
+            k.reflex_q_low[:], k.reflex_q_high[:] = reflexes.q_low, reflexes.q_high
+            k.reflex_qd_max[:] = reflexes.qd_max
+            c = k.context
+            c.reflex_creep, c.reflex_speed_max = reflexes.creep, reflexes.speed_max
+            c.reflexes_armed = 1
+
+    def reflex(self, plant: PlantState) -> tuple[str, str]:
+        """(kind, detail) of the first reflex limit the prepared state is past, or ("", "")
+        (:meth:`.Reflexes.check`; nothing is watched before :meth:`watch`)."""
+        if self.reflexes is None or (self.kernel is not None and not self._past_limit):
+            return "", ""
+        return self.reflexes.check(plant.q, plant.qd, self.state.xd_err, self.ref.velocity)
 
     def switch(self, strategy: Strategy) -> None:
         """Apply ``strategy`` from the next tick on (its first step is booked as a switch)."""
@@ -227,7 +245,8 @@ class LoopCore:
         return self.guard.last.copy()
 
     def observe(self, plant: PlantState, tau: np.ndarray) -> np.ndarray:
-        """Advance the observer over the period with the command τ; returns F̂_ext (m,)."""
+        """Advance the observer over the period with the command τ; returns F̂_ext (m,). The
+        kernel also books the tick's passivity terms here (:class:`.KernelPassivity`)."""
         if self.kernel is None:
             residual = self.observer.update(self.state, plant.qd, tau)
             self.F_ext_hat = MomentumObserver.task_wrench(self.state, residual)
@@ -252,8 +271,10 @@ class LoopCore:
         k.q[...], k.qd[...] = plant.q, plant.qd
         k.ref_position[...], k.ref_velocity[...] = ref.position, ref.velocity
         k.ref_acceleration[...], k.ref_rotation[...] = ref.acceleration, ref.rotation
-        if k.dynamics() != TICK["OK"]:
+        status = k.dynamics()
+        if status not in _DYNAMICS_DONE:
             raise GainError(_SINGULAR)
+        self._past_limit = status == TICK["REFLEX"]
         return TaskState(
             x_err=k.x_err.copy(), xd_err=k.xd_err.copy(), J=k.J, Jdot_qd=k.Jdot_qd,
             Lambda=k.Lambda.copy(), mu=k.mu, J_pinv_dyn=k.J_pinv_dyn, M=k.M, M_inv=k.Minv,

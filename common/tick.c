@@ -1,9 +1,9 @@
 /* The 1 kHz tick's linear algebra in C: eq. 2 and the task error, the double diagonalisation
- * with continuous slots (eq. 6), eq. 3 with the null-space posture, the torque guards and the
- * momentum observer, with the rotation maps (log₃, Jlog₃ and its rate) by Pinocchio's own
- * formulas. The same computations as dynamics.py, diagonalisation.py, impedance.py,
- * guards.py and observer.py (the readable statement, and the fallback without a compiler);
- * tests/test_tick.py checks they agree.
+ * with continuous slots (eq. 6), eq. 3 with the null-space posture, the torque guards, the
+ * momentum observer and the passivity terms, with the rotation maps (log₃, Jlog₃ and its
+ * rate) by Pinocchio's own formulas. The same computations as dynamics.py,
+ * diagonalisation.py, impedance.py, guards.py, observer.py and passivity.py (the readable
+ * statement, and the fallback without a compiler); tests/test_tick.py checks they agree.
  *
  * The context struct `vicmpc_tick` and the VICMPC_TICK_* constants are generated from the
  * table in tick.py and prepended to this file. Matrices are row-major.
@@ -479,10 +479,31 @@ static int modes(vicmpc_tick *c) {
     return VICMPC_TICK_OK;
 }
 
+/* safety.Reflexes.check: whether the state is past a limit (a joint past its margin moving
+ * out faster than the creep, a joint too fast, the flange too fast along the task's axes) */
+static int past_reflex(const vicmpc_tick *c) {
+    const double creep = c->reflex_creep;
+    for (int j = 0; j < c->n; j++) {
+        double x = c->q[j], xd = c->qd[j], fastest = c->reflex_qd_max[j];
+        if ((x < c->reflex_q_low[j] && xd < -creep) || (x > c->reflex_q_high[j] && xd > creep))
+            return 1;
+        if (!(-fastest <= xd && xd <= fastest)) return 1;
+    }
+    double speed2 = 0.0;
+    for (int i = 0; i < c->translations; i++) {
+        double s = c->xd_err[i] + c->ref_velocity[c->rows[i]];
+        speed2 += s * s;
+    }
+    return speed2 > c->reflex_speed_max * c->reflex_speed_max;
+}
+
 int vicmpc_tick_dynamics(vicmpc_tick *c) {
     if (!c->pin_Mt) return VICMPC_TICK_UNBOUND;
     load_terms(c);
-    return task_dynamics(c);
+    int status = task_dynamics(c);
+    if (status == VICMPC_TICK_OK && c->reflexes_armed && past_reflex(c))
+        return VICMPC_TICK_REFLEX;
+    return status;
 }
 
 int vicmpc_tick_modes(vicmpc_tick *c) { return modes(c); }
@@ -584,6 +605,49 @@ static void observe(vicmpc_tick *c) {
     matvec_t(c->J_pinv_dyn, c->residual, c->F_ext_hat, n, c->m);
 }
 
+/* ---- passivity.PassivityMonitor.update: the period that ended, then the tick's terms ---- */
+
+static double dot(const double *a, const double *b, int n) {
+    double s = 0.0;
+    for (int i = 0; i < n; i++) s += a[i] * b[i];
+    return s;
+}
+
+static double quadratic(const double *A, const double *x, int m) {     /* xᵀ A x */
+    double Ax[MMAX];
+    matvec(A, x, Ax, m, m);
+    return dot(x, Ax, m);
+}
+
+static void account_passivity(vicmpc_tick *c) {
+    const int m = c->m;
+    double *p = c->passivity;
+    if (c->passivity_started) {                    /* the forces of the last tick, held */
+        double half = 0.5 * c->dt;
+        p[VICMPC_TICK_P_DISSIPATED_ENERGY] +=
+            half * (p[VICMPC_TICK_P_DISSIPATION_POWER] + dot(c->damping_force, c->xd_err, m));
+        p[VICMPC_TICK_P_PORT_ENERGY] +=
+            half * (p[VICMPC_TICK_P_PORT_POWER] + dot(c->port_force, c->xd_err, m));
+    }
+    double spring = quadratic(c->K_d, c->x_err, m);
+    double step = c->passivity_started ? 0.5 * (spring - quadratic(c->K_last, c->x_err, m)) : 0.0;
+    memcpy(c->K_last, c->K_d, sizeof(double) * m * m);
+    p[VICMPC_TICK_P_STEP] = step;
+    if (step != 0.0) {
+        p[VICMPC_TICK_P_STIFFNESS_ENERGY] += step;
+        if (step > 0.0) p[VICMPC_TICK_P_STIFFNESS_ENERGY_INJECTED] += step;
+        if (c->switching) p[VICMPC_TICK_P_SWITCH_ENERGY] += step;
+    }
+    c->switching = 0;
+    c->passivity_started = 1;
+    p[VICMPC_TICK_P_STIFFNESS_POWER] = step / c->dt;
+    p[VICMPC_TICK_P_STORAGE] = 0.5 * (quadratic(c->Lambda, c->xd_err, m) + spring);
+    matvec(c->D_d, c->xd_err, c->damping_force, m, m);
+    memcpy(c->port_force, c->F_ext_hat, sizeof(double) * m);
+    p[VICMPC_TICK_P_DISSIPATION_POWER] = dot(c->xd_err, c->damping_force, m);
+    p[VICMPC_TICK_P_PORT_POWER] = dot(c->xd_err, c->F_ext_hat, m);
+}
+
 int vicmpc_tick_command(vicmpc_tick *c) {
     control_torque(c);
     return guard(c);
@@ -606,5 +670,6 @@ int vicmpc_tick_task_wrench(vicmpc_tick *c) {
 
 int vicmpc_tick_observe(vicmpc_tick *c) {
     observe(c);
+    account_passivity(c);
     return VICMPC_TICK_OK;
 }

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import GainError
 from .guards import NON_FINITE, RATE_LIMITED, SATURATED
+from .passivity import PASSIVITY_FIELDS
 
 SOURCE = Path(__file__).with_name("tick.c")
 
@@ -39,9 +39,12 @@ SINGULAR_INERTIA = 1e4
 #: Values shared by C and Python: return codes of the entry points, the guard's bits.
 CONSTANTS = {
     "NMAX": NMAX, "MMAX": MMAX, "STEPS_MAX": STEPS_MAX, "SINGULAR_INERTIA": repr(SINGULAR_INERTIA),
-    "OK": 0, "SINGULAR": 1, "NOT_SPD": 2, "UNBOUND": 3,
+    "OK": 0, "SINGULAR": 1, "NOT_SPD": 2, "UNBOUND": 3, "REFLEX": 4,
     "GUARD_SATURATED": SATURATED, "GUARD_RATE_LIMITED": RATE_LIMITED,
     "GUARD_NON_FINITE": NON_FINITE,
+    # the slots of ``passivity``: the monitor's fields in their order, then S of the tick
+    **{f"P_{name.upper()}": slot for slot, name in enumerate(PASSIVITY_FIELDS)},
+    "P_STEP": len(PASSIVITY_FIELDS), "P_SLOTS": len(PASSIVITY_FIELDS) + 1,
 }
 
 #: The context ``vicmpc_tick``: (name, type, shape). Scalars are ``int``; arrays ``double``
@@ -56,6 +59,10 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("dt", "double", ()),
     ("q_nominal", "double*", ("n",)), ("tau_max", "double*", ("n",)),
     ("rate_step", "double*", (1,)), ("observer_gain", "double*", ("n",)),
+    # the reflexes' limits (safety.Reflexes) that dynamics tests the state against, if armed
+    ("reflexes_armed", "int", ()), ("reflex_creep", "double", ()),
+    ("reflex_speed_max", "double", ()), ("reflex_q_low", "double*", ("n",)),
+    ("reflex_q_high", "double*", ("n",)), ("reflex_qd_max", "double*", ("n",)),
     # Pinocchio's data, bound once (:meth:`TickKernel.bind_terms`): M, C and the joint
     # Jacobians column-major as Pinocchio stores them (so each is its transpose row-major),
     # M⁻¹ row-major, g, the frame's parent joint velocity [v; ω], the frame's pose; and the
@@ -93,6 +100,12 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("tau", "double*", ("n",)), ("tau_last", "double*", ("n",)),
     ("residual", "double*", ("n",)), ("F_ext_hat", "double*", ("m",)),
     ("momentum0", "double*", ("n",)), ("integral", "double*", ("n",)),
+    # the passivity terms observe books (passivity.PassivityMonitor's state): whether a tick
+    # was booked since the reset, whether this one's gains come from a switch, the last
+    # tick's K_d, D_d x̃̇ and F̂_ext, the fields (slots P_*)
+    ("passivity_started", "int", ()), ("switching", "int", ()),
+    ("K_last", "double*", ("m", "m")), ("damping_force", "double*", ("m",)),
+    ("port_force", "double*", ("m",)), ("passivity", "double*", (len(PASSIVITY_FIELDS) + 1,)),
     # task_wrench: a world-frame wrench [f; τ] at the frame in task coordinates (eq. 1)
     ("wrench", "double*", (6,)), ("F_ext", "double*", ("m",)),
     # modes_stack: eq. 6 for one Λ and each K of a stack, slots continuing H step by step
@@ -225,7 +238,9 @@ class TickKernel:
 
     def dynamics(self) -> int:
         """Eq. 2 and the task error from the inputs and the bound terms (:meth:`bind_terms`);
-        returns OK or SINGULAR (CONSTANTS).
+        returns OK, SINGULAR, or REFLEX where the reflexes are armed and the state is past
+        one of their limits (:meth:`.safety.Reflexes.check` names which; the outputs are the
+        tick's) (CONSTANTS).
 
         Raises:
             RuntimeError: no terms were bound.
@@ -261,9 +276,9 @@ class TickKernel:
         return self._command(self._address)
 
     def observe(self) -> int:
-        """The momentum observer over the period with ``tau``: ``residual``, ``F_ext_hat``."""
+        """The momentum observer over the period with ``tau`` (``residual``, ``F_ext_hat``),
+        then the tick's passivity terms with ``K_d``, ``D_d`` (``passivity``)."""
         return self._observe(self._address)
-
 
     def task_wrench(self) -> int:
         """``wrench`` (world frame, at the frame) in task coordinates into ``F_ext``, with this
@@ -276,33 +291,3 @@ def tick_kernel(n: int, m: int) -> TickKernel | None:
     if not available() or not (0 < n <= NMAX and 0 < m <= MMAX and m <= n):
         return None
     return TickKernel(n, m)
-
-
-@lru_cache(maxsize=8)
-def _horizon_kernel(m: int) -> TickKernel | None:
-    return tick_kernel(m, m)
-
-
-def horizon_modes(Lambda: np.ndarray, K: np.ndarray,
-                  H0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Eq. 6 for one Λ and each K of a stack (N+1, m, m), slots continuing H0 and then each
-    previous step (what :meth:`.diagonalisation.ModeTracker.update_many` computes, to
-    round-off): H (N+1, m, m) and v (N+1, m); None where the kernel cannot be built or the
-    stack has more than :data:`STEPS_MAX` steps.
-
-    Raises:
-        GainError: Λ or a K of the stack is not positive definite (naming the step).
-    """
-    m, steps = Lambda.shape[0], len(K)
-    kernel = _horizon_kernel(m)
-    if kernel is None or steps > STEPS_MAX:
-        return None
-    kernel.Lambda[:] = Lambda
-    kernel.H[:] = H0
-    kernel.K_stack[:steps] = K
-    kernel.context.steps = steps
-    status = kernel.modes_stack()
-    if status != CONSTANTS["OK"]:
-        what = "Λ" if status == CONSTANTS["SINGULAR"] else f"K_ref[{kernel.context.failed_step}]"
-        raise GainError(f"{what} is not positive definite")
-    return kernel.H_stack[:steps].copy(), kernel.v_stack[:steps].copy()

@@ -50,3 +50,17 @@ def test_full_matrices_and_round_trip():
 def test_malformed_schedules(data, message):
     with pytest.raises(ScheduleError, match=message):
         S.from_dict(data, m=2)
+
+
+@pytest.mark.parametrize("omega, phase", [(2.0, 0.3), (np.diag([1.0, 2.0]) + 1.0, 0.0),
+                                          (1.0, np.array([[0.0, 0.1], [0.1, 0.0]]))])
+def test_a_sinusoid_is_each_entry_s_sine(omega, phase):
+    """K_ref(t) = offset + amplitude ⊙ sin(ω ⊙ t + φ), bit for bit, whether ω and φ are one
+    value for every entry (one sine per instant) or differ between entries."""
+    schedule = S.Sinusoid(offset=np.diag([300.0, 200.0]), amplitude=np.full((2, 2), 40.0),
+                          omega=omega, phase=phase)
+    w, ph = np.broadcast_to(omega, (2, 2)), np.broadcast_to(phase, (2, 2))
+    for t in np.random.default_rng(4).uniform(0.0, 50.0, 200):
+        expected = schedule.offset + schedule.amplitude * np.array(
+            [[np.sin(w[i, j] * t + ph[i, j]) for j in range(2)] for i in range(2)])
+        assert np.array_equal(S.evaluate(schedule, float(t)), expected)

@@ -14,7 +14,9 @@ from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
+from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.plant import MujocoPlant, PlantState
+from vicmpc.common.safety import Reflexes
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 
@@ -78,9 +80,80 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
         ra, rb = numpy_core.act(state), fast_core.act(state)
         np.testing.assert_allclose(rb.tau, ra.tau, rtol=1e-10, atol=1e-9)
         np.testing.assert_allclose(rb.F_ext_hat, ra.F_ext_hat, rtol=1e-8, atol=1e-8)
+        _assert_same_passivity(fast_core.monitor, numpy_core.monitor)
     assert fast_core.guard.counters == numpy_core.guard.counters
     if np.isfinite(scenario.robot.tau_rate_max):  # random states hit the FR3's rate guard
         assert fast_core.guard.counters.rate_limited > 0
+
+
+def _assert_same_passivity(compiled, reference) -> None:
+    """The kernel's passivity terms are the monitor's to round-off (relative to the field's
+    scale: a step of K_d that does not change is 0 in both)."""
+    fields = compiled.fields()
+    assert list(fields) == list(PASSIVITY_FIELDS)
+    for name in (*PASSIVITY_FIELDS, "step"):
+        got, expected = getattr(compiled, name), getattr(reference, name)
+        assert got == pytest.approx(expected, rel=1e-9, abs=1e-12), name
+        if name != "step":
+            assert fields[name] == got
+
+
+def test_compiled_passivity_books_a_switch_as_the_monitor_does():
+    """A strategy switch's first step goes to ``switch_energy`` in both, and only that one."""
+    scenario = make_scenario("paper-fr3-contact")
+    cores = [LoopCore(scenario, make_strategy("constant", scenario), compiled=compiled)
+             for compiled in (False, True)]
+    for k, state in enumerate(_random_states(scenario, 12, seed=5)):
+        if k == 6:
+            for core in cores:
+                core.switch(make_strategy("naive", scenario))
+        for core in cores:
+            core.prepare(state)
+            core.act(state)
+        _assert_same_passivity(cores[1].monitor, cores[0].monitor)
+        if k == 6:
+            switched = cores[1].monitor.switch_energy
+            assert switched != 0.0 and switched == pytest.approx(cores[1].monitor.step)
+    assert cores[1].monitor.switch_energy == switched  # the later steps are not a switch's
+
+
+@pytest.mark.parametrize("name", ["paper-fr3-contact", "paper-fr3"])
+def test_compiled_reflexes_trip_where_the_python_check_does(name):
+    """The kernel's test of the reflexes' limits agrees with :meth:`Reflexes.check` on states
+    around every limit (positions past the margins moving out or in, joint and flange speeds
+    either side of theirs, a non-finite speed), and :meth:`LoopCore.reflex` names the same."""
+    scenario = make_scenario(name)
+    robot, s = scenario.robot, scenario.safety
+    reflexes = replace(Reflexes.for_scenario(scenario), speed_max=0.8)
+    cores = [LoopCore(scenario, make_strategy("naive", scenario), compiled=compiled)
+             for compiled in (False, True)]
+    for core in cores:
+        core.watch(reflexes)
+    rng = np.random.default_rng(11)
+    tripped = set()
+    for k in range(400):
+        n = robot.n
+        q = scenario.q0 + rng.normal(0.0, 0.02, n)
+        qd = rng.normal(0.0, 0.3, n)
+        joint = k % n
+        if k % 4 == 1:  # past a margin, moving either way
+            q[joint] = (robot.q_max if k % 8 == 1 else robot.q_min)[joint] - \
+                np.sign(k % 8 - 4) * 0.5 * s.position_margin
+            qd[joint] = rng.choice([-3.0, -0.5, 0.5, 3.0]) * s.creep_speed
+        elif k % 4 == 2:  # about a joint's speed limit
+            qd[joint] = rng.choice([0.99, 1.01, -1.01]) * reflexes.qd_max[joint]
+        elif k == 3:
+            qd[joint] = np.nan
+        else:  # faster joints for the flange
+            qd *= rng.uniform(1.0, 4.0)
+        state = PlantState(t=0.001 * k, q=q, qd=qd, tau=np.zeros(n))
+        for core in cores:
+            core.prepare(state)
+        expected = reflexes.check(q, qd, cores[0].state.xd_err, cores[0].ref.velocity)
+        assert cores[1]._past_limit == bool(expected[0]), (k, expected)
+        assert cores[1].reflex(state) == cores[0].reflex(state) == expected
+        tripped.add(expected[0])
+    assert tripped == {"", "joint_position", "joint_velocity", "flange_speed"}
 
 
 @pytest.mark.parametrize("frame", ["ee", "fr3_link4"])

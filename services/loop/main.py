@@ -120,6 +120,7 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.safety.non_finite_ticks = self.scenario.safety.non_finite_ticks
         self.strategy = self._make_strategy(strategy)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
+        self.core.watch(self.reflexes)
         self._dims = (self.m, self.scenario.robot.n)  # a state sample's m and n
         self._non_finite_seen = 0  # the guard's non-finite count at the last tick
         self.plant_state = self.plant.state()

@@ -58,8 +58,7 @@ class Ticks:
         self._read_inputs()
         plant_state = self.plant_state
         self._prepare(plant_state)
-        kind, detail = self.reflexes.check(plant_state.q, plant_state.qd,
-                                           self.core.state.xd_err, self.core.ref.velocity)
+        kind, detail = self.core.reflex(plant_state)
         if kind:
             self._latch(kind, detail)
             self._stop_tick()

@@ -1,0 +1,55 @@
+"""What the tick kernel (:mod:`.tick`) computes, seen as the numpy modules' objects: the modes
+whose gains it computes (:class:`KernelModes`) and the passivity terms it books
+(:class:`KernelPassivity`), the same numbers to round-off."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .diagonalisation import Modes
+from .passivity import PASSIVITY_FIELDS
+from .tick import CONSTANTS, TickKernel
+
+
+@dataclass(frozen=True)
+class KernelModes(Modes):
+    """Modes whose gains (eq. 8, 9) the tick kernel computes (numpy's to round-off)."""
+
+    kernel: TickKernel = field(repr=False, compare=False)
+
+    def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.kernel.modal_gains(self.H, v, xi)
+
+
+class KernelPassivity:
+    """:class:`~.passivity.PassivityMonitor`'s terms as the kernel's ``observe`` books them
+    each tick, from the ``K_d`` and ``D_d`` of its ``command``: the monitor's fields
+    (:data:`~.passivity.PASSIVITY_FIELDS`) and ``step`` read as attributes.
+
+    Args:
+        kernel: the loop core's kernel (its passivity slots start at zero).
+        dt: the loop period Δt [s] (the kernel's ``dt``).
+    """
+
+    _SLOTS = {name: CONSTANTS[f"P_{name.upper()}"] for name in (*PASSIVITY_FIELDS, "step")}
+
+    def __init__(self, kernel: TickKernel, dt: float):
+        self.kernel = kernel
+        self.dt = float(dt)
+
+    def mark_switch(self) -> None:
+        """The next tick's gains come from a newly switched-in strategy."""
+        self.kernel.context.switching = 1
+
+    def fields(self) -> dict[str, float]:
+        """This tick's :data:`~.passivity.PASSIVITY_FIELDS`."""
+        return dict(zip(PASSIVITY_FIELDS, self.kernel.passivity.tolist(), strict=False))
+
+    def __getattr__(self, name: str) -> float:
+        try:
+            slot = KernelPassivity._SLOTS[name]
+        except KeyError:
+            raise AttributeError(name) from None
+        return float(self.kernel.passivity[slot])
