@@ -219,8 +219,8 @@ class LoopCore:
         k = self.kernel
         if k is None or self.tracker.H is None:  # the first slots come from the task axes
             modes = self.tracker.update(self.state.Lambda, K_ref)
-            if k is not None:
-                k.H[:] = modes.H
+            if k is not None:  # the kernel continues from these (and holds them for samples)
+                k.H[:], k.v[:], k.K_ref[...] = modes.H, modes.v, K_ref
         else:
             k.K_ref[...] = K_ref
             status = k.modes()
@@ -265,6 +265,13 @@ class LoopCore:
             raise GainError(_SINGULAR)
         return k.F_ext.copy()
 
+    def external_wrench(self, wrench: np.ndarray) -> np.ndarray:
+        """A sample's F_ext: ``wrench`` (world frame, (6,)) in task coordinates, zeros for
+        none (m,)."""
+        if np.count_nonzero(wrench):
+            return self.task_wrench(wrench)
+        return np.zeros(len(self.state.x_err))
+
     def _compiled_dynamics(self, plant: PlantState, ref) -> TaskState:
         k = self.kernel
         self.dynamics.update(plant.q, plant.qd)  # the kernel reads Pinocchio's data
@@ -286,7 +293,7 @@ def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.
     """One tick's trace fields (:data:`vicmpc.common.trace.TICK_FIELDS`), as the in-process
     simulator records them and the loop service publishes them in its state samples."""
     task = core.state
-    F_ext = core.task_wrench(wrench) if np.count_nonzero(wrench) else np.zeros(len(task.x_err))
+    F_ext = core.external_wrench(wrench)
     return {
         "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
         "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,

@@ -129,7 +129,7 @@ class Encoder:
                     try:
                         header = _BIN_HEADERS[value.nbytes]
                     except KeyError:  # above 4 KiB
-                        header = _bin_header(value.nbytes)
+                        header = bin_header(value.nbytes)
                     append(header)
                     append(value)
                 elif of in _PACKED_AS_IS:
@@ -139,7 +139,7 @@ class Encoder:
         return b"".join(parts)
 
 
-def _bin_header(size: int) -> bytes:
+def bin_header(size: int) -> bytes:
     """msgpack's bin 8, 16 or 32 header of a ``size``-byte value."""
     if size < 0x100:
         return b"\xc4" + size.to_bytes(1, "big")
@@ -154,7 +154,7 @@ _KEYS = {name: msgpack.packb(name) for name in
 _HEAD = _KEYS["schema"] + msgpack.packb(SCHEMA) + _KEYS["seq"]
 _T_KEY, _SENDER_KEY = _KEYS["t"], _KEYS["sender"]
 #: bin headers by size, those up to 4 KiB made once (every array of a state sample)
-_BIN_HEADERS = {size: _bin_header(size) for size in range(0, 4096 + 1, 8)}
+_BIN_HEADERS = {size: bin_header(size) for size in range(0, 4096 + 1, 8)}
 
 
 def encode(kind: str, *, seq: int, t: float, sender: str, **fields: Any) -> bytes:

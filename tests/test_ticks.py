@@ -295,3 +295,18 @@ def test_a_push_past_the_velocity_limit_latches_the_stop_until_recover(live):
     assert not (after["gain_source"][ticks:] == SOURCES.index("safety")).any()
     assert np.abs(np.diff(after["tau"][ticks - 1:], axis=0)).max() <= RATE_STEP + 1e-9
     assert np.abs(after["qd"][ticks:]).max() < limit.min()
+
+
+def test_a_baseline_that_reads_the_core_runs_on_after_a_recovery():
+    """``cmd/recover`` makes the strategy afresh; the tank baseline reads the core's task
+    state and passivity terms, so the new one is attached to the core (before, its first tick
+    raised and latched an error stop)."""
+    with in_process_loop(strategy="tank") as loop:
+        _run(loop, 20)
+        loop._latch("joint_velocity", "a stop for the test")
+        _run(loop, 5)
+        assert loop._command("recover", {})["ok"]
+        _run(loop, 50)
+        assert loop.safety.reason == ""
+        assert dict(loop.safety.counts) == {"joint_velocity": 1}
+        assert loop.core.gains.source == "tank"

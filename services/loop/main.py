@@ -26,7 +26,7 @@ import zenoh
 from vicmpc.common import protocol as P
 from vicmpc.common.errors import VicmpcError
 from vicmpc.common.kref import TimedSchedule
-from vicmpc.common.loopcore import SOURCES, LoopCore, make_strategy
+from vicmpc.common.loopcore import SOURCES, LoopCore, TickResult, make_strategy, tick_fields
 from vicmpc.common.plant import MujocoPlant
 from vicmpc.common.safety import GainLimits, PlanLimits, Reflexes, SafetySettings, SafetyStop
 from vicmpc.common.scenarios import Scenario, make_scenario
@@ -44,6 +44,7 @@ from .inbox import PlanInbox
 from .inputs import Inputs
 from .pacing import Pacing
 from .realtime import LATENCY_BINS, RingStats, SlackCollector, StealMeter
+from .sampler import Sampler
 from .settings_server import SettingsServer
 from .ticks import Ticks
 from .wrenches import WrenchBoard
@@ -55,6 +56,8 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
     plant_name = "mujoco"
     #: the percentiles' rings (a robot's compute their summaries between its cycles)
     Stats = RingStats
+    #: control ticks' samples packed from the kernel's arrays (:mod:`.sampler`)
+    samples_from_kernel = True
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session):
         self.args = args
@@ -121,6 +124,9 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         self.strategy = self._make_strategy(strategy)
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
         self.core.watch(self.reflexes)
+        kernel = self.core.kernel
+        self.sampler = (Sampler(kernel, self.sender)
+                        if kernel is not None and self.samples_from_kernel else None)
         self._dims = (self.m, self.scenario.robot.n)  # a state sample's m and n
         self._non_finite_seen = 0  # the guard's non-finite count at the last tick
         self.plant_state = self.plant.state()
@@ -173,15 +179,40 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
         source = fields.pop("gain_source", None)
         fields.pop("safety", None)  # the stop's reason goes instead
         del fields["t"]
+        loop = {**self._loop_fields(solve, SOURCES[source] if source is not None else "n/a"),
+                "Lambda": core.state.Lambda, "H": core.modes.H}
+        self._encoded = (loop, fields)
+        return self.encoder.encode("state", self.seq, self.plant_state.t, self.sender, loop,
+                                   fields)
+
+    def _loop_fields(self, solve: bool, gain_source: str) -> dict:
+        """What a state sample says of the loop (its scalars)."""
         m, n = self._dims
-        loop = {"m": m, "n": n, "Lambda": core.state.Lambda, "H": core.modes.H,
-                "watchdog": getattr(self.strategy, "state", "n/a"),
+        return {"m": m, "n": n, "watchdog": getattr(self.strategy, "state", "n/a"),
                 "strategy": self.strategy_name, "solve": solve, "kref_count": self.kref.count,
                 "plant": self.plant_name, "fault": self.fault or "",
                 "kref_version": self.kref.version, "safety": self.safety.reason,
-                "gain_source": SOURCES[source] if source is not None else "n/a"}
-        return self.encoder.encode("state", self.seq, self.plant_state.t, self.sender, loop,
-                                   fields)
+                "gain_source": gain_source}
+
+    def _publish_control_state(self, tick: TickResult, wrench: np.ndarray) -> None:
+        """A control tick's state sample (:meth:`_publish_state`), packed by the sampler from
+        the kernel's arrays once it has learnt the layout from a generic one."""
+        sampler, core = self.sampler, self.core
+        if sampler is not None and sampler.ready:
+            self._offer_settings()  # before the sample states the version
+            gains = tick.gains
+            others = {**self._loop_fields(False, gains.source),
+                      "F_ext": core.external_wrench(wrench), "wrench": wrench, "v": gains.v,
+                      "xi": gains.xi, **core.monitor.fields()}
+            payload = sampler.encode(self.seq + 1, self.plant_state.t, others)
+            if payload is not None:
+                self.seq += 1
+                self._outgoing = (payload, self.seq, self.plant_state.t, core.state.Lambda,
+                                  core.modes.H, core.modes.v)
+                return
+        self._publish_state(tick_fields(core, self.plant_state, tick, wrench), solve=False)
+        if sampler is not None and not sampler.ready and not sampler.refused:
+            sampler.learn(self._encoded)
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         """Encode this tick's state sample; :meth:`step_plant` puts it once the plant has its

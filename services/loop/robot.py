@@ -74,6 +74,7 @@ class FrankaLoopService(LoopService):
 
     plant_name = "franka"
     Stats = CachedStats
+    samples_from_kernel = False  # its samples are encoded once the robot has its command
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session, plant: FrankaPlant):
         self.franka = plant

@@ -74,7 +74,7 @@ class Ticks:
             self._latch("non_finite_torque", f"{run} ticks in a row")
         wrench = self.wrench_board.at(plant_state.t)
         if self.k % self.decimation == 0:
-            self._publish_state(tick_fields(self.core, plant_state, tick, wrench), solve=False)
+            self._publish_control_state(tick, wrench)
         self.step_plant(tick.tau, wrench)
 
     def _solve_request(self) -> bool:
@@ -179,7 +179,7 @@ class Ticks:
         core.scenario = replace(core.scenario, reference=approach)
         restart_core(core, core.guard.last)
         self.strategy = self._make_strategy(self.strategy_name)
-        core.strategy = self.strategy
+        core.switch(self.strategy)  # attached (a baseline reads the core), booked as a switch
         self._non_finite_seen = core.guard.counters.non_finite
         return self.safety.clear()
 
