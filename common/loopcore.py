@@ -10,7 +10,7 @@ import numpy as np
 
 from .baselines import BASELINES, make_baseline
 from .diagonalisation import Modes, ModeTracker
-from .dynamics import TaskDynamics, TaskState
+from .dynamics import PoseReference, TaskDynamics, TaskState
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
@@ -19,6 +19,7 @@ from .kref import TimedSchedule
 from .observer import MomentumObserver
 from .passivity import PassivityMonitor
 from .plant import PlantState
+from .references import SinusoidalPose
 from .safety import Reflexes
 from .scenarios import Scenario
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
@@ -94,6 +95,7 @@ class LoopCore:
         self.modes = None
         self.K_ref = None
         self.gains: Gains | None = None  #: the gains of the last tick
+        self._kernel_reference = None  # the reference the kernel was last given
         self.reflexes: Reflexes | None = None
         self._past_limit = False  # the kernel's test of the reflexes' limits, this tick
         self.monitor = (PassivityMonitor(robot.dt) if self.kernel is None else
@@ -160,7 +162,8 @@ class LoopCore:
         (:meth:`.Reflexes.check`; nothing is watched before :meth:`watch`)."""
         if self.reflexes is None or (self.kernel is not None and not self._past_limit):
             return "", ""
-        return self.reflexes.check(plant.q, plant.qd, self.state.xd_err, self.ref.velocity)
+        ref = self.ref if self.ref is not None else self.scenario.reference.at(plant.t)
+        return self.reflexes.check(plant.q, plant.qd, self.state.xd_err, ref.velocity)
 
     def switch(self, strategy: Strategy) -> None:
         """Apply ``strategy`` from the next tick on (its first step is booked as a switch)."""
@@ -184,7 +187,7 @@ class LoopCore:
         Raises:
             GainError: at a singular configuration.
         """
-        ref = self.scenario.reference.at(plant.t)
+        ref = self._reference(plant.t)
         self.ref = ref
         if self.kernel is None:
             state = self.dynamics.evaluate(plant.q, plant.qd, ref)
@@ -195,6 +198,26 @@ class LoopCore:
             state = self._compiled_dynamics(plant, ref)
         self.state = state
         return state
+
+    def _reference(self, t: float) -> PoseReference | None:
+        """x_ref(t), or None where the kernel evaluates it at t (a sinusoid it was given:
+        the scenario's reference is given again whenever it is another object)."""
+        source, k = self.scenario.reference, self.kernel
+        if k is None:
+            return source.at(t)
+        if source is not self._kernel_reference:
+            self._kernel_reference = source
+            sinusoid = isinstance(source, SinusoidalPose)
+            if sinusoid:
+                k.ref_p0[:], k.ref_amplitude[:] = source.position, source.amplitude
+                k.ref_omega[:], k.ref_phase[:] = source.omega, source.phase
+                k.ref_rate[:], k.ref_curvature[:] = source._rate, source._curvature
+                k.ref_rotation[...] = source.rotation
+            k.context.sinusoid = int(sinusoid)
+        if k.context.sinusoid:
+            k.context.t = t
+            return None
+        return source.at(t)
 
     def warm_caches(self) -> None:
         """Run eq. 2 again on the last tick's state, results unread (the same values land in
@@ -276,8 +299,9 @@ class LoopCore:
         k = self.kernel
         self.dynamics.update(plant.q, plant.qd)  # the kernel reads Pinocchio's data
         k.q[...], k.qd[...] = plant.q, plant.qd
-        k.ref_position[...], k.ref_velocity[...] = ref.position, ref.velocity
-        k.ref_acceleration[...], k.ref_rotation[...] = ref.acceleration, ref.rotation
+        if ref is not None:  # else the kernel evaluates the sinusoid (_reference)
+            k.ref_position[...], k.ref_velocity[...] = ref.position, ref.velocity
+            k.ref_acceleration[...], k.ref_rotation[...] = ref.acceleration, ref.rotation
         status = k.dynamics()
         if status not in _DYNAMICS_DONE:
             raise GainError(_SINGULAR)

@@ -497,8 +497,21 @@ static int past_reflex(const vicmpc_tick *c) {
     return speed2 > c->reflex_speed_max * c->reflex_speed_max;
 }
 
+/* references.SinusoidalPose.at: p0 + a ⊙ sin(ω t + φ), its rate and curvature (R_ref is
+ * constant: set once) */
+static void sinusoidal_reference(vicmpc_tick *c) {
+    for (int i = 0; i < 3; i++) {
+        double arg = c->ref_omega[i] * c->t + c->ref_phase[i];
+        double s = sin(arg);
+        c->ref_position[i] = c->ref_p0[i] + c->ref_amplitude[i] * s;
+        c->ref_velocity[i] = c->ref_rate[i] * cos(arg);
+        c->ref_acceleration[i] = c->ref_curvature[i] * s;
+    }
+}
+
 int vicmpc_tick_dynamics(vicmpc_tick *c) {
     if (!c->pin_Mt) return VICMPC_TICK_UNBOUND;
+    if (c->sinusoid) sinusoidal_reference(c);
     load_terms(c);
     int status = task_dynamics(c);
     if (status == VICMPC_TICK_OK && c->reflexes_armed && past_reflex(c))

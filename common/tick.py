@@ -80,6 +80,12 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("position", "double*", (3,)), ("rotation", "double*", (3, 3)),
     ("ref_position", "double*", (3,)), ("ref_velocity", "double*", (3,)),
     ("ref_acceleration", "double*", (3,)), ("ref_rotation", "double*", (3, 3)),
+    # a sinusoidal x_ref(t) (references.SinusoidalPose) that dynamics evaluates at ``t``
+    # into the four above where ``sinusoid`` is set: p0, a, ω, φ, a ⊙ ω and −a ⊙ ω²
+    ("sinusoid", "int", ()), ("t", "double", ()), ("ref_p0", "double*", (3,)),
+    ("ref_amplitude", "double*", (3,)), ("ref_omega", "double*", (3,)),
+    ("ref_phase", "double*", (3,)), ("ref_rate", "double*", (3,)),
+    ("ref_curvature", "double*", (3,)),
     ("K_ref", "double*", ("m", "m")),
     # the rotation maps, computed in the kernel: A = Jlog₃(R_refᵀR), Ȧ, J_body = Rᵀ J_ω, ω_b, log₃
     ("A", "double*", (3, 3)), ("dA", "double*", (3, 3)), ("J_body", "double*", (3, "n")),

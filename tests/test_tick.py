@@ -19,6 +19,7 @@ from vicmpc.common.plant import MujocoPlant, PlantState
 from vicmpc.common.safety import Reflexes
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
+from vicmpc.services.loop.approach import Approach
 
 from .support.closed_loop import NonFiniteStrategy
 
@@ -84,6 +85,29 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
     assert fast_core.guard.counters == numpy_core.guard.counters
     if np.isfinite(scenario.robot.tau_rate_max):  # random states hit the FR3's rate guard
         assert fast_core.guard.counters.rate_limited > 0
+
+
+def test_the_kernel_follows_a_reference_replaced_in_the_scenario():
+    """The kernel evaluates the scenario's sinusoid itself; a reference put in its place (as
+    a recovery's approach is) is evaluated in Python from that tick on, and a sinusoid again
+    by the kernel: x̃ and x̃̇ stay numpy's throughout."""
+    scenario = make_scenario("paper-fr3-contact")
+    cores = [LoopCore(scenario, make_strategy("naive", scenario), compiled=compiled)
+             for compiled in (False, True)]
+    approach = Approach(scenario.reference)
+    approach.anchor(0.0, *cores[0].dynamics.pose(scenario.q0 + 0.05))
+    shifted = replace(scenario.reference, position=scenario.reference.position + 0.01)
+    for k, state in enumerate(_random_states(scenario, 30, seed=7)):
+        for core in cores:
+            if k in (10, 20):
+                core.scenario = replace(core.scenario,
+                                        reference=approach if k == 10 else shifted)
+            core.prepare(state)
+        assert (cores[1].ref is None) == (k < 10 or k >= 20)  # None: the kernel evaluates it
+        for field in ("x_err", "xd_err"):
+            np.testing.assert_allclose(getattr(cores[1].state, field),
+                                       getattr(cores[0].state, field), rtol=1e-10,
+                                       atol=1e-10, err_msg=f"{field} at tick {k}")
 
 
 def _assert_same_passivity(compiled, reference) -> None:
