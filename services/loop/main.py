@@ -197,22 +197,32 @@ class LoopService(Commands, Inputs, Pacing, Ticks):
     def _publish_control_state(self, tick: TickResult, wrench: np.ndarray) -> None:
         """A control tick's state sample (:meth:`_publish_state`), packed by the sampler from
         the kernel's arrays once it has learnt the layout from a generic one."""
-        sampler, core = self.sampler, self.core
-        if sampler is not None and sampler.ready:
-            self._offer_settings()  # before the sample states the version
-            gains = tick.gains
-            others = {**self._loop_fields(False, gains.source),
-                      "F_ext": core.external_wrench(wrench), "wrench": wrench, "v": gains.v,
-                      "xi": gains.xi, **core.monitor.fields()}
-            payload = sampler.encode(self.seq + 1, self.plant_state.t, others)
-            if payload is not None:
-                self.seq += 1
-                self._outgoing = (payload, self.seq, self.plant_state.t, core.state.Lambda,
-                                  core.modes.H, core.modes.v)
-                return
-        self._publish_state(tick_fields(core, self.plant_state, tick, wrench), solve=False)
+        sampler = self.sampler
+        if sampler is not None and sampler.ready and \
+                self._publish_sample(self._sample_fields(tick, wrench)):
+            return
+        self._publish_state(tick_fields(self.core, self.plant_state, tick, wrench), solve=False)
         if sampler is not None and not sampler.ready and not sampler.refused:
             sampler.learn(self._encoded)
+
+    def _sample_fields(self, tick: TickResult, wrench: np.ndarray) -> dict:
+        """A control tick's fields that the kernel does not hold (the sampler's ``others``)."""
+        self._offer_settings()  # before the sample states the version
+        gains = tick.gains
+        return {**self._loop_fields(False, gains.source),
+                "F_ext": self.core.external_wrench(wrench), "wrench": wrench, "v": gains.v,
+                "xi": gains.xi, **self.core.monitor.fields()}
+
+    def _publish_sample(self, others: dict) -> bool:
+        """The sampler's sample with ``others`` as the next to put; False if it did not fit."""
+        payload = self.sampler.encode(self.seq + 1, self.plant_state.t, others)
+        if payload is None:
+            return False
+        self.seq += 1
+        core = self.core
+        self._outgoing = (payload, self.seq, self.plant_state.t, core.state.Lambda,
+                          core.modes.H, core.modes.v)
+        return True
 
     def _publish_state(self, fields: dict, solve: bool) -> None:
         """Encode this tick's state sample; :meth:`step_plant` puts it once the plant has its

@@ -5,7 +5,9 @@ optimiser solves every MPC period, outside the timed region), over scenario C:
 
 - each part of a tick, timed alone in the order the loop runs them: task dynamics
   (Pinocchio's terms, the rotation maps, eq. 2), K_ref(t) and modes (eq. 6), gains (the
-  strategy, eq. 14), torque and guards (eq. 3), observer, trace fields, state encoding, plant
+  strategy, eq. 14), torque and guards (eq. 3), observer (and the passivity terms), trace
+  fields and state encoding (as the service's tick makes its sample: once the sampler has
+  learnt the layout, the fields the kernel does not hold and the sampler's packing), plant
   step;
 - the whole tick: :meth:`LoopService.tick` of the loop service on a real zenoh session (what
   the service does per tick except waiting for its deadline);
@@ -146,9 +148,14 @@ def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
     marks.append(clock())
     result = TickResult(tau, gains, core.K_ref, core.modes.v, core.F_ext_hat)
     wrench = service.wrench_board.at(plant_state.t)
-    fields = tick_fields(core, plant_state, result, wrench)
-    marks.append(clock())
-    service.encode_state(fields, solve=False)
+    if service.sampler is not None and service.sampler.ready:  # as the service's tick does
+        others = service._sample_fields(result, wrench)
+        marks.append(clock())
+        service._publish_sample(others)
+    else:
+        fields = tick_fields(core, plant_state, result, wrench)
+        marks.append(clock())
+        service.encode_state(fields, solve=False)
     marks.append(clock())
     service.step_plant(tau, wrench)
     marks.append(clock())
