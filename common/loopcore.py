@@ -211,7 +211,7 @@ class LoopCore:
             if sinusoid:
                 k.ref_p0[:], k.ref_amplitude[:] = source.position, source.amplitude
                 k.ref_omega[:], k.ref_phase[:] = source.omega, source.phase
-                k.ref_rate[:], k.ref_curvature[:] = source._rate, source._curvature
+                k.ref_rate[:], k.ref_curvature[:] = source.rate, source.curvature
                 k.ref_rotation[...] = source.rotation
             k.context.sinusoid = int(sinusoid)
         if k.context.sinusoid:
@@ -311,18 +311,3 @@ class LoopCore:
             Lambda=k.Lambda.copy(), mu=k.mu, J_pinv_dyn=k.J_pinv_dyn, M=k.M, M_inv=k.Minv,
             C=k.Cm, coriolis=k.coriolis, gravity=k.gravity, position=k.position.copy(),
             rotation=k.rotation, orientation_map=k.A)
-
-
-def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.ndarray) -> dict:
-    """One tick's trace fields (:data:`vicmpc.common.trace.TICK_FIELDS`), as the in-process
-    simulator records them and the loop service publishes them in its state samples."""
-    task = core.state
-    F_ext = core.external_wrench(wrench)
-    return {
-        "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
-        "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,
-        "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
-        "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
-        "gain_source": SOURCES.index(tick.gains.source), **core.monitor.fields(),
-        "safety": 0,  # no safety stop (the loop service's own ticks say otherwise)
-    }

@@ -24,6 +24,7 @@ class SinusoidalPose:
         amplitude: per-axis amplitude in [m] (3,).
         omega: per-axis angular frequency in [rad/s] (3,).
         phase: per-axis phase in [rad] (3,).
+        rate, curvature: a ⊙ ω [m/s] and −a ⊙ ω² [m/s²] (3,), the derivatives' factors.
     """
 
     position: np.ndarray
@@ -34,8 +35,8 @@ class SinusoidalPose:
 
     def __post_init__(self):
         # the derivatives' factors a ⊙ ω and −a ⊙ ω², once: at() runs every tick
-        object.__setattr__(self, "_rate", self.amplitude * self.omega)
-        object.__setattr__(self, "_curvature", -self.amplitude * self.omega**2)
+        object.__setattr__(self, "rate", self.amplitude * self.omega)
+        object.__setattr__(self, "curvature", -self.amplitude * self.omega**2)
 
     def at(self, t: float) -> PoseReference:
         """The reference pose, velocity and acceleration at time t in [s]."""
@@ -44,7 +45,7 @@ class SinusoidalPose:
         sin = np.sin(arg)
         return PoseReference(
             position=self.position + self.amplitude * sin,
-            velocity=self._rate * np.cos(arg),
-            acceleration=self._curvature * sin,
+            velocity=self.rate * np.cos(arg),
+            acceleration=self.curvature * sin,
             rotation=self.rotation,
         )

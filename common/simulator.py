@@ -15,13 +15,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import GainError
-from .loopcore import LoopCore, make_strategy, tick_fields
+from .loopcore import LoopCore, make_strategy
 from .mpc import MpcController, build_problem
 from .plant import MujocoPlant
 from .scenarios import Scenario
 from .solution import Solution
 from .strategies import MpcStrategy
-from .trace import TraceBuilder
+from .trace import TraceBuilder, tick_fields
 
 
 @dataclass

@@ -45,7 +45,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .loopcore import SOURCES, LoopCore, TickResult
 from .passivity import PASSIVITY_FIELDS
+from .plant import PlantState
 
 REQUIRED = (
     "t", "x_err", "xd_err", "K_d", "D_d", "K_ref", "tau", "q", "F_ext", "F_ext_hat",
@@ -112,3 +114,18 @@ class TraceBuilder:
             out["solve_cost"] = np.zeros(0)
             out["solve_iterations"] = np.zeros(0, dtype=int)
         return out
+
+
+def tick_fields(core: LoopCore, plant: PlantState, tick: TickResult, wrench: np.ndarray) -> dict:
+    """One tick's trace fields (:data:`TICK_FIELDS`), as the in-process
+    simulator records them and the loop service publishes them in its state samples."""
+    task = core.state
+    F_ext = core.external_wrench(wrench)
+    return {
+        "t": plant.t, "x_err": task.x_err, "xd_err": task.xd_err, "K_d": tick.gains.K,
+        "D_d": tick.gains.D, "K_ref": tick.K_ref, "tau": tick.tau, "q": plant.q, "qd": plant.qd,
+        "F_ext": F_ext, "F_ext_hat": tick.F_ext_hat, "wrench": wrench, "v": tick.gains.v,
+        "xi": tick.gains.xi, "v_ref": tick.v_ref, "ee_position": task.position,
+        "gain_source": SOURCES.index(tick.gains.source), **core.monitor.fields(),
+        "safety": 0,  # no safety stop (the loop service's own ticks say otherwise)
+    }

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from vicmpc.common import protocol as P
-from vicmpc.common.loopcore import tick_fields
 from vicmpc.common.passivity import PASSIVITY_FIELDS
+from vicmpc.common.trace import tick_fields
 from vicmpc.services.loop.inbox import QUEUE
 
 from .support.loop import in_process_loop

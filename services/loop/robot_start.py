@@ -18,8 +18,9 @@ import numpy as np
 
 from vicmpc.common import protocol as P
 from vicmpc.common.kref import TimedSchedule
-from vicmpc.common.loopcore import LoopCore, make_strategy, tick_fields
+from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.strategies import MpcStrategy, Plan
+from vicmpc.common.trace import tick_fields
 
 from .realtime import RingStats
 

@@ -24,9 +24,10 @@ from dataclasses import replace
 import numpy as np
 
 from vicmpc.common.errors import GainError
-from vicmpc.common.loopcore import TickResult, tick_fields
+from vicmpc.common.loopcore import TickResult
 from vicmpc.common.safety import stop_torque
 from vicmpc.common.strategies import Gains, MpcStrategy
+from vicmpc.common.trace import tick_fields
 
 from .approach import Approach
 from .robot_start import restart_core

@@ -37,10 +37,11 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from vicmpc.common.loopcore import TickResult, tick_fields
+from vicmpc.common.loopcore import TickResult
 from vicmpc.common.mpc import MpcController, build_problem
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
+from vicmpc.common.trace import tick_fields
 
 from ..loop.arguments import SPIN
 from ..loop.arguments import parser as loop_parser
