@@ -38,6 +38,7 @@ class KernelPassivity:
     def __init__(self, kernel: TickKernel, dt: float):
         self.kernel = kernel
         self.dt = float(dt)
+        self._fields = kernel.passivity[:len(PASSIVITY_FIELDS)]  # the slots before S
 
     def mark_switch(self) -> None:
         """The next tick's gains come from a newly switched-in strategy."""
@@ -45,7 +46,7 @@ class KernelPassivity:
 
     def fields(self) -> dict[str, float]:
         """This tick's :data:`~.passivity.PASSIVITY_FIELDS`."""
-        return dict(zip(PASSIVITY_FIELDS, self.kernel.passivity.tolist(), strict=False))
+        return dict(zip(PASSIVITY_FIELDS, self._fields.tolist(), strict=True))
 
     def __getattr__(self, name: str) -> float:
         try:

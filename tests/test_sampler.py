@@ -2,6 +2,9 @@
 for byte the generic encoder's, through pushes, a new K_ref schedule, a strategy switch, a
 safety stop and its recovery, a reset; and refused where the kernel does not hold a value."""
 
+from dataclasses import replace
+
+import msgpack
 import numpy as np
 import pytest
 
@@ -65,6 +68,8 @@ def test_the_sampler_s_samples_are_the_generic_encoder_s_byte_for_byte():
         # the sampler packed every control tick but the first of each run (learnt from its
         # generic sample); the stop's 50 ticks are generic
         assert packed == [599 + 150] and fast.sampler.packed == 199
+        assert fast._samples_status() == {"packer": "kernel", "from_kernel": 199}
+        assert generic._samples_status() == {"packer": "generic", "from_kernel": 0}
         assert fast.safety.counts == generic.safety.counts == {"joint_velocity": 1}
         assert fast.scenario.name == "paper-fr3"
 
@@ -85,8 +90,20 @@ def test_a_layout_whose_kernel_field_is_not_the_kernel_s_is_refused():
         assert sampler.encode(loop.seq + 1, loop.plant_state.t, reordered) is None
         assert sampler.encode(loop.seq + 1, loop.plant_state.t,
                               {**others, "v": np.zeros(3)}) is None
+        # a control tick's sample that does not fit goes the generic way and is learnt from
+        core = loop.core
+        core.prepare(loop.plant_state)  # a tick's work up to its sample, as the tick does it
+        done = core.act(loop.plant_state)
+        odd = replace(done, gains=replace(done.gains, v=np.zeros(3)))
+        before = sampler.packed
+        loop._publish_control_state(odd, np.zeros(6))
+        assert sampler.packed == before and sampler.ready and not sampler.refused
+        assert msgpack.unpackb(loop._outgoing[0])["v"] == np.zeros(3).tobytes()
+        assert sampler.encode(loop.seq + 1, loop.plant_state.t, others) is None  # v is 6 again
         # a value that is not what the kernel holds: the layout is refused
         fields["x_err"] = fields["x_err"] + 1e-12
-        sampler._names = None
         assert not sampler.learn((loop_fields, fields)) and sampler.refused
+        assert not sampler.ready  # the layout it had is dropped too
+        loop.tick()  # packed by the generic encoder, and not learnt again
         assert not sampler.ready
+        assert loop._samples_status() == {"packer": "refused", "from_kernel": 1}  # this test's

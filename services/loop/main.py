@@ -172,6 +172,16 @@ class LoopService(Commands, Inputs, Pacing, Samples, Ticks):
         return strategy
 
     # -- outputs --------------------------------------------------------------------------
+    def _samples_status(self) -> dict:
+        """How the control ticks' samples were packed since the last reset (:mod:`.sampler`):
+        ``kernel`` from its arrays, ``generic`` without a sampler, ``refused`` where the
+        kernel's arrays did not hold a sample's values (every sample then generic)."""
+        sampler = self.sampler
+        if sampler is None:
+            return {"packer": "generic", "from_kernel": 0}
+        return {"packer": "refused" if sampler.refused else "kernel",
+                "from_kernel": sampler.packed}
+
     def _publish_status(self) -> None:
         self.status_seq += 1
         strategy = self.strategy
@@ -192,6 +202,7 @@ class LoopService(Commands, Inputs, Pacing, Samples, Ticks):
             "period_us": self.periods.summary(),
             "state_to_gains_ms": self.latency.summary(scale=1e3),
             "plan_check_us": self.inbox.check_cost(),
+            "samples": self._samples_status(),
             "watchdog": getattr(strategy, "state", "n/a"),
             "watchdog_transitions": len(getattr(strategy, "transitions", [])),
             **self._safety_status(),

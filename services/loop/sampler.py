@@ -9,7 +9,8 @@ those fields to the kernel's memory (only where the value packed equals the kern
 bit for bit) and joins, per tick, their bytes with the other fields' (the loop's scalars, the
 wrenches, the gains' v and ξ, the passivity terms), byte for byte the generic encoder's
 payload. A sample whose other fields differ in names or order from the layout's, or an array
-among them of another size or dtype, is left to the generic path (``encode`` returns None).
+among them of another size or dtype, is left to the generic path (``encode`` returns None),
+and the sampler learns the layout again from it.
 """
 
 from __future__ import annotations
@@ -55,19 +56,22 @@ class Sampler:
         """Learn the layout of a sample the generic encoder packed from ``groups`` (in order)
         at this tick; False (and ``refused``) where a kernel field's value is not the
         kernel's array, bit for bit, or a field is not of a kind packed as it is."""
+        self._names = None  # not ready until this layout stands
         names = [name for fields in groups for name in fields]
         values = [value for fields in groups for value in fields.values()]
         pack = self._packer.pack
         template: list = [self._packer.pack_map_header(len(HEADER) + len(names)) +
                           pack("schema") + pack(SCHEMA) + pack("seq"), None, pack("t"), None,
                           pack("sender") + pack(self.sender)]
-        slots: list[tuple[int, Any]] = []  # (index in the template, what fills it)
+        # (index in the template, the range of the other fields that fills it, how)
+        slots: list[tuple[int, int, int, _ScalarRun | _ArraySlot]] = []
         others: list[str] = []
         run: list[str] = []  # the current run of other scalar fields
 
         def close_run() -> None:
             if run:
-                slots.append((len(template), _ScalarRun(tuple(run), pack)))
+                start = len(others) - len(run)
+                slots.append((len(template), start, len(others), _ScalarRun(tuple(run), pack)))
                 template.append(None)
                 run.clear()
 
@@ -82,20 +86,21 @@ class Sampler:
                 close_run()
                 template += [pack(name) + bin_header(array.nbytes), array]
                 continue
-            others.append(name)
             if type(value) is np.ndarray:
                 if value.dtype != WIRE_FLOAT or not value.flags.c_contiguous:
                     self.refused = True
                     return False
                 close_run()
+                others.append(name)
                 template.append(pack(name) + bin_header(value.nbytes))
-                slots.append((len(template), _ArraySlot(value.nbytes)))
+                slots.append((len(template), len(others) - 1, len(others),
+                              _ArraySlot(value.nbytes)))
                 template.append(None)
             else:
+                others.append(name)
                 run.append(name)
         close_run()
         self._template, self._slots, self._names = template, slots, tuple(others)
-        self._runs = _index_runs(slots)
         return True
 
     def encode(self, seq: int, t: float, others: dict[str, Any]) -> bytes | None:
@@ -107,8 +112,8 @@ class Sampler:
         pack = self._packer.pack
         parts = self._template
         parts[1], parts[3] = pack(int(seq)), pack(float(t))
-        for (index, slot), (start, end) in zip(self._slots, self._runs, strict=True):
-            piece = slot.piece(values, start, end)
+        for index, start, end, slot in self._slots:
+            piece = slot.piece(values[start:end])
             if piece is None:
                 return None
             parts[index] = piece
@@ -130,8 +135,8 @@ class _ScalarRun:
         self.skip = 1 if len(self.pairs) < 16 else 3  # fixarray, or array 16
         self.pack = pack
 
-    def piece(self, values: list, start: int, end: int) -> bytes | None:
-        self.pairs[1::2] = values[start:end]
+    def piece(self, values: list) -> bytes | None:
+        self.pairs[1::2] = values
         try:
             return self.pack(self.pairs)[self.skip:]
         except TypeError:  # a value the packer does not take (the generic encoder converts)
@@ -144,19 +149,10 @@ class _ArraySlot:
     def __init__(self, nbytes: int):
         self.nbytes = nbytes
 
-    def piece(self, values: list, start: int, end: int) -> np.ndarray | None:
-        value = values[start]
+    def piece(self, values: list) -> np.ndarray | None:
+        (value,) = values
         if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
                 value.nbytes != self.nbytes:
             return None
         return value
 
-
-def _index_runs(slots: list) -> list[tuple[int, int]]:
-    """The range of ``names`` (the other fields) each slot fills, in order."""
-    ranges, start = [], 0
-    for _, slot in slots:
-        width = len(slot.pairs) // 2 if isinstance(slot, _ScalarRun) else 1
-        ranges.append((start, start + width))
-        start += width
-    return ranges

@@ -37,13 +37,14 @@ class Samples:
 
     def _publish_control_state(self, tick: TickResult, wrench: np.ndarray) -> None:
         """A control tick's state sample (:meth:`_publish_state`), packed by the sampler from
-        the kernel's arrays once it has learnt the layout from a generic one."""
+        the kernel's arrays once it has learnt the layout from a generic one (learnt again
+        from any control tick's sample that did not fit it)."""
         sampler = self.sampler
         if sampler is not None and sampler.ready and \
                 self._publish_sample(self._sample_fields(tick, wrench)):
             return
         self._publish_state(tick_fields(self.core, self.plant_state, tick, wrench), solve=False)
-        if sampler is not None and not sampler.ready and not sampler.refused:
+        if sampler is not None and not sampler.refused:  # (again) from this sample
             sampler.learn(self._encoded)
 
     def _sample_fields(self, tick: TickResult, wrench: np.ndarray) -> dict:
