@@ -26,10 +26,14 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import GainError
+
+if TYPE_CHECKING:
+    from .safety import GainLimits
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,13 @@ class Modes:
     def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """K(v) and D(ξ, v) in this basis (eq. 8, 9), new arrays (m, m)."""
         return stiffness(self.H, v), damping(self.H, v, xi)
+
+    def bounded_gains(self, v: np.ndarray, xi: np.ndarray,
+                      limits: GainLimits) -> tuple[np.ndarray, np.ndarray, str]:
+        """:meth:`gains` and the bound of ``limits`` they are not shown to hold
+        (:meth:`.safety.GainLimits.exceeded`: ``"k_max"``, ``"d_max"`` or ``""``)."""
+        K, D = self.gains(v, xi)
+        return K, D, limits.exceeded(K, D)
 
 
 def _inertia_factor(Lambda: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

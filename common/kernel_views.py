@@ -10,6 +10,7 @@ import numpy as np
 
 from .diagonalisation import Modes
 from .passivity import PASSIVITY_FIELDS
+from .safety import GainLimits
 from .tick import CONSTANTS, TickKernel
 
 
@@ -21,6 +22,12 @@ class KernelModes(Modes):
 
     def gains(self, v: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.kernel.modal_gains(self.H, v, xi)
+
+    def bounded_gains(self, v: np.ndarray, xi: np.ndarray,
+                      limits: GainLimits) -> tuple[np.ndarray, np.ndarray, str]:
+        K, D, k_load, d_load = self.kernel.bounded_gains(self.H, v, xi, limits.k_scale,
+                                                         limits.d_scale)
+        return K, D, limits.judge(k_load, d_load)
 
 
 class KernelPassivity:

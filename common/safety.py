@@ -171,9 +171,15 @@ class GainLimits:
 
     def exceeded(self, K: np.ndarray, D: np.ndarray) -> str:
         """``"k_max"`` or ``"d_max"`` where a bound is not shown to hold, else ``""``."""
-        if not self._load(K, self.k_scale) <= 1.0:
+        return self.judge(self._load(K, self.k_scale), self._load(D, self.d_scale))
+
+    @staticmethod
+    def judge(k_load: float, d_load: float) -> str:
+        """:meth:`exceeded` from the loads of K and D (the tick kernel computes them with the
+        gains, :meth:`.tick.TickKernel.bounded_gains`)."""
+        if not k_load <= 1.0:
             return "k_max"
-        if not self._load(D, self.d_scale) <= 1.0:
+        if not d_load <= 1.0:
             return "d_max"
         return ""
 

@@ -224,18 +224,20 @@ class MpcStrategy:
             return None
         index = max(index, 0)
         v, xi = plan.v[index], plan.xi[index]
-        K, D = modes.gains(v, xi)
-        g = Gains(K, D, v, xi, "plan")
-        if self._checked[0] is not plan or self._checked[1] != index:
-            verify = getattr(plan, "verify", None)  # a Solution has none: solved here
-            reason = (verify(index) if verify is not None else None) or (
-                self.limits.exceeded(g.K, g.D) if self.limits is not None else None)
-            if reason:
-                self.rejections[f"gains:{reason}"] += 1
-                self.plan = None
-                return None
-            self._checked = (plan, index)
-        return g
+        if self._checked[0] is plan and self._checked[1] == index:
+            return Gains(*modes.gains(v, xi), v, xi, "plan")
+        verify = getattr(plan, "verify", None)  # a Solution has none: solved here
+        reason = verify(index) if verify is not None else None
+        if not reason and self.limits is not None:
+            K, D, reason = modes.bounded_gains(v, xi, self.limits)
+        elif not reason:
+            K, D = modes.gains(v, xi)
+        if reason:
+            self.rejections[f"gains:{reason}"] += 1
+            self.plan = None
+            return None
+        self._checked = (plan, index)
+        return Gains(K, D, v, xi, "plan")
 
     def gains(self, t: float, modes: Modes, K_ref: np.ndarray) -> Gains:
         if self.plan is not None:

@@ -535,6 +535,19 @@ int vicmpc_tick_modes_stack(vicmpc_tick *c) {
 
 /* ---- eq. 8 and 9: K(v) = H diag(v) Hᵀ, D(ξ, v) = 2 H diag(ξ ⊙ √v) Hᵀ (diagonalisation.py) -- */
 
+/* The largest row sum of |S A S|, S = diag(scale) (safety.GainLimits); NaN where A has one. */
+static double scaled_load(const double *A, const double *scale, int m) {
+    double most = 0.0;
+    for (int i = 0; i < m; i++) {
+        double row = 0.0;
+        for (int j = 0; j < m; j++) row += fabs(A[i * m + j]) * scale[j];
+        row *= scale[i];
+        if (isnan(row)) return row;  /* as numpy's max: a bound not shown to hold */
+        if (row > most) most = row;
+    }
+    return most;
+}
+
 int vicmpc_tick_modal_gains(vicmpc_tick *c) {
     const int m = c->m;
     double Hv[MMAX * MMAX], Hw[MMAX * MMAX];
@@ -545,6 +558,8 @@ int vicmpc_tick_modal_gains(vicmpc_tick *c) {
         }
     matmul_nt(Hv, c->gain_H, c->gain_K, m, m, m);
     matmul_nt(Hw, c->gain_H, c->gain_D, m, m, m);
+    c->gain_load[0] = scaled_load(c->gain_K, c->gain_k_scale, m);
+    c->gain_load[1] = scaled_load(c->gain_D, c->gain_d_scale, m);
     return VICMPC_TICK_OK;
 }
 

@@ -100,6 +100,9 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("gain_H", "double*", ("m", "m")), ("gain_v", "double*", ("m",)),
     ("gain_xi", "double*", ("m",)), ("gain_K", "double*", ("m", "m")),
     ("gain_D", "double*", ("m", "m")),
+    # and the loads of K and D against safety.GainLimits' scales (k_load, d_load)
+    ("gain_k_scale", "double*", ("m",)), ("gain_d_scale", "double*", ("m",)),
+    ("gain_load", "double*", (2,)),
     # inputs of command: the gains
     ("K_d", "double*", ("m", "m")), ("D_d", "double*", ("m", "m")),
     # outputs of command and observe, and the guard's and the observer's state
@@ -275,6 +278,15 @@ class TickKernel:
         self.gain_H[...], self.gain_v[...], self.gain_xi[...] = H, v, xi
         self._modal_gains(self._address)
         return self.gain_K.copy(), self.gain_D.copy()
+
+    def bounded_gains(self, H: np.ndarray, v: np.ndarray, xi: np.ndarray, k_scale: np.ndarray,
+                      d_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """:meth:`modal_gains` and the loads of K and D for the scales of
+        :class:`.safety.GainLimits` (its ``_load``, to round-off; NaN stays NaN)."""
+        self.gain_k_scale[...], self.gain_d_scale[...] = k_scale, d_scale
+        K, D = self.modal_gains(H, v, xi)
+        k_load, d_load = self.gain_load.tolist()
+        return K, D, k_load, d_load
 
     def command(self) -> int:
         """Eq. 3 with ``K_d``, ``D_d`` into ``tau``, then the guards; returns the guard bits

@@ -3,9 +3,12 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
+from vicmpc.common import tick
 from vicmpc.common.diagonalisation import ModeTracker, stiffness
 from vicmpc.common.dynamics import TaskSpace
+from vicmpc.common.kernel_views import KernelModes
 from vicmpc.common.safety import GainLimits, SafetySettings
 from vicmpc.common.solution import Solution
 from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan, refusal
@@ -140,6 +143,26 @@ def test_an_element_past_the_gain_bounds_drops_the_plan_and_is_counted():
     assert limits.exceeded(stiffness(modes.H, plan.v[first_held]), np.zeros((2, 2))) == "k_max"
     assert all(limits.exceeded(g.K, g.D) == "" for g in applied)  # nothing past was applied
     assert s.rejections == {"gains:k_max": 1} and s.plan is None
+
+
+@pytest.mark.skipif(not tick.available(), reason="no C compiler for the tick kernel")
+def test_kernel_modes_bound_the_gains_as_numpy_modes_do():
+    limits = GainLimits.for_task(TaskSpace(translation_axes=(0, 1), orientation=False),
+                                 SafetySettings(k_max_translation=400.0))
+    numpy_modes = _modes()
+    kernel_modes = KernelModes(H=numpy_modes.H, v=numpy_modes.v, kernel=tick.TickKernel(2, 2))
+    plan = _plan()
+    runs = []
+    for modes in (numpy_modes, kernel_modes):
+        s = MpcStrategy(xi_ref=np.full(2, 0.7), limits=limits)
+        s.accept(plan)
+        runs.append(([s.gains(0.1 * i + 0.01, modes, K_REF) for i in range(5)], s.rejections))
+    (numpy_gains, numpy_rejections), (kernel_gains, kernel_rejections) = runs
+    assert [g.source for g in kernel_gains] == [g.source for g in numpy_gains]
+    assert kernel_rejections == numpy_rejections == {"gains:k_max": 1}
+    for a, b in zip(kernel_gains, numpy_gains, strict=True):
+        np.testing.assert_allclose(a.K, b.K, rtol=1e-13)
+        np.testing.assert_allclose(a.D, b.D, rtol=1e-13)
 
 
 def test_prepare_makes_a_plans_first_later_check_between_ticks():

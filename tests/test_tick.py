@@ -16,7 +16,7 @@ from vicmpc.common.errors import GainError
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.plant import MujocoPlant, PlantState
-from vicmpc.common.safety import Reflexes
+from vicmpc.common.safety import GainLimits, Reflexes, SafetySettings
 from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.simulator import run
 from vicmpc.services.loop.approach import Approach
@@ -238,6 +238,26 @@ def test_kernel_gains_are_eq_8_and_9_to_round_off():
         again = kernel.modal_gains(H, v, 2 * xi)
         assert not np.shares_memory(again[1], D)  # new arrays: gains are held across ticks
         np.testing.assert_array_equal(again[0], K)
+
+
+def test_kernel_gain_loads_are_the_gershgorin_bound_of_the_gain_limits():
+    kernel = tick.TickKernel(7, 6)
+    rng = np.random.default_rng(5)
+    limits = GainLimits.for_task(make_scenario("paper-fr3-contact").task, SafetySettings())
+    verdicts = set()
+    for _ in range(40):
+        H = rng.normal(size=(6, 6)) * rng.uniform(0.02, 0.6)
+        v, xi = rng.uniform(1.0, 3000.0, 6), rng.uniform(0.1, 20.0, 6)
+        K, D, k_load, d_load = kernel.bounded_gains(H, v, xi, limits.k_scale, limits.d_scale)
+        for A, scale, load in ((K, limits.k_scale, k_load), (D, limits.d_scale, d_load)):
+            rows = [sum(abs(A[i, j]) * scale[i] * scale[j] for j in range(6)) for i in range(6)]
+            assert load == pytest.approx(max(rows), rel=1e-13)
+        verdicts.add(GainLimits.judge(k_load, d_load))
+        assert GainLimits.judge(k_load, d_load) == limits.exceeded(K, D)
+    assert verdicts == {"", "k_max", "d_max"}  # the draws reach each verdict
+    v[2] = np.nan
+    *_, k_load, d_load = kernel.bounded_gains(H, v, xi, limits.k_scale, limits.d_scale)
+    assert np.isnan(k_load) and GainLimits.judge(k_load, d_load) == "k_max"
 
 
 def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
