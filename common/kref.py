@@ -137,12 +137,13 @@ class TimedSchedule:
             chosen = k
         return chosen
 
-    def _entry(self, t: float) -> Entry:
+    def entry(self, t: float) -> Entry:
+        """The entry in force at t (the same object for as long as it is held)."""
         return self._entries[self._index(t)]
 
     def at(self, t: float) -> np.ndarray:
         """K_ref(t) (m, m)."""
-        start, _, schedule = self._entry(t)
+        start, _, schedule = self.entry(t)
         return evaluate(schedule, t - start)
 
     def at_many(self, times: np.ndarray) -> np.ndarray:
@@ -156,11 +157,11 @@ class TimedSchedule:
 
     def _spans(self, times: np.ndarray):
         """(first, end, start time, schedule) of the runs of ``times`` one entry governs."""
-        ids = [self._entry(float(t)) for t in (times[0], times[-1])]
+        ids = [self.entry(float(t)) for t in (times[0], times[-1])]
         if ids[0] is ids[1]:  # the usual case: one schedule over the whole horizon
             yield 0, len(times), ids[0][0], ids[0][2]
             return
-        entries = [self._entry(float(t)) for t in times]
+        entries = [self.entry(float(t)) for t in times]
         lo = 0
         for hi in range(1, len(times) + 1):
             if hi == len(times) or entries[hi] is not entries[lo]:
@@ -169,7 +170,7 @@ class TimedSchedule:
 
     def id_at(self, t: float) -> int:
         """id of the schedule in force at t (0 for the initial one)."""
-        return self._entry(t)[1]
+        return self.entry(t)[1]
 
     # -- the wire form (the loop's settings reply) -------------------------------------------
     def to_wire(self) -> list[dict[str, Any]]:

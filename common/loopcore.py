@@ -22,6 +22,7 @@ from .plant import PlantState
 from .references import SinusoidalPose
 from .safety import Reflexes
 from .scenarios import Scenario
+from .schedules import Sinusoid, evaluate
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
 from .tick import CONSTANTS as TICK
 from .tick import SINGULAR_INERTIA, tick_kernel
@@ -96,6 +97,7 @@ class LoopCore:
         self.K_ref = None
         self.gains: Gains | None = None  #: the gains of the last tick
         self._kernel_reference = None  # the reference the kernel was last given
+        self._kernel_kref = None  # the store's entry the kernel was last given
         self.reflexes: Reflexes | None = None
         self._past_limit = False  # the kernel's test of the reflexes' limits, this tick
         self.monitor = (PassivityMonitor(robot.dt) if self.kernel is None else
@@ -238,22 +240,43 @@ class LoopCore:
         Raises:
             GainError: with a K_ref that is not SPD.
         """
-        K_ref = self.kref.at(t)
         k = self.kernel
         if k is None or self.tracker.H is None:  # the first slots come from the task axes
+            K_ref = self.kref.at(t)
             modes = self.tracker.update(self.state.Lambda, K_ref)
             if k is not None:  # the kernel continues from these (and holds them for samples)
                 k.H[:], k.v[:], k.K_ref[...] = modes.H, modes.v, K_ref
         else:
-            k.K_ref[...] = K_ref
+            self._reference_stiffness(t)
             status = k.modes()
             if status != TICK["OK"]:
                 raise GainError(_SINGULAR if status == TICK["SINGULAR"] else
                                 "K is not positive definite (its transformed eigenvalues are "
                                 "not all > 0)")
+            K_ref = k.K_ref.copy()
             modes = KernelModes(H=k.H.copy(), v=k.v.copy(), kernel=k)
         self.K_ref, self.modes = K_ref, modes
         return modes
+
+    def _reference_stiffness(self, t: float) -> None:
+        """K_ref(t) into the kernel, or left to its ``modes`` where the schedule in force is a
+        sinusoid (given again whenever another entry of the store is in force)."""
+        k = self.kernel
+        c = k.context
+        entry = self.kref.entry(t)
+        start, _, schedule = entry
+        if entry is not self._kernel_kref:
+            self._kernel_kref = entry
+            sinusoid = isinstance(schedule, Sinusoid)
+            if sinusoid:
+                k.kref_offset[...], k.kref_amplitude[...] = schedule.offset, schedule.amplitude
+                k.kref_omega[...], k.kref_phase[...] = schedule.omega, schedule.phase
+                c.kref_uniform = int(schedule.argument is not None)
+            c.kref_sinusoid = int(sinusoid)
+        if c.kref_sinusoid:
+            c.kref_t = t - start
+        else:
+            k.K_ref[...] = evaluate(schedule, t - start)
 
     def command(self, plant: PlantState, gains: Gains) -> np.ndarray:
         """τ of eq. 3 for the gains, after the guards (n,) [Nm]."""

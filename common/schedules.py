@@ -99,11 +99,11 @@ class Sinusoid:
             if arr.ndim == 0 and name != "amplitude":
                 arr = np.full((m, m), float(arr))
             object.__setattr__(self, name, as_matrix(arr, m, f"sinusoid.{name}"))
-        # one ω and one phase for every entry (the usual case): one sine per instant, the
-        # same one each entry's would be
+        # ``argument``: (ω, φ) where every entry has the same (the usual case), else None:
+        # then one sine per instant, the same one each entry's would be
         uniform = bool(np.all(self.omega == self.omega.flat[0]) and
                        np.all(self.phase == self.phase.flat[0]))
-        object.__setattr__(self, "_argument", (float(self.omega.flat[0]),
+        object.__setattr__(self, "argument", (float(self.omega.flat[0]),
                                                float(self.phase.flat[0])) if uniform else None)
 
 
@@ -172,8 +172,8 @@ def evaluate(schedule: Schedule, t: float) -> np.ndarray:
         case Constant(K=K):
             return K.copy()
         case Sinusoid(offset=o, amplitude=a, omega=w, phase=ph):
-            if schedule._argument is not None:
-                w, ph = schedule._argument
+            if schedule.argument is not None:
+                w, ph = schedule.argument
             return o + a * np.sin(w * t + ph)
         case Steps(times=times, values=values):
             k = int(np.searchsorted(times, t, side="right")) - 1

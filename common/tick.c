@@ -519,7 +519,22 @@ int vicmpc_tick_dynamics(vicmpc_tick *c) {
     return status;
 }
 
-int vicmpc_tick_modes(vicmpc_tick *c) { return modes(c); }
+/* schedules.evaluate of a Sinusoid: offset + amplitude ⊙ sin(ω ⊙ t + φ), entry-wise (one sine
+ * where every entry has the same ω and φ) */
+static void sinusoidal_stiffness(vicmpc_tick *c) {
+    const int mm = c->m * c->m;
+    const double t = c->kref_t;
+    double s = sin(c->kref_omega[0] * t + c->kref_phase[0]);
+    for (int i = 0; i < mm; i++) {
+        if (!c->kref_uniform) s = sin(c->kref_omega[i] * t + c->kref_phase[i]);
+        c->K_ref[i] = c->kref_offset[i] + c->kref_amplitude[i] * s;
+    }
+}
+
+int vicmpc_tick_modes(vicmpc_tick *c) {
+    if (c->kref_sinusoid) sinusoidal_stiffness(c);
+    return modes(c);
+}
 
 int vicmpc_tick_modes_stack(vicmpc_tick *c) {
     const int m = c->m, mm = m * m;

@@ -87,6 +87,11 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("ref_phase", "double*", (3,)), ("ref_rate", "double*", (3,)),
     ("ref_curvature", "double*", (3,)),
     ("K_ref", "double*", ("m", "m")),
+    # a sinusoidal K_ref(t) (schedules.Sinusoid) that modes evaluates at ``kref_t`` into K_ref
+    # where ``kref_sinusoid`` is set (``kref_uniform``: every entry has entry 0's ω and φ)
+    ("kref_sinusoid", "int", ()), ("kref_uniform", "int", ()), ("kref_t", "double", ()),
+    ("kref_offset", "double*", ("m", "m")), ("kref_amplitude", "double*", ("m", "m")),
+    ("kref_omega", "double*", ("m", "m")), ("kref_phase", "double*", ("m", "m")),
     # the rotation maps, computed in the kernel: A = Jlog₃(R_refᵀR), Ȧ, J_body = Rᵀ J_ω, ω_b, log₃
     ("A", "double*", (3, 3)), ("dA", "double*", (3, 3)), ("J_body", "double*", (3, "n")),
     ("omega_body", "double*", (3,)), ("rotation_error", "double*", (3,)),
@@ -260,8 +265,9 @@ class TickKernel:
         return status
 
     def modes(self) -> int:
-        """Eq. 6 for (Λ, K_ref), continuing the slots of ``H``; returns OK, SINGULAR or
-        NOT_SPD (CONSTANTS)."""
+        """Eq. 6 for (Λ, K_ref), continuing the slots of ``H`` (K_ref first evaluated at
+        ``kref_t`` where ``kref_sinusoid`` is set); returns OK, SINGULAR or NOT_SPD
+        (CONSTANTS)."""
         return self._modes(self._address)
 
     def modes_stack(self) -> int:

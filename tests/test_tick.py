@@ -13,11 +13,13 @@ from vicmpc.common import tick
 from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
+from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.plant import MujocoPlant, PlantState
 from vicmpc.common.safety import GainLimits, Reflexes, SafetySettings
 from vicmpc.common.scenarios import make_scenario
+from vicmpc.common.schedules import Sinusoid, Table
 from vicmpc.common.simulator import run
 from vicmpc.services.loop.approach import Approach
 
@@ -108,6 +110,42 @@ def test_the_kernel_follows_a_reference_replaced_in_the_scenario():
             np.testing.assert_allclose(getattr(cores[1].state, field),
                                        getattr(cores[0].state, field), rtol=1e-10,
                                        atol=1e-10, err_msg=f"{field} at tick {k}")
+
+
+def test_the_kernel_evaluates_the_stiffness_schedule_in_force():
+    """A sinusoidal K_ref(t) is evaluated by the kernel (one ω and φ, or one per entry), any
+    other schedule in Python, as the store's entry in force changes (schedules added, one
+    dropped): K_ref, v_ref and H stay numpy's throughout."""
+    scenario = make_scenario("paper-fr3-contact")
+    m = scenario.task.m
+    cores = [LoopCore(scenario, make_strategy("naive", scenario),
+                      kref=TimedSchedule(scenario.schedule), compiled=compiled)
+             for compiled in (False, True)]
+    assert scenario.schedule.argument is not None  # the scenario's: one ω and φ
+    offset = np.diag([800.0, 900.0, 1000.0, 40.0, 50.0, 60.0])
+    per_entry = Sinusoid(offset=offset, amplitude=np.diag([300.0, 200.0, 100.0, 5.0, 6.0, 7.0]),
+                         omega=np.linspace(1.0, 3.0, m * m).reshape(m, m), phase=0.3)
+    assert per_entry.argument is None
+    table = Table(times=[0.0, 0.1], values=[offset, 2 * offset])
+    for core in cores:
+        table_id = core.kref.add(0.13, table)
+        core.kref.add(0.26, per_entry)
+    kernel = cores[1].kernel
+    in_kernel = []
+    for k, state in enumerate(_random_states(scenario, 30, seed=8)):
+        if k == 25:  # the per-entry sinusoid dropped: the table is in force again
+            for core in cores:
+                core.kref.drop(3 - table_id)
+        for core in cores:
+            core.prepare(state)
+        in_kernel.append(bool(kernel.context.kref_sinusoid))
+        np.testing.assert_allclose(cores[1].K_ref, cores[0].K_ref, rtol=1e-13,
+                                   err_msg=f"K_ref at tick {k}")
+        np.testing.assert_allclose(cores[1].modes.v, cores[0].modes.v, rtol=1e-10)
+        np.testing.assert_allclose(cores[1].modes.H, cores[0].modes.H, rtol=1e-9, atol=1e-10)
+    # t = 0.013 k: the scenario's sinusoid to 0.13 s, the table to 0.26 s, the per-entry
+    # sinusoid until its drop at tick 25; the first tick's K_ref is Python's (its first slots)
+    assert in_kernel == [False] + [True] * 9 + [False] * 10 + [True] * 5 + [False] * 5
 
 
 def _assert_same_passivity(compiled, reference) -> None:
