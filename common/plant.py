@@ -14,6 +14,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from .errors import ModelError
 from .robot import EE_SITE, RobotModel
 
 
@@ -71,6 +72,10 @@ class MujocoPlant:
         if not friction:
             self.model.dof_damping[:] = 0.0
             self.model.dof_frictionloss[:] = 0.0
+        if self.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+            raise ModelError(f"{robot.path.name} integrates with RK4, which MuJoCo cannot step "
+                             "in two halves (how a wrench is applied): choose implicitfast, "
+                             "implicit or Euler")
         self.data = mujoco.MjData(self.model)
         self.n = int(self.model.nv)
         self.dt = float(self.model.opt.timestep)
@@ -82,13 +87,17 @@ class MujocoPlant:
         self._tau = np.zeros(self.n)
         self._pushed = False  # whether qfrc_applied holds a wrench
         self._pushing = False  # whether the wrench to apply is nonzero
-        self.data.qpos[:] = q0
-        self.data.qvel[:] = np.zeros(self.n) if qd0 is None else qd0
-        mujoco.mj_forward(self.model, self.data)
+        d = self.data
+        # views of the data's arrays, taken once (each attribute read makes a new view)
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._qfrc_applied = d.qfrc_applied
+        self._qpos[:] = q0
+        self._qvel[:] = np.zeros(self.n) if qd0 is None else qd0
+        mujoco.mj_forward(self.model, d)
 
     def state(self) -> PlantState:
-        d = self.data
-        return PlantState(t=float(d.time), q=d.qpos.copy(), qd=d.qvel.copy(), tau=self._tau.copy())
+        return PlantState(t=float(self.data.time), q=self._qpos.copy(), qd=self._qvel.copy(),
+                          tau=self._tau.copy())
 
     @property
     def applied_wrench(self) -> np.ndarray:
@@ -113,16 +122,19 @@ class MujocoPlant:
     def step(self, tau: np.ndarray) -> PlantState:
         m, d = self.model, self.data
         self._tau = tau = np.array(tau, dtype=float)
-        d.ctrl[:] = tau
+        self._ctrl[:] = tau
         if self._pushing:
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
+            # the step's first half computes the kinematics at the state stepped from, where
+            # the wrench's joint torques Jᵀ w are taken; the second half applies them
+            mujoco.mj_step1(m, d)
             mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._site)
-            d.qfrc_applied[:] = self._jac.T @ self._wrench
+            np.matmul(self._jac.T, self._wrench, out=self._qfrc_applied)
+            mujoco.mj_step2(m, d)
             self._pushed = True
-        elif self._pushed:
-            d.qfrc_applied[:] = 0.0
-            self._pushed = False
-        mujoco.mj_step(m, d)
+        else:
+            if self._pushed:
+                self._qfrc_applied[:] = 0.0
+                self._pushed = False
+            mujoco.mj_step(m, d)
         # τ is a new array each step (never changed in place), so the state may share it
-        return PlantState(float(d.time), d.qpos.copy(), d.qvel.copy(), tau)
+        return PlantState(float(d.time), self._qpos.copy(), self._qvel.copy(), tau)

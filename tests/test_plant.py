@@ -4,8 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from vicmpc.common.errors import ModelError
 from vicmpc.common.plant import MujocoPlant
-from vicmpc.common.robot import FR3_HOME
+from vicmpc.common.robot import FR3_HOME, load_robot, model_path
 
 
 def test_friction_switch(fr3):
@@ -26,6 +27,35 @@ def test_wrench_is_applied_as_jacobian_transpose(fr3):
     mujoco.mj_jacSite(plant.model, d, jp, jr, plant.model.site("ee").id)
     assert np.allclose(plant.data.qfrc_applied, np.vstack([jp, jr]).T @ wrench)
     assert np.array_equal(plant.applied_wrench, wrench)
+
+
+def test_a_pushed_step_is_one_mujoco_step_with_the_wrench_s_joint_torques(fr3):
+    """The emulator steps a pushed period in two halves; the state it reaches is, bit for
+    bit, one mj_step from the same state with Jᵀ w at that state applied."""
+    plant = MujocoPlant(fr3, FR3_HOME, friction=True)
+    wrench, tau = np.array([10.0, -5.0, 3.0, 0.5, 0.2, -0.1]), np.linspace(-2.0, 2.0, 7)
+    for _ in range(5):
+        plant.step(tau)  # moving, off the initial state
+    d = mujoco.MjData(plant.model)
+    d.qpos[:], d.qvel[:], d.time = plant.data.qpos, plant.data.qvel, plant.data.time
+    d.qacc_warmstart[:] = plant.data.qacc_warmstart
+    plant.set_wrench(wrench)
+    state = plant.step(tau)
+    mujoco.mj_forward(plant.model, d)
+    jac = np.zeros((6, 7))
+    mujoco.mj_jacSite(plant.model, d, jac[:3], jac[3:], plant.model.site("ee").id)
+    d.ctrl[:], d.qfrc_applied[:] = tau, jac.T @ wrench
+    mujoco.mj_step(plant.model, d)
+    assert np.array_equal(state.q, d.qpos) and np.array_equal(state.qd, d.qvel)
+
+
+def test_a_model_integrated_with_rk4_is_refused(tmp_path):
+    source = model_path("mass1d").read_text()
+    assert 'integrator="implicitfast"' in source
+    path = tmp_path / "mass1d_rk4.xml"
+    path.write_text(source.replace('integrator="implicitfast"', 'integrator="RK4"'))
+    with pytest.raises(ModelError, match="RK4.*choose implicitfast"):
+        MujocoPlant(load_robot(str(path)), np.zeros(1))
 
 
 def test_gravity_compensated_arm_holds_still(fr3):
