@@ -17,7 +17,8 @@ from .diagonalisation import ModeTracker
 from .errors import GainError
 from .ocp import OcpProblem
 from .oscillator import modal_step_np, transition_np
-from .tick import CONSTANTS, STEPS_MAX, TickKernel, tick_kernel
+from .tick import TickKernel, tick_kernel
+from .tick_layout import CONSTANTS, STEPS_MAX
 
 
 @lru_cache(maxsize=8)

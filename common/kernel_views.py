@@ -11,7 +11,8 @@ import numpy as np
 from .diagonalisation import Modes
 from .passivity import PASSIVITY_FIELDS
 from .safety import GainLimits
-from .tick import CONSTANTS, TickKernel
+from .tick import TickKernel
+from .tick_layout import CONSTANTS
 
 
 @dataclass(frozen=True)

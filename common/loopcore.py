@@ -14,18 +14,18 @@ from .dynamics import PoseReference, TaskDynamics, TaskState
 from .errors import GainError, ScenarioError
 from .guards import TorqueGuard
 from .impedance import control_torque
+from .kernel_inputs import KernelInputs, configure
 from .kernel_views import KernelModes, KernelPassivity
 from .kref import TimedSchedule
 from .observer import MomentumObserver
 from .passivity import PassivityMonitor
 from .plant import PlantState
-from .references import SinusoidalPose
 from .safety import Reflexes
 from .scenarios import Scenario
-from .schedules import Sinusoid, evaluate
 from .strategies import ConstantStrategy, Gains, MpcStrategy, NaiveStrategy, Strategy
-from .tick import CONSTANTS as TICK
-from .tick import SINGULAR_INERTIA, tick_kernel
+from .tick import tick_kernel
+from .tick_layout import CONSTANTS as TICK
+from .tick_layout import SINGULAR_INERTIA
 
 STRATEGIES = ("constant", "naive", "mpc", *BASELINES)
 SOURCES = ("initial", "constant", "reference", "plan", "hold", "safety", *BASELINES)
@@ -89,40 +89,19 @@ class LoopCore:
         ).gravity
         self.guard = TorqueGuard(robot.tau_max, robot.tau_rate_max, robot.dt, last=g0)
         self.kernel = tick_kernel(robot.n, scenario.task.m) if compiled else None
+        self.inputs = KernelInputs(self.kernel) if self.kernel is not None else None
         if self.kernel is not None:
-            self._configure_kernel()
+            configure(self.kernel, scenario, self.dynamics, self.observer, self.guard)
         self.F_ext_hat = np.zeros(scenario.task.m)
         self.state = None
         self.modes = None
         self.K_ref = None
         self.gains: Gains | None = None  #: the gains of the last tick
-        self._kernel_reference = None  # the reference the kernel was last given
-        self._kernel_kref = None  # the store's entry the kernel was last given
         self.reflexes: Reflexes | None = None
         self._past_limit = False  # the kernel's test of the reflexes' limits, this tick
         self.monitor = (PassivityMonitor(robot.dt) if self.kernel is None else
                         KernelPassivity(self.kernel, robot.dt))
         self._attach(strategy)
-
-    def _configure_kernel(self) -> None:
-        k, c, scenario = self.kernel, self.kernel.context, self.scenario
-        task, guard = scenario.task, self.guard
-        c.translations = len(task.translation_axes)
-        c.orientation = int(task.orientation)
-        for i, axis in enumerate(task.translation_axes):
-            c.rows[i] = axis
-        if scenario.posture is not None:
-            c.posture = 1
-            c.posture_stiffness = scenario.posture.stiffness
-            c.posture_damping = scenario.posture.damping
-            k.q_nominal[:] = scenario.posture.q_nominal
-        c.dt = self.observer.dt
-        k.observer_gain[:] = self.observer.gain
-        k.tau_max[:] = guard.tau_max
-        k.rate_step[0] = guard.rate_max * guard.dt
-        k.tau_last[:] = guard.last
-        k.A[:] = np.eye(3)  # the orientation map without orientation coordinates
-        k.bind_terms(self.dynamics.arrays(), self.dynamics.support(), self.dynamics.data)
 
     def prepare(self, plant: PlantState):
         """Task state, K_ref(t) and modes at the plant's state; returns the task state.
@@ -202,24 +181,10 @@ class LoopCore:
         return state
 
     def _reference(self, t: float) -> PoseReference | None:
-        """x_ref(t), or None where the kernel evaluates it at t (a sinusoid it was given:
-        the scenario's reference is given again whenever it is another object)."""
-        source, k = self.scenario.reference, self.kernel
-        if k is None:
-            return source.at(t)
-        if source is not self._kernel_reference:
-            self._kernel_reference = source
-            sinusoid = isinstance(source, SinusoidalPose)
-            if sinusoid:
-                k.ref_p0[:], k.ref_amplitude[:] = source.position, source.amplitude
-                k.ref_omega[:], k.ref_phase[:] = source.omega, source.phase
-                k.ref_rate[:], k.ref_curvature[:] = source.rate, source.curvature
-                k.ref_rotation[...] = source.rotation
-            k.context.sinusoid = int(sinusoid)
-        if k.context.sinusoid:
-            k.context.t = t
-            return None
-        return source.at(t)
+        """x_ref(t), or None where the kernel evaluates it (:class:`.KernelInputs`)."""
+        if self.kernel is None:
+            return self.scenario.reference.at(t)
+        return self.inputs.reference(self.scenario.reference, t)
 
     def warm_caches(self) -> None:
         """Run eq. 2 again on the last tick's state, results unread (the same values land in
@@ -247,7 +212,7 @@ class LoopCore:
             if k is not None:  # the kernel continues from these (and holds them for samples)
                 k.H[:], k.v[:], k.K_ref[...] = modes.H, modes.v, K_ref
         else:
-            self._reference_stiffness(t)
+            self.inputs.stiffness(self.kref, t)
             status = k.modes()
             if status != TICK["OK"]:
                 raise GainError(_SINGULAR if status == TICK["SINGULAR"] else
@@ -257,26 +222,6 @@ class LoopCore:
             modes = KernelModes(H=k.H.copy(), v=k.v.copy(), kernel=k)
         self.K_ref, self.modes = K_ref, modes
         return modes
-
-    def _reference_stiffness(self, t: float) -> None:
-        """K_ref(t) into the kernel, or left to its ``modes`` where the schedule in force is a
-        sinusoid (given again whenever another entry of the store is in force)."""
-        k = self.kernel
-        c = k.context
-        entry = self.kref.entry(t)
-        start, _, schedule = entry
-        if entry is not self._kernel_kref:
-            self._kernel_kref = entry
-            sinusoid = isinstance(schedule, Sinusoid)
-            if sinusoid:
-                k.kref_offset[...], k.kref_amplitude[...] = schedule.offset, schedule.amplitude
-                k.kref_omega[...], k.kref_phase[...] = schedule.omega, schedule.phase
-                c.kref_uniform = int(schedule.argument is not None)
-            c.kref_sinusoid = int(sinusoid)
-        if c.kref_sinusoid:
-            c.kref_t = t - start
-        else:
-            k.K_ref[...] = evaluate(schedule, t - start)
 
     def command(self, plant: PlantState, gains: Gains) -> np.ndarray:
         """τ of eq. 3 for the gains, after the guards (n,) [Nm]."""

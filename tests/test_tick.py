@@ -1,7 +1,6 @@
 """The compiled tick (common/tick.c) against the numpy modules it mirrors, its generated
 boundary, and the per-tick outputs recorded before it existed (tests/data/tick_traces.npz)."""
 
-import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -9,38 +8,27 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from vicmpc.common import tick
+from vicmpc.common import tick, tick_layout
 from vicmpc.common.diagonalisation import damping, stiffness
 from vicmpc.common.dynamics import PoseReference, rotation_maps
 from vicmpc.common.errors import GainError
-from vicmpc.common.kref import TimedSchedule
 from vicmpc.common.loopcore import LoopCore, make_strategy
 from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.plant import MujocoPlant, PlantState
 from vicmpc.common.safety import GainLimits, Reflexes, SafetySettings
 from vicmpc.common.scenarios import make_scenario
-from vicmpc.common.schedules import Sinusoid, Table
 from vicmpc.common.simulator import run
-from vicmpc.services.loop.approach import Approach
 
-from .support.closed_loop import NonFiniteStrategy
+from .support.closed_loop import NonFiniteStrategy, random_states
 
 pytestmark = pytest.mark.skipif(not tick.available(), reason="no C compiler for the tick kernel")
 
 RECORDED = Path(__file__).parent / "data" / "tick_traces.npz"
 
 
-def test_generated_header_declares_every_field_in_order():
-    declared = re.findall(r"^\s+(?:int|(?:const )?double \*|double) (\w+)", tick.header(), re.M)
-    assert declared == [name for name, _, _ in tick.FIELDS]
-    assert [name for name, _ in tick._Context._fields_] == declared
-    for name, value in tick.CONSTANTS.items():
-        assert f"#define VICMPC_TICK_{name} {value}\n" in tick.header()
-
-
 def test_kernel_arrays_have_the_declared_shapes():
     kernel = tick.TickKernel(7, 6)
-    for name, kind, shape in tick.FIELDS:
+    for name, kind, shape in tick_layout.FIELDS:
         if kind == "double*":
             expected = tuple({"n": 7, "m": 6}.get(d, d) for d in shape)
             assert getattr(kernel, name).shape == expected, name
@@ -52,15 +40,6 @@ def test_kernel_refuses_dimensions_it_cannot_hold():
     assert tick.tick_kernel(7, 7) is None
 
 
-def _random_states(scenario, count, seed):
-    rng = np.random.default_rng(seed)
-    n = scenario.robot.n
-    for k in range(count):
-        q = scenario.q0 + rng.normal(0.0, 0.05, n)
-        qd = rng.normal(0.0, 0.5, n)
-        yield PlantState(t=0.013 * k, q=q, qd=qd, tau=np.zeros(n))
-
-
 @pytest.mark.parametrize("name, strategy", [("paper-fr3-contact", "naive"),
                                             ("paper-fr3", "naive"), ("paper-1dof", "naive"),
                                             ("paper-fr3-contact", "constant")])
@@ -69,7 +48,7 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
     numpy_core = LoopCore(scenario, make_strategy(strategy, scenario), compiled=False)
     fast_core = LoopCore(scenario, make_strategy(strategy, scenario), compiled=True)
     assert fast_core.kernel is not None and numpy_core.kernel is None
-    for state in _random_states(scenario, 60, seed=3):
+    for state in random_states(scenario, 60, seed=3):
         a, b = numpy_core.prepare(state), fast_core.prepare(state)
         for field in ("x_err", "xd_err", "J", "Jdot_qd", "Lambda", "mu", "J_pinv_dyn",
                       "coriolis", "position"):
@@ -89,65 +68,6 @@ def test_compiled_tick_equals_numpy_tick(name, strategy):
         assert fast_core.guard.counters.rate_limited > 0
 
 
-def test_the_kernel_follows_a_reference_replaced_in_the_scenario():
-    """The kernel evaluates the scenario's sinusoid itself; a reference put in its place (as
-    a recovery's approach is) is evaluated in Python from that tick on, and a sinusoid again
-    by the kernel: x̃ and x̃̇ stay numpy's throughout."""
-    scenario = make_scenario("paper-fr3-contact")
-    cores = [LoopCore(scenario, make_strategy("naive", scenario), compiled=compiled)
-             for compiled in (False, True)]
-    approach = Approach(scenario.reference)
-    approach.anchor(0.0, *cores[0].dynamics.pose(scenario.q0 + 0.05))
-    shifted = replace(scenario.reference, position=scenario.reference.position + 0.01)
-    for k, state in enumerate(_random_states(scenario, 30, seed=7)):
-        for core in cores:
-            if k in (10, 20):
-                core.scenario = replace(core.scenario,
-                                        reference=approach if k == 10 else shifted)
-            core.prepare(state)
-        assert (cores[1].ref is None) == (k < 10 or k >= 20)  # None: the kernel evaluates it
-        for field in ("x_err", "xd_err"):
-            np.testing.assert_allclose(getattr(cores[1].state, field),
-                                       getattr(cores[0].state, field), rtol=1e-10,
-                                       atol=1e-10, err_msg=f"{field} at tick {k}")
-
-
-def test_the_kernel_evaluates_the_stiffness_schedule_in_force():
-    """A sinusoidal K_ref(t) is evaluated by the kernel (one ω and φ, or one per entry), any
-    other schedule in Python, as the store's entry in force changes (schedules added, one
-    dropped): K_ref, v_ref and H stay numpy's throughout."""
-    scenario = make_scenario("paper-fr3-contact")
-    m = scenario.task.m
-    cores = [LoopCore(scenario, make_strategy("naive", scenario),
-                      kref=TimedSchedule(scenario.schedule), compiled=compiled)
-             for compiled in (False, True)]
-    assert scenario.schedule.argument is not None  # the scenario's: one ω and φ
-    offset = np.diag([800.0, 900.0, 1000.0, 40.0, 50.0, 60.0])
-    per_entry = Sinusoid(offset=offset, amplitude=np.diag([300.0, 200.0, 100.0, 5.0, 6.0, 7.0]),
-                         omega=np.linspace(1.0, 3.0, m * m).reshape(m, m), phase=0.3)
-    assert per_entry.argument is None
-    table = Table(times=[0.0, 0.1], values=[offset, 2 * offset])
-    for core in cores:
-        table_id = core.kref.add(0.13, table)
-        core.kref.add(0.26, per_entry)
-    kernel = cores[1].kernel
-    in_kernel = []
-    for k, state in enumerate(_random_states(scenario, 30, seed=8)):
-        if k == 25:  # the per-entry sinusoid dropped: the table is in force again
-            for core in cores:
-                core.kref.drop(3 - table_id)
-        for core in cores:
-            core.prepare(state)
-        in_kernel.append(bool(kernel.context.kref_sinusoid))
-        np.testing.assert_allclose(cores[1].K_ref, cores[0].K_ref, rtol=1e-13,
-                                   err_msg=f"K_ref at tick {k}")
-        np.testing.assert_allclose(cores[1].modes.v, cores[0].modes.v, rtol=1e-10)
-        np.testing.assert_allclose(cores[1].modes.H, cores[0].modes.H, rtol=1e-9, atol=1e-10)
-    # t = 0.013 k: the scenario's sinusoid to 0.13 s, the table to 0.26 s, the per-entry
-    # sinusoid until its drop at tick 25; the first tick's K_ref is Python's (its first slots)
-    assert in_kernel == [False] + [True] * 9 + [False] * 10 + [True] * 5 + [False] * 5
-
-
 def _assert_same_passivity(compiled, reference) -> None:
     """The kernel's passivity terms are the monitor's to round-off (relative to the field's
     scale: a step of K_d that does not change is 0 in both)."""
@@ -165,7 +85,7 @@ def test_compiled_passivity_books_a_switch_as_the_monitor_does():
     scenario = make_scenario("paper-fr3-contact")
     cores = [LoopCore(scenario, make_strategy("constant", scenario), compiled=compiled)
              for compiled in (False, True)]
-    for k, state in enumerate(_random_states(scenario, 12, seed=5)):
+    for k, state in enumerate(random_states(scenario, 12, seed=5)):
         if k == 6:
             for core in cores:
                 core.switch(make_strategy("naive", scenario))
@@ -227,7 +147,7 @@ def test_kernel_reads_pinocchio_s_terms_bit_for_bit(frame):
     robot = replace(scenario.robot, ee_frame=scenario.robot.pin_model.getFrameId(frame))
     core = LoopCore(replace(scenario, robot=robot), make_strategy("naive", scenario))
     k = core.kernel
-    for state in _random_states(scenario, 30, seed=5):
+    for state in random_states(scenario, 30, seed=5):
         core.dynamics.update(state.q, state.qd)
         k.dynamics()  # the terms are read first (a 6-D task at link 4 is singular)
         terms = core.dynamics.terms(state.q, state.qd)
@@ -252,7 +172,7 @@ def test_kernel_rotation_maps_are_pinocchio_s(angle):
     rng = np.random.default_rng(7)
     for _ in range(5):
         axis = rng.normal(size=3)
-        state = next(_random_states(scenario, 1, seed=int(rng.integers(1000))))
+        state = next(random_states(scenario, 1, seed=int(rng.integers(1000))))
         terms = core.dynamics.terms(state.q, state.qd)
         rotation = terms.rotation @ pin.exp3(angle * axis / np.linalg.norm(axis)).T
         ref = PoseReference(position=terms.position, rotation=rotation)
@@ -301,7 +221,7 @@ def test_kernel_gain_loads_are_the_gershgorin_bound_of_the_gain_limits():
 def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
     scenario = make_scenario("paper-fr3-contact")
     core = LoopCore(scenario, make_strategy("naive", scenario))
-    state = next(_random_states(scenario, 1, seed=1))
+    state = next(random_states(scenario, 1, seed=1))
     core.prepare(state)
     before = core.guard.last.copy()
     core.strategy = NonFiniteStrategy()
@@ -313,7 +233,7 @@ def test_compiled_guard_replaces_a_non_finite_torque_and_counts_it():
 def test_compiled_tick_raises_gain_error_for_a_non_spd_reference():
     scenario = make_scenario("paper-fr3-contact")
     core = LoopCore(scenario, make_strategy("naive", scenario))
-    states = _random_states(scenario, 2, seed=2)
+    states = random_states(scenario, 2, seed=2)
     core.prepare(next(states))
     core.kref.add(0.0, _negative_schedule())
     with pytest.raises(GainError, match="not positive definite"):

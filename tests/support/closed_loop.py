@@ -1,10 +1,11 @@
 """The loop's core run tick by tick in the test's process, a strategy gone wrong, a plant
-with a shorter step."""
+with a shorter step, random plant states near a scenario's start."""
 
 from pathlib import Path
 
 import numpy as np
 
+from vicmpc.common.plant import PlantState
 from vicmpc.common.robot import load_robot
 from vicmpc.common.scenarios import Scenario
 
@@ -64,3 +65,13 @@ def with_plant_step(scenario: Scenario, divisor: int, directory: Path) -> Scenar
     robot = load_robot(str(path))
     assert robot.dt == step
     return dataclasses.replace(scenario, robot=robot)
+
+
+def random_states(scenario, count, seed):
+    """``count`` plant states near the scenario's start, 13 ms apart (seeded)."""
+    rng = np.random.default_rng(seed)
+    n = scenario.robot.n
+    for k in range(count):
+        q = scenario.q0 + rng.normal(0.0, 0.05, n)
+        qd = rng.normal(0.0, 0.5, n)
+        yield PlantState(t=0.013 * k, q=q, qd=qd, tau=np.zeros(n))
