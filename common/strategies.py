@@ -205,7 +205,7 @@ class MpcStrategy:
         verify = getattr(plan, "verify", None)
         if verify is None or self.hold_first or self._prepared is plan:
             return
-        index = int(np.floor((t - plan.t0) / plan.dt + 1e-9))
+        index = element_index(plan, t)
         if 1 <= index < plan.N:
             verify(index)
             self._prepared = plan
@@ -219,7 +219,7 @@ class MpcStrategy:
         """The gains of the plan's current element, or None where it is not to be applied."""
         plan = self.plan
         age = t - plan.t0
-        index = 0 if self.hold_first else int(np.floor(age / plan.dt + 1e-9))
+        index = 0 if self.hold_first else element_index(plan, t)
         if not (0.0 <= age <= self.max_age and index < plan.N):
             return None
         index = max(index, 0)
@@ -253,6 +253,12 @@ class MpcStrategy:
             self._set_state(t, "hold")
         h = self._held
         return Gains(h.K, h.D, h.v, h.xi, "hold" if self._accepted else "initial")
+
+
+def element_index(plan: Plan | Solution, t: float) -> int:
+    """The element of ``plan`` whose interval holds loop time ``t`` [s]: ⌊(t − t_j)/Δt⌋, an
+    instant within 1e-9 of an interval's start counted in it (negative before t_j)."""
+    return int(np.floor((t - plan.t0) / plan.dt + 1e-9))
 
 
 def refusal(t0: float, sender: str, current: Plan | Solution | None) -> str | None:

@@ -11,7 +11,14 @@ from vicmpc.common.dynamics import TaskSpace
 from vicmpc.common.kernel_views import KernelModes
 from vicmpc.common.safety import GainLimits, SafetySettings
 from vicmpc.common.solution import Solution
-from vicmpc.common.strategies import DampingRule, MpcStrategy, NaiveStrategy, Plan, refusal
+from vicmpc.common.strategies import (
+    DampingRule,
+    MpcStrategy,
+    NaiveStrategy,
+    Plan,
+    element_index,
+    refusal,
+)
 
 LAMBDA = np.diag([3.0, 2.0])
 K_REF = np.diag([300.0, 100.0])
@@ -37,6 +44,12 @@ def test_mpc_follows_the_plan_in_time():
         assert g.source == "plan"
         assert np.allclose(g.v, [100.0 + 10 * i, 50.0])
         assert np.allclose(g.K, stiffness(modes.H, g.v))
+
+
+def test_an_element_starts_at_its_interval_s_start_despite_round_off():
+    plan = _plan(t0=0.2, dt=0.01)
+    assert (0.25 - 0.2) / 0.01 < 5  # the start of element 5, short of it in floating point
+    assert [element_index(plan, t) for t in (0.199, 0.2, 0.205, 0.25, 0.2599)] == [-1, 0, 0, 5, 5]
 
 
 def test_hold_first_applies_the_first_element():

@@ -41,7 +41,7 @@ from vicmpc.common.errors import VicmpcError
 from vicmpc.common.horizon import reference_modes
 from vicmpc.common.mpc import MpcSettings, horizon_times
 from vicmpc.common.safety import PlanLimits
-from vicmpc.common.strategies import Plan, refusal
+from vicmpc.common.strategies import Plan, element_index, refusal
 
 #: State samples remembered for the state→gains latency and the plan checks.
 SENT_SLOTS = 4096
@@ -139,7 +139,7 @@ class PlanInbox:
         plan = self._plan
         if plan is not None:  # the next tick's time: the drains between ticks precede it
             t = self.now + self.limits.loop_dt
-            index = int(np.floor((t - plan.t0) / plan.dt + 1e-9))
+            index = element_index(plan, t)
             if 1 <= index < plan.N:
                 plan.verify(index)
 
