@@ -18,7 +18,7 @@ import collections
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 
@@ -29,9 +29,9 @@ if TYPE_CHECKING:
     from .safety import GainLimits
 
 
-@dataclass(frozen=True)
-class Gains:
-    """The gains for one tick.
+class Gains(NamedTuple):
+    """The gains for one tick (a named tuple, not a dataclass: one or two are made every
+    tick, and a tuple is made in a fraction of the time).
 
     Attributes:
         K: stiffness K_d (m, m).

@@ -94,7 +94,7 @@ def test_a_layout_whose_kernel_field_is_not_the_kernel_s_is_refused():
         core = loop.core
         core.prepare(loop.plant_state)  # a tick's work up to its sample, as the tick does it
         done = core.act(loop.plant_state)
-        odd = replace(done, gains=replace(done.gains, v=np.zeros(3)))
+        odd = replace(done, gains=done.gains._replace(v=np.zeros(3)))
         before = sampler.packed
         loop._publish_control_state(odd, np.zeros(6))
         assert sampler.packed == before and sampler.ready and not sampler.refused
