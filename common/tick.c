@@ -6,9 +6,10 @@
  * statement, and the fallback without a compiler); tests/test_tick.py checks they agree.
  *
  * The context struct `vicmpc_tick` and the VICMPC_TICK_* constants are generated from the
- * table in tick.py and prepended to this file. Matrices are row-major.
+ * table in tick_layout.py and prepended to this file. Matrices are row-major.
  */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #define NMAX VICMPC_TICK_NMAX
@@ -698,6 +699,21 @@ int vicmpc_tick_command(vicmpc_tick *c) {
 
 /* dynamics.TaskDynamics.wrench_to_task: Jᵀ F = J_vᵀ f + J_ωᵀ τ, so translations keep f and the
  * orientation part is A⁻ᵀ Rᵀ τ (A = Jlog₃(R_refᵀR)) */
+/* ---- a state sample filled in place (services/loop/sampler.py lays it out) -------------- */
+
+int vicmpc_tick_pack(vicmpc_tick *c) {
+    for (int i = 0; i < c->copies; i++)
+        memcpy(c->sample + c->copy_at[i], (const void *)(intptr_t)c->copy_from[i],
+               (size_t)c->copy_bytes[i]);
+    for (int i = 0; i < c->floats; i++) {  /* msgpack's float 64 is big-endian */
+        unsigned char bytes[8], *out = c->sample + c->float_at[i];
+        memcpy(bytes, (const void *)(intptr_t)c->float_from[i], 8);
+        for (int j = 0; j < 8; j++)
+            out[j] = bytes[VICMPC_TICK_LITTLE_ENDIAN ? 7 - j : j];
+    }
+    return VICMPC_TICK_OK;
+}
+
 int vicmpc_tick_task_wrench(vicmpc_tick *c) {
     const int nt = c->translations;
     for (int i = 0; i < nt; i++) c->F_ext[i] = c->wrench[c->rows[i]];

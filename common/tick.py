@@ -23,7 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .tick_layout import C_TYPES, CONSTANTS, ENTRY_POINTS, FIELDS, MMAX, NMAX, header
+from .tick_layout import (
+    ARRAY_TYPES,
+    C_TYPES,
+    CONSTANTS,
+    ENTRY_POINTS,
+    FIELDS,
+    MMAX,
+    NMAX,
+    header,
+)
 
 SOURCE = Path(__file__).with_name("tick.c")
 
@@ -63,10 +72,11 @@ def available() -> bool:
 class TickKernel:
     """The compiled tick for n joints and task dimension m, on arrays it owns.
 
-    Every ``double*`` member of :data:`FIELDS` is an attribute here (a numpy array of its
-    shape, the memory C reads and writes); the ``bound`` ones are Pinocchio's
-    (:meth:`bind_terms`). Write the inputs in place, call the entry points
-    (:data:`ENTRY_POINTS`, in tick order), read the outputs (overwritten next call).
+    Every array member the kernel allocates (``double*``, ``int64*``, ``byte*``) is an
+    attribute here (a numpy array of its shape, the memory C reads and writes); the
+    ``bound`` ones are Pinocchio's (:meth:`bind_terms`). Write the inputs in place, call the
+    entry points (:data:`ENTRY_POINTS`, in tick order), read the outputs (overwritten next
+    call).
 
     Raises:
         ValueError: for dimensions above the kernel's limits.
@@ -85,16 +95,17 @@ class TickKernel:
         self._dims = dims = {"n": n, "m": m}
         self._bound: tuple | None = None  # Pinocchio's arrays and their owner (bind_terms)
         for name, kind, shape in FIELDS:
-            if kind != "double*":
+            dtype = ARRAY_TYPES.get(kind)
+            if dtype is None:
                 continue
-            array = np.zeros(tuple(dims.get(d, d) for d in shape))
+            array = np.zeros(tuple(dims.get(d, d) for d in shape), dtype=dtype)
             setattr(self, name, array)
-            setattr(self._context, name, array.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+            setattr(self._context, name, array.ctypes.data_as(C_TYPES[kind][1]))
         self._context.n, self._context.m = n, m
         self._address = ctypes.addressof(self._context)
         (self._dynamics, self._modes, self._modal_gains, self._command, self._observe,
-         self._task_wrench, self._modes_stack) = (getattr(lib, f"vicmpc_tick_{name}")
-                                                  for name in ENTRY_POINTS)
+         self._task_wrench, self._pack, self._modes_stack) = (
+            getattr(lib, f"vicmpc_tick_{name}") for name in ENTRY_POINTS)
 
     @property
     def context(self) -> _Context:
@@ -181,6 +192,10 @@ class TickKernel:
         """The momentum observer over the period with ``tau`` (``residual``, ``F_ext_hat``),
         then the tick's passivity terms with ``K_d``, ``D_d`` (``passivity``)."""
         return self._observe(self._address)
+
+    def pack(self) -> int:
+        """Fill ``sample`` from its tables: the arrays' bytes, the doubles big-endian."""
+        return self._pack(self._address)
 
     def task_wrench(self) -> int:
         """``wrench`` (world frame, at the frame) in task coordinates into ``F_ext``, with this

@@ -6,6 +6,9 @@ the ctypes structure of :mod:`.tick` are generated from them."""
 from __future__ import annotations
 
 import ctypes
+import sys
+
+import numpy as np
 
 from .guards import NON_FINITE, RATE_LIMITED, SATURATED
 from .passivity import PASSIVITY_FIELDS
@@ -16,10 +19,13 @@ NMAX, MMAX = 16, 6
 STEPS_MAX = 64
 #: A task-space inertia entry above this [kg or kg m²] means the arm is at a singularity.
 SINGULAR_INERTIA = 1e4
+#: ``pack``'s limits: bytes of a sample, array copies, big-endian doubles, staged doubles.
+SAMPLE_BYTES, PACK_COPIES, PACK_FLOATS, STAGE_DOUBLES = 8192, 32, 16, 64
 
 #: Values shared by C and Python: return codes of the entry points, the guard's bits.
 CONSTANTS = {
     "NMAX": NMAX, "MMAX": MMAX, "STEPS_MAX": STEPS_MAX, "SINGULAR_INERTIA": repr(SINGULAR_INERTIA),
+    "SAMPLE_BYTES": SAMPLE_BYTES, "LITTLE_ENDIAN": int(sys.byteorder == "little"),
     "OK": 0, "SINGULAR": 1, "NOT_SPD": 2, "UNBOUND": 3, "REFLEX": 4,
     "GUARD_SATURATED": SATURATED, "GUARD_RATE_LIMITED": RATE_LIMITED,
     "GUARD_NON_FINITE": NON_FINITE,
@@ -30,7 +36,8 @@ CONSTANTS = {
 
 #: The context ``vicmpc_tick``: (name, type, shape). Scalars are ``int``; arrays ``double``
 #: with a shape in n (joints) and m (task dimension), row-major: ``double*`` ones the kernel
-#: allocates, ``bound`` ones are memory of another library's (set by a ``bind`` method).
+#: allocates, ``bound`` ones are memory of another library's (set by a ``bind`` method);
+#: ``int64*`` and ``byte*`` arrays the kernel allocates too (``pack``'s tables and sample).
 FIELDS: tuple[tuple[str, str, tuple], ...] = (
     # configuration
     ("n", "int", ()), ("m", "int", ()), ("translations", "int", ()),
@@ -107,17 +114,29 @@ FIELDS: tuple[tuple[str, str, tuple], ...] = (
     ("steps", "int", ()), ("failed_step", "int", ()),
     ("K_stack", "double*", (STEPS_MAX, "m", "m")), ("H_stack", "double*", (STEPS_MAX, "m", "m")),
     ("v_stack", "double*", (STEPS_MAX, "m")),
+    # pack: a state sample laid out in ``sample`` (services/loop/sampler.py) filled in place:
+    # ``copies`` arrays (bytes at copy_at[i] from the address copy_from[i], copy_bytes[i]
+    # long), ``floats`` msgpack float 64 values (big-endian, at float_at[i], from the double
+    # at float_from[i]); ``stage`` holds the values the sample takes from Python
+    ("copies", "int", ()), ("floats", "int", ()), ("sample", "byte*", (SAMPLE_BYTES,)),
+    ("copy_at", "int64*", (PACK_COPIES,)), ("copy_from", "int64*", (PACK_COPIES,)),
+    ("copy_bytes", "int64*", (PACK_COPIES,)), ("float_at", "int64*", (PACK_FLOATS,)),
+    ("float_from", "int64*", (PACK_FLOATS,)), ("stage", "double*", (STAGE_DOUBLES,)),
 )
 
 #: The kernel's functions, each ``int vicmpc_tick_<name>(vicmpc_tick *)``: a tick's, in tick
 #: order, then the horizon's (the optimiser's eq. 6 and the loop's check of a plan).
 ENTRY_POINTS = ("dynamics", "modes", "modal_gains", "command", "observe", "task_wrench",
-                "modes_stack")
+                "pack", "modes_stack")
 
 C_TYPES = {"int": ("int", ctypes.c_int), "int3": ("int", ctypes.c_int * 3),
             "double": ("double", ctypes.c_double),
             "double*": ("double *", ctypes.POINTER(ctypes.c_double)),
-            "bound": ("const double *", ctypes.POINTER(ctypes.c_double))}
+            "bound": ("const double *", ctypes.POINTER(ctypes.c_double)),
+            "int64*": ("long long *", ctypes.POINTER(ctypes.c_longlong)),
+            "byte*": ("unsigned char *", ctypes.POINTER(ctypes.c_ubyte))}
+#: The numpy type of each kind of array the kernel allocates.
+ARRAY_TYPES = {"double*": np.float64, "int64*": np.int64, "byte*": np.uint8}
 
 
 def header() -> str:

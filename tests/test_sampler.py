@@ -10,7 +10,8 @@ import pytest
 
 from vicmpc.common import tick
 from vicmpc.common.schedules import Constant
-from vicmpc.services.loop.sampler import KERNEL_ARRAYS
+from vicmpc.services.loop.sampler import KERNEL_ARRAYS, STAGED
+from vicmpc.services.loop.samples import LOOP_FIELDS
 
 from .support.loop import in_process_loop
 
@@ -82,14 +83,20 @@ def test_a_layout_whose_kernel_field_is_not_the_kernel_s_is_refused():
         assert sampler.ready
         loop_fields, fields = loop._encoded
         assert set(KERNEL_ARRAYS) <= set(loop_fields) | set(fields)
-        others = {name: value for group in (loop_fields, fields)
-                  for name, value in group.items() if name not in KERNEL_ARRAYS}
-        assert sampler.encode(loop.seq + 1, loop.plant_state.t, others) is not None
-        # the other fields in another order, or one of them of another size: not packed
-        reordered = dict(reversed(list(others.items())))
-        assert sampler.encode(loop.seq + 1, loop.plant_state.t, reordered) is None
-        assert sampler.encode(loop.seq + 1, loop.plant_state.t,
-                              {**others, "v": np.zeros(3)}) is None
+        values = {**loop_fields, **fields}
+        scalars = tuple(values[name] for name in LOOP_FIELDS)
+        arrays = tuple(values[name] for name in STAGED)
+        seq, t = loop.seq + 1, loop.plant_state.t
+        assert sampler.encode(seq, t, scalars, arrays) is not None
+        # the loop's scalars one short or one msgpack refuses, an array of another size or
+        # dtype: not packed
+        for odd_scalars, odd_arrays in (
+                (scalars[:-1], arrays), ((*scalars[:-1], object()), arrays),
+                (scalars, (*arrays[:2], np.zeros(3), arrays[3])),
+                (scalars, (*arrays[:3], arrays[3].astype(np.float32)))):
+            assert sampler.encode(seq, t, odd_scalars, odd_arrays) is None
+        assert msgpack.unpackb(sampler.encode(seq, t, scalars, arrays)) == \
+            msgpack.unpackb(loop.encoder.encode("state", seq, t, loop.sender, loop_fields, fields))
         # a control tick's sample that does not fit goes the generic way and is learnt from
         core = loop.core
         core.prepare(loop.plant_state)  # a tick's work up to its sample, as the tick does it
@@ -99,11 +106,19 @@ def test_a_layout_whose_kernel_field_is_not_the_kernel_s_is_refused():
         loop._publish_control_state(odd, np.zeros(6))
         assert sampler.packed == before and sampler.ready and not sampler.refused
         assert msgpack.unpackb(loop._outgoing[0])["v"] == np.zeros(3).tobytes()
-        assert sampler.encode(loop.seq + 1, loop.plant_state.t, others) is None  # v is 6 again
+        assert sampler.encode(seq, t, scalars, arrays) is None  # v is 6 again
+        # a layout that does not make the generic payload again is refused
+        loop_fields, fields = loop._encoded
+        payload = loop._outgoing[0]
+        assert sampler.learn((loop_fields, fields), payload, loop.seq, loop.plant_state.t)
+        flipped = payload[:-1] + bytes([payload[-1] ^ 1])
+        assert not sampler.learn((loop_fields, fields), flipped, loop.seq, loop.plant_state.t)
+        assert sampler.refused and not sampler.ready
+        sampler.refused = False
         # a value that is not what the kernel holds: the layout is refused
         fields["x_err"] = fields["x_err"] + 1e-12
-        assert not sampler.learn((loop_fields, fields)) and sampler.refused
-        assert not sampler.ready  # the layout it had is dropped too
+        assert not sampler.learn((loop_fields, fields), payload, loop.seq, loop.plant_state.t)
+        assert sampler.refused and not sampler.ready  # the layout it had is dropped too
         loop.tick()  # packed by the generic encoder, and not learnt again
         assert not sampler.ready
-        assert loop._samples_status() == {"packer": "refused", "from_kernel": 1}  # this test's
+        assert loop._samples_status() == {"packer": "refused", "from_kernel": 2}  # this test's

@@ -28,10 +28,14 @@ RECORDED = Path(__file__).parent / "data" / "tick_traces.npz"
 
 def test_kernel_arrays_have_the_declared_shapes():
     kernel = tick.TickKernel(7, 6)
+    kinds = set()
     for name, kind, shape in tick_layout.FIELDS:
-        if kind == "double*":
+        if kind in tick_layout.ARRAY_TYPES:
+            array = getattr(kernel, name)
             expected = tuple({"n": 7, "m": 6}.get(d, d) for d in shape)
-            assert getattr(kernel, name).shape == expected, name
+            assert array.shape == expected and array.dtype == tick_layout.ARRAY_TYPES[kind]
+            kinds.add(kind)
+    assert kinds == set(tick_layout.ARRAY_TYPES)  # the sample's bytes and int64 tables too
 
 
 def test_kernel_refuses_dimensions_it_cannot_hold():

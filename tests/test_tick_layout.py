@@ -11,8 +11,8 @@ pytestmark = pytest.mark.skipif(not tick.available(), reason="no C compiler for 
 
 
 def test_generated_header_declares_every_field_in_order():
-    declared = re.findall(r"^\s+(?:int|(?:const )?double \*|double) (\w+)",
-                          tick_layout.header(), re.M)
+    declared = re.findall(r"^\s+(?:int|(?:const )?double \*|double|long long \*|"
+                          r"unsigned char \*) (\w+)", tick_layout.header(), re.M)
     assert declared == [name for name, _, _ in tick_layout.FIELDS]
     assert [name for name, _ in tick._Context._fields_] == declared
     for name, value in tick_layout.CONSTANTS.items():

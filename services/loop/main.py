@@ -45,7 +45,7 @@ from .inputs import Inputs
 from .pacing import Pacing
 from .realtime import LATENCY_BINS, RingStats, SlackCollector, StealMeter
 from .sampler import Sampler
-from .samples import Samples
+from .samples import LOOP_FIELDS, Samples
 from .settings_server import SettingsServer
 from .ticks import Ticks
 from .wrenches import WrenchBoard
@@ -126,7 +126,7 @@ class LoopService(Commands, Inputs, Pacing, Samples, Ticks):
         self.core = LoopCore(self.scenario, self.strategy, self.kref)
         self.core.watch(self.reflexes)
         kernel = self.core.kernel
-        self.sampler = (Sampler(kernel, self.sender)
+        self.sampler = (Sampler(kernel, self.sender, LOOP_FIELDS)
                         if kernel is not None and self.samples_from_kernel else None)
         self._dims = (self.m, self.scenario.robot.n)  # a state sample's m and n
         self._non_finite_seen = 0  # the guard's non-finite count at the last tick

@@ -1,16 +1,19 @@
-"""The control tick's state sample packed from the tick kernel's own arrays (:class:`Sampler`).
+"""The control tick's state sample filled in place by the tick kernel (:class:`Sampler`).
 
 Most arrays of a state sample are outputs of the tick kernel (:mod:`vicmpc.common.tick`)
 that still hold this tick's values when the sample is encoded, between the observer and the
-plant step (:data:`KERNEL_ARRAYS`). The generic path copies each into the tick's fields
-(:func:`~vicmpc.common.loopcore.tick_fields`) and the encoder then handles each field; the
-sampler instead learns the sample's layout from one sample the generic encoder packed, binds
-those fields to the kernel's memory (only where the value packed equals the kernel's array,
-bit for bit) and joins, per tick, their bytes with the other fields' (the loop's scalars, the
-wrenches, the gains' v and ξ, the passivity terms), byte for byte the generic encoder's
-payload. A sample whose other fields differ in names or order from the layout's, or an array
-among them of another size or dtype, is left to the generic path (``encode`` returns None),
-and the sampler learns the layout again from it.
+plant step (:data:`KERNEL_ARRAYS`), and so are its passivity terms. The generic path copies
+each into the tick's fields (:func:`~vicmpc.common.trace.tick_fields`) and the encoder then
+handles each field. The sampler instead learns the sample's layout from one sample the generic
+encoder packed and lays the whole sample out once in the kernel's ``sample`` buffer: keys and
+headers as bytes, and the places the kernel's ``pack`` fills each tick — the kernel's arrays
+and passivity terms from its own memory (bound only where the value packed equals the
+kernel's, bit for bit), the time and the arrays taken from Python (:data:`STAGED`) from its
+``stage``. In Python a tick then packs only its sequence number and, when they change, the
+loop's scalars. A layout stands only if the payload it makes equals the generic encoder's,
+byte for byte. A sample whose values do not fit it (an array of another shape or dtype, loop
+scalars msgpack refuses) is left to the generic path (``encode`` returns None), and the
+sampler learns the layout again from it.
 """
 
 from __future__ import annotations
@@ -21,14 +24,25 @@ import msgpack
 import numpy as np
 
 from vicmpc.common.messages import HEADER, SCHEMA, WIRE_FLOAT
+from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.protocol import bin_header
 from vicmpc.common.tick import TickKernel
+from vicmpc.common.tick_layout import PACK_COPIES, PACK_FLOATS, SAMPLE_BYTES, STAGE_DOUBLES
 
 #: The state sample's fields that a control tick's kernel holds when the sample is encoded
 #: (field → the kernel's array).
 KERNEL_ARRAYS = {"Lambda": "Lambda", "H": "H", "x_err": "x_err", "xd_err": "xd_err",
                  "K_d": "K_d", "D_d": "D_d", "K_ref": "K_ref", "tau": "tau", "q": "q",
                  "qd": "qd", "F_ext_hat": "F_ext_hat", "v_ref": "v", "ee_position": "position"}
+#: The arrays a control tick's sample takes from Python, in the order :meth:`Sampler.encode`
+#: is given them: the wrench in task coordinates, the wrench, the gains' v and ξ.
+STAGED = ("F_ext", "wrench", "v", "xi")
+_PASSIVITY_SLOTS = {name: slot for slot, name in enumerate(PASSIVITY_FIELDS)}
+_FLOAT64 = b"\xcb"  # msgpack's float 64 marker, then 8 bytes the kernel writes
+
+
+class _Refused(Exception):
+    """A sample whose layout the kernel cannot fill."""
 
 
 class Sampler:
@@ -37,92 +51,166 @@ class Sampler:
     Args:
         kernel: the loop core's tick kernel.
         sender: the loop's sender name (the header's ``sender``).
+        loop_names: the loop's scalar fields, in the order :meth:`encode` is given them.
     """
 
-    def __init__(self, kernel: TickKernel, sender: str):
+    def __init__(self, kernel: TickKernel, sender: str, loop_names: tuple[str, ...]):
         self.kernel = kernel
         self.sender = sender
+        self.loop_names = loop_names
         self._packer = msgpack.Packer(use_bin_type=True)
-        self._names: tuple[str, ...] | None = None  #: the other fields, in order
-        self.refused = False  #: a layout seen whose kernel fields did not hold its values
+        self._parts: list | None = None  #: the payload's pieces, once a layout stands
+        self.refused = False  #: a layout seen that the kernel cannot fill
         self.packed = 0  #: samples packed from the layout
 
     @property
     def ready(self) -> bool:
         """Whether a layout is learnt (encode packs from it)."""
-        return self._names is not None
+        return self._parts is not None
 
-    def learn(self, groups: tuple[dict[str, Any], ...]) -> bool:
-        """Learn the layout of a sample the generic encoder packed from ``groups`` (in order)
-        at this tick; False (and ``refused``) where a kernel field's value is not the
-        kernel's array, bit for bit, or a field is not of a kind packed as it is."""
-        self._names = None  # not ready until this layout stands
+    def learn(self, groups: tuple[dict[str, Any], ...], payload: bytes, seq: int,
+              t: float) -> bool:
+        """Learn the layout of ``payload``, the sample number ``seq`` at ``t`` [s] that the
+        generic encoder packed from ``groups`` (in order) at this tick; False (and
+        ``refused``) where a kernel field's value is not the kernel's, bit for bit, a field
+        is of no kind the kernel fills, or the layout does not make ``payload`` again."""
+        self._parts = None  # not ready until this layout stands
         names = [name for fields in groups for name in fields]
         values = [value for fields in groups for value in fields.values()]
-        pack = self._packer.pack
-        template: list = [self._packer.pack_map_header(len(HEADER) + len(names)) +
-                          pack("schema") + pack(SCHEMA) + pack("seq"), None, pack("t"), None,
-                          pack("sender") + pack(self.sender)]
-        # (index in the template, the range of the other fields that fills it, how)
-        slots: list[tuple[int, int, int, _ScalarRun | _ArraySlot]] = []
-        others: list[str] = []
-        run: list[str] = []  # the current run of other scalar fields
-
-        def close_run() -> None:
-            if run:
-                start = len(others) - len(run)
-                slots.append((len(template), start, len(others), _ScalarRun(tuple(run), pack)))
-                template.append(None)
-                run.clear()
-
-        for name, value in zip(names, values, strict=True):
-            source = KERNEL_ARRAYS.get(name)
-            if source is not None:
-                array = getattr(self.kernel, source)
-                if type(value) is not np.ndarray or value.shape != array.shape or \
-                        value.tobytes() != array.tobytes():
-                    self.refused = True
-                    return False
-                close_run()
-                template += [pack(name) + bin_header(array.nbytes), array]
-                continue
-            if type(value) is np.ndarray:
-                if value.dtype != WIRE_FLOAT or not value.flags.c_contiguous:
-                    self.refused = True
-                    return False
-                close_run()
-                others.append(name)
-                template.append(pack(name) + bin_header(value.nbytes))
-                slots.append((len(template), len(others) - 1, len(others),
-                              _ArraySlot(value.nbytes)))
-                template.append(None)
-            else:
-                others.append(name)
-                run.append(name)
-        close_run()
-        self._template, self._slots, self._names = template, slots, tuple(others)
+        try:
+            parts, self._stages, self._loop_index, loop = self._lay_out(names, values, t)
+        except _Refused:
+            self.refused = True
+            return False
+        self._loop_run = _ScalarRun(self.loop_names, self._packer.pack)
+        self._loop_key = self._loop_types = None
+        self._time = self.kernel.stage[:1]
+        self._parts = parts
+        staged = tuple(values[names.index(name)] for name in STAGED)
+        if self._payload(seq, t, loop, staged) != payload:
+            self._parts = None
+            self.refused = True
+            return False
         return True
 
-    def encode(self, seq: int, t: float, others: dict[str, Any]) -> bytes | None:
-        """The payload for this tick: the kernel's fields from its memory, ``others`` (the
-        other fields, in the layout's order) as given; None where ``others`` does not fit."""
-        if tuple(others) != self._names:
+    def _lay_out(self, names: list[str], values: list, t: float) -> tuple:
+        """The payload's pieces, the staged arrays' views (:data:`STAGED`'s order), the
+        index of the loop's scalars among the pieces and their values; the kernel's buffer
+        and tables filled.
+
+        Raises:
+            _Refused: a field the kernel cannot fill, or a layout past its tables.
+        """
+        k, pack = self.kernel, self._packer.pack
+        buf, copies, floats = bytearray(), [], []
+        spans: list[tuple[int, int] | None] = []  # the buffer's segments; None: the loop's
+        stages: dict[str, np.ndarray] = {}
+        used = 1  # stage[0] is the time
+        k.stage[0] = t
+
+        def copy(array: np.ndarray) -> None:
+            copies.append((len(buf), array.ctypes.data, array.nbytes))
+            buf.extend(bytes(array.nbytes))
+
+        def double(array: np.ndarray, index: int) -> None:
+            buf.extend(_FLOAT64)
+            floats.append((len(buf), array.ctypes.data + array.itemsize * index))
+            buf.extend(bytes(8))
+
+        buf.extend(pack("t"))
+        double(k.stage, 0)
+        buf.extend(pack("sender") + pack(self.sender))
+        loop, start, i, run = None, 0, 0, len(self.loop_names)
+        while i < len(names):
+            name, value = names[i], values[i]
+            if name in KERNEL_ARRAYS:
+                array = getattr(k, KERNEL_ARRAYS[name])
+                if type(value) is not np.ndarray or value.shape != array.shape or \
+                        value.tobytes() != array.tobytes():
+                    raise _Refused
+                buf.extend(pack(name) + bin_header(array.nbytes))
+                copy(array)
+            elif name in STAGED and name not in stages:
+                if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
+                        used + value.size > STAGE_DOUBLES:
+                    raise _Refused
+                view = k.stage[used:used + value.size].reshape(value.shape)
+                stages[name], used = view, used + value.size
+                buf.extend(pack(name) + bin_header(view.nbytes))
+                copy(view)
+            elif name in _PASSIVITY_SLOTS:
+                slot = _PASSIVITY_SLOTS[name]
+                if type(value) is not float or \
+                        np.float64(value).tobytes() != k.passivity[slot:slot + 1].tobytes():
+                    raise _Refused
+                buf.extend(pack(name))
+                double(k.passivity, slot)
+            elif loop is None and tuple(names[i:i + run]) == self.loop_names:
+                loop = tuple(values[i:i + run])
+                spans += [(start, len(buf)), None]
+                start = len(buf)
+                i += run
+                continue
+            else:
+                raise _Refused
+            i += 1
+        spans.append((start, len(buf)))
+        if loop is None or set(stages) != set(STAGED) or len(buf) > SAMPLE_BYTES or \
+                len(copies) > PACK_COPIES or len(floats) > PACK_FLOATS:
+            raise _Refused
+        self._fill_tables(buf, copies, floats)
+        view = memoryview(k.sample)
+        parts: list = [self._packer.pack_map_header(len(HEADER) + len(names)) +
+                       pack("schema") + pack(SCHEMA) + pack("seq"), None]
+        loop_index = 0
+        for span in spans:
+            if span is None:
+                loop_index = len(parts)
+                parts.append(None)
+            else:
+                parts.append(view[span[0]:span[1]])
+        return parts, [stages[name] for name in STAGED], loop_index, loop
+
+    def _fill_tables(self, buf: bytearray, copies: list, floats: list) -> None:
+        """The layout's bytes into the kernel's ``sample``, its copies and doubles into the
+        tables ``pack`` reads."""
+        k, c = self.kernel, self.kernel.context
+        k.sample[:len(buf)] = np.frombuffer(bytes(buf), dtype=np.uint8)
+        for table, rows in (((k.copy_at, k.copy_from, k.copy_bytes), copies),
+                            ((k.float_at, k.float_from), floats)):
+            for column, values in zip(table, zip(*rows, strict=True), strict=True):
+                column[:len(values)] = values
+        c.copies, c.floats = len(copies), len(floats)
+
+    def encode(self, seq: int, t: float, loop: tuple, arrays: tuple) -> bytes | None:
+        """The payload for this tick: the kernel's fields from its memory, the loop's scalars
+        ``loop`` (in :attr:`loop_names`' order) and ``arrays`` (:data:`STAGED`'s order) as
+        given; None where they do not fit the layout."""
+        payload = self._payload(seq, t, loop, arrays)
+        if payload is not None:
+            self.packed += 1
+        return payload
+
+    def _payload(self, seq: int, t: float, loop: tuple, arrays: tuple) -> bytes | None:
+        parts = self._parts
+        if len(arrays) != len(STAGED):
             return None
-        values = list(others.values())
-        pack = self._packer.pack
-        parts = self._template
-        parts[1], parts[3] = pack(int(seq)), pack(float(t))
-        for index, start, end, slot in self._slots:
-            piece = slot.piece(values[start:end])
+        for stage, value in zip(self._stages, arrays, strict=True):
+            if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
+                    value.shape != stage.shape:
+                return None
+            stage[...] = value
+        types = tuple(map(type, loop))
+        if loop != self._loop_key or types != self._loop_types:
+            piece = self._loop_run.piece(loop)
             if piece is None:
                 return None
-            parts[index] = piece
-        try:
-            payload = b"".join(parts)
-        except TypeError:  # an array not C-ordered: the generic encoder copies it
-            return None
-        self.packed += 1
-        return payload
+            parts[self._loop_index] = piece
+            self._loop_key, self._loop_types = loop, types
+        self._time[0] = t
+        self.kernel.pack()
+        parts[1] = self._packer.pack(int(seq))
+        return b"".join(parts)
 
 
 class _ScalarRun:
@@ -135,24 +223,11 @@ class _ScalarRun:
         self.skip = 1 if len(self.pairs) < 16 else 3  # fixarray, or array 16
         self.pack = pack
 
-    def piece(self, values: list) -> bytes | None:
+    def piece(self, values: tuple) -> bytes | None:
+        if 2 * len(values) != len(self.pairs):
+            return None
         self.pairs[1::2] = values
         try:
             return self.pack(self.pairs)[self.skip:]
         except TypeError:  # a value the packer does not take (the generic encoder converts)
             return None
-
-
-class _ArraySlot:
-    """One array field that is not the kernel's: its value, if of the layout's size."""
-
-    def __init__(self, nbytes: int):
-        self.nbytes = nbytes
-
-    def piece(self, values: list) -> np.ndarray | None:
-        (value,) = values
-        if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
-                value.nbytes != self.nbytes:
-            return None
-        return value
-

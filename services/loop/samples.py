@@ -8,6 +8,10 @@ import numpy as np
 from vicmpc.common.loopcore import SOURCES, TickResult
 from vicmpc.common.trace import tick_fields
 
+#: What a state sample says of the loop (its scalars), in order.
+LOOP_FIELDS = ("m", "n", "watchdog", "strategy", "solve", "kref_count", "plant", "fault",
+               "kref_version", "safety", "gain_source")
+
 
 class Samples:
     """The state samples of :class:`~.main.LoopService`."""
@@ -26,38 +30,40 @@ class Samples:
         return self.encoder.encode("state", self.seq, self.plant_state.t, self.sender, loop,
                                    fields)
 
-    def _loop_fields(self, solve: bool, gain_source: str) -> dict:
-        """What a state sample says of the loop (its scalars)."""
+    def _loop_values(self, solve: bool, gain_source: str) -> tuple:
+        """What a state sample says of the loop: the values of :data:`LOOP_FIELDS`."""
         m, n = self._dims
-        return {"m": m, "n": n, "watchdog": getattr(self.strategy, "state", "n/a"),
-                "strategy": self.strategy_name, "solve": solve, "kref_count": self.kref.count,
-                "plant": self.plant_name, "fault": self.fault or "",
-                "kref_version": self.kref.version, "safety": self.safety.reason,
-                "gain_source": gain_source}
+        return (m, n, getattr(self.strategy, "state", "n/a"), self.strategy_name, solve,
+                self.kref.count, self.plant_name, self.fault or "", self.kref.version,
+                self.safety.reason, gain_source)
+
+    def _loop_fields(self, solve: bool, gain_source: str) -> dict:
+        """:meth:`_loop_values` by name."""
+        return dict(zip(LOOP_FIELDS, self._loop_values(solve, gain_source), strict=True))
 
     def _publish_control_state(self, tick: TickResult, wrench: np.ndarray) -> None:
-        """A control tick's state sample (:meth:`_publish_state`), packed by the sampler from
-        the kernel's arrays once it has learnt the layout from a generic one (learnt again
-        from any control tick's sample that did not fit it)."""
+        """A control tick's state sample (:meth:`_publish_state`), packed by the sampler in
+        the kernel once it has learnt the layout from a generic one (learnt again from any
+        control tick's sample that did not fit it)."""
         sampler = self.sampler
         if sampler is not None and sampler.ready and \
-                self._publish_sample(self._sample_fields(tick, wrench)):
+                self._publish_sample(*self._sample_inputs(tick, wrench)):
             return
         self._publish_state(tick_fields(self.core, self.plant_state, tick, wrench), solve=False)
         if sampler is not None and not sampler.refused:  # (again) from this sample
-            sampler.learn(self._encoded)
+            sampler.learn(self._encoded, self._outgoing[0], self.seq, self.plant_state.t)
 
-    def _sample_fields(self, tick: TickResult, wrench: np.ndarray) -> dict:
-        """A control tick's fields that the kernel does not hold (the sampler's ``others``)."""
+    def _sample_inputs(self, tick: TickResult, wrench: np.ndarray) -> tuple[tuple, tuple]:
+        """What a control tick's sample takes from Python: the loop's scalars and the
+        sampler's staged arrays (:data:`.sampler.STAGED`)."""
         self._offer_settings()  # before the sample states the version
         gains = tick.gains
-        return {**self._loop_fields(False, gains.source),
-                "F_ext": self.core.external_wrench(wrench), "wrench": wrench, "v": gains.v,
-                "xi": gains.xi, **self.core.monitor.fields()}
+        return (self._loop_values(False, gains.source),
+                (self.core.external_wrench(wrench), wrench, gains.v, gains.xi))
 
-    def _publish_sample(self, others: dict) -> bool:
-        """The sampler's sample with ``others`` as the next to put; False if it did not fit."""
-        payload = self.sampler.encode(self.seq + 1, self.plant_state.t, others)
+    def _publish_sample(self, loop: tuple, arrays: tuple) -> bool:
+        """The sampler's sample as the next to put; False if it did not fit."""
+        payload = self.sampler.encode(self.seq + 1, self.plant_state.t, loop, arrays)
         if payload is None:
             return False
         self.seq += 1

@@ -7,7 +7,7 @@ optimiser solves every MPC period, outside the timed region), over scenario C:
   (Pinocchio's terms, the rotation maps, eq. 2), K_ref(t) and modes (eq. 6), gains (the
   strategy, eq. 14), torque and guards (eq. 3), observer (and the passivity terms), trace
   fields and state encoding (as the service's tick makes its sample: once the sampler has
-  learnt the layout, the fields the kernel does not hold and the sampler's packing), plant
+  learnt the layout, what the sample takes from Python and the kernel's packing), plant
   step;
 - the whole tick: :meth:`LoopService.tick` of the loop service on a real zenoh session (what
   the service does per tick except waiting for its deadline);
@@ -150,9 +150,9 @@ def _time_parts(service: LoopService, parts: dict, k: int, clock) -> None:
     result = TickResult(tau, gains, core.K_ref, core.modes.v, core.F_ext_hat)
     wrench = service.wrench_board.at(plant_state.t)
     if service.sampler is not None and service.sampler.ready:  # as the service's tick does
-        others = service._sample_fields(result, wrench)
+        inputs = service._sample_inputs(result, wrench)
         marks.append(clock())
-        service._publish_sample(others)
+        service._publish_sample(*inputs)
     else:
         fields = tick_fields(core, plant_state, result, wrench)
         marks.append(clock())
