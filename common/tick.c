@@ -1,9 +1,11 @@
 /* The 1 kHz tick's linear algebra in C: eq. 2 and the task error, the double diagonalisation
  * with continuous slots (eq. 6), eq. 3 with the null-space posture, the torque guards, the
  * momentum observer and the passivity terms, with the rotation maps (log₃, Jlog₃ and its
- * rate) by Pinocchio's own formulas. The same computations as dynamics.py,
- * diagonalisation.py, impedance.py, guards.py, observer.py and passivity.py (the readable
- * statement, and the fallback without a compiler); tests/test_tick.py checks they agree.
+ * rate) by Pinocchio's own formulas; a sinusoidal x_ref(t) and K_ref(t), the gain bounds'
+ * loads, and the state sample filled in place. The same computations as dynamics.py,
+ * diagonalisation.py, impedance.py, guards.py, observer.py, passivity.py, references.py,
+ * schedules.py and safety.py (the readable statement, and the fallback without a compiler);
+ * tests/test_tick.py and tests/test_kernel_inputs.py check they agree.
  *
  * The context struct `vicmpc_tick` and the VICMPC_TICK_* constants are generated from the
  * table in tick_layout.py and prepended to this file. Matrices are row-major.
