@@ -2,9 +2,17 @@
 # Set up, then run the test suite. Extra arguments go to pytest (e.g. -m "not slow").
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+# The Franka protocol simulator's own venv, installed meanwhile (the two installs share
+# nothing but the download cache); without it the franka-sim tests skip.
+sim_log="$(mktemp)"
+bash "$root/deploy/franka-sim-setup.sh" >"$sim_log" 2>&1 &
+sim_setup=$!
 bash "$root/deploy/setup.sh"
-# The Franka protocol simulator's own venv; without it the franka-sim tests skip.
-bash "$root/deploy/franka-sim-setup.sh" || echo "franka-sim could not be installed: its tests skip" >&2
+if ! wait "$sim_setup"; then
+  echo "franka-sim could not be installed: its tests skip" >&2
+fi
+cat "$sim_log" >&2
+rm -f "$sim_log"
 cd "$root"
 .venv/bin/ruff check .
 # The plant and the whole system against franka-sim with its reflexes enforced, first and
