@@ -157,10 +157,11 @@ class MpcStrategy:
     constant impedance is passive; the stiffness is never raised without the optimiser).
     Before the first plan it holds K_ref with the reference damping ratios.
 
-    With ``limits``, the gains of each plan element are checked at the first tick it applies
-    (:class:`.safety.GainLimits`), and so is a received plan's element by its own
-    :attr:`Plan.verify`; an element failing either drops the plan, counted in
-    :attr:`rejections`, and the watchdog holds.
+    With ``limits``, the gains of every tick that follows a plan are checked
+    (:class:`.safety.GainLimits`: the same element's K_d moves with Λ from tick to tick), and a
+    received plan's element by its own :attr:`Plan.verify` at the first tick it applies; an
+    element failing either drops the plan, counted in :attr:`rejections`, and the watchdog
+    holds the gains of the tick before.
 
     Args:
         xi_ref: damping ratios used before the first plan (m,).
@@ -224,11 +225,11 @@ class MpcStrategy:
             return None
         index = max(index, 0)
         v, xi = plan.v[index], plan.xi[index]
-        if self._checked[0] is plan and self._checked[1] == index:
-            return Gains(*modes.gains(v, xi), v, xi, "plan")
-        verify = getattr(plan, "verify", None)  # a Solution has none: solved here
-        reason = verify(index) if verify is not None else None
-        if not reason and self.limits is not None:
+        reason = None
+        if self._checked[0] is not plan or self._checked[1] != index:
+            verify = getattr(plan, "verify", None)  # a Solution has none: solved here
+            reason = verify(index) if verify is not None else None
+        if not reason and self.limits is not None:  # every tick: H moves with Λ
             K, D, reason = modes.bounded_gains(v, xi, self.limits)
         elif not reason:
             K, D = modes.gains(v, xi)

@@ -158,6 +158,21 @@ def test_an_element_past_the_gain_bounds_drops_the_plan_and_is_counted():
     assert s.rejections == {"gains:k_max": 1} and s.plan is None
 
 
+def test_an_element_past_its_bounds_at_a_later_tick_is_dropped_then():
+    """The same element's K_d moves with Λ (H) from tick to tick: each tick is checked."""
+    limits = GainLimits.for_task(TaskSpace(translation_axes=(0, 1), orientation=False),
+                                 SafetySettings(k_max_translation=400.0))
+    s = MpcStrategy(xi_ref=np.full(2, 0.7), limits=limits)
+    s.accept(_plan())  # element 0: v = (100, 50); K_d 300 along the first axis with LAMBDA
+    first = s.gains(0.01, _modes(), K_REF)
+    heavier = ModeTracker().update(1.5 * LAMBDA, K_REF)  # the same v: K_d 450 along it
+    assert limits.exceeded(stiffness(heavier.H, _plan().v[0]), np.zeros((2, 2))) == "k_max"
+    held = s.gains(0.02, heavier, K_REF)
+    assert first.source == "plan" and held.source == "hold" and s.plan is None
+    assert s.rejections == {"gains:k_max": 1}
+    assert np.array_equal(held.K, first.K)  # the last gains applied, held
+
+
 @pytest.mark.skipif(not tick.available(), reason="no C compiler for the tick kernel")
 def test_kernel_modes_bound_the_gains_as_numpy_modes_do():
     limits = GainLimits.for_task(TaskSpace(translation_axes=(0, 1), orientation=False),
