@@ -31,6 +31,10 @@ class KernelModes(Modes):
         return K, D, limits.judge(k_load, d_load)
 
 
+#: The slot of ``passivity`` that holds each monitor field, and S of the tick (``step``).
+PASSIVITY_SLOTS = {name: CONSTANTS[f"P_{name.upper()}"] for name in (*PASSIVITY_FIELDS, "step")}
+
+
 class KernelPassivity:
     """:class:`~.passivity.PassivityMonitor`'s terms as the kernel's ``observe`` books them
     each tick, from the ``K_d`` and ``D_d`` of its ``command``: the monitor's fields
@@ -41,7 +45,6 @@ class KernelPassivity:
         dt: the loop period Δt [s] (the kernel's ``dt``).
     """
 
-    _SLOTS = {name: CONSTANTS[f"P_{name.upper()}"] for name in (*PASSIVITY_FIELDS, "step")}
 
     def __init__(self, kernel: TickKernel, dt: float):
         self.kernel = kernel
@@ -58,7 +61,7 @@ class KernelPassivity:
 
     def __getattr__(self, name: str) -> float:
         try:
-            slot = KernelPassivity._SLOTS[name]
+            slot = PASSIVITY_SLOTS[name]
         except KeyError:
             raise AttributeError(name) from None
         return float(self.kernel.passivity[slot])

@@ -23,6 +23,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from vicmpc.common.kernel_views import PASSIVITY_SLOTS
 from vicmpc.common.messages import HEADER, SCHEMA, WIRE_FLOAT
 from vicmpc.common.passivity import PASSIVITY_FIELDS
 from vicmpc.common.protocol import bin_header
@@ -37,7 +38,6 @@ KERNEL_ARRAYS = {"Lambda": "Lambda", "H": "H", "x_err": "x_err", "xd_err": "xd_e
 #: The arrays a control tick's sample takes from Python, in the order :meth:`Sampler.encode`
 #: is given them: the wrench in task coordinates, the wrench, the gains' v and ξ.
 STAGED = ("F_ext", "wrench", "v", "xi")
-_PASSIVITY_SLOTS = {name: slot for slot, name in enumerate(PASSIVITY_FIELDS)}
 _FLOAT64 = b"\xcb"  # msgpack's float 64 marker, then 8 bytes the kernel writes
 
 
@@ -101,86 +101,24 @@ class Sampler:
         Raises:
             _Refused: a field the kernel cannot fill, or a layout past its tables.
         """
-        k, pack = self.kernel, self._packer.pack
-        buf, copies, floats = bytearray(), [], []
-        spans: list[tuple[int, int] | None] = []  # the buffer's segments; None: the loop's
-        stages: dict[str, np.ndarray] = {}
-        used = 1  # stage[0] is the time
-        k.stage[0] = t
-
-        def copy(array: np.ndarray) -> None:
-            copies.append((len(buf), array.ctypes.data, array.nbytes))
-            buf.extend(bytes(array.nbytes))
-
-        def double(array: np.ndarray, index: int) -> None:
-            buf.extend(_FLOAT64)
-            floats.append((len(buf), array.ctypes.data + array.itemsize * index))
-            buf.extend(bytes(8))
-
-        buf.extend(pack("t"))
-        double(k.stage, 0)
-        buf.extend(pack("sender") + pack(self.sender))
-        loop, start, i, run = None, 0, 0, len(self.loop_names)
+        pack = self._packer.pack
+        layout = _Layout(self.kernel, pack, t, self.sender)
+        loop, i, run = None, 0, len(self.loop_names)
         while i < len(names):
-            name, value = names[i], values[i]
-            if name in KERNEL_ARRAYS:
-                array = getattr(k, KERNEL_ARRAYS[name])
-                if type(value) is not np.ndarray or value.shape != array.shape or \
-                        value.tobytes() != array.tobytes():
-                    raise _Refused
-                buf.extend(pack(name) + bin_header(array.nbytes))
-                copy(array)
-            elif name in STAGED and name not in stages:
-                if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
-                        used + value.size > STAGE_DOUBLES:
-                    raise _Refused
-                view = k.stage[used:used + value.size].reshape(value.shape)
-                stages[name], used = view, used + value.size
-                buf.extend(pack(name) + bin_header(view.nbytes))
-                copy(view)
-            elif name in _PASSIVITY_SLOTS:
-                slot = _PASSIVITY_SLOTS[name]
-                if type(value) is not float or \
-                        np.float64(value).tobytes() != k.passivity[slot:slot + 1].tobytes():
-                    raise _Refused
-                buf.extend(pack(name))
-                double(k.passivity, slot)
+            if layout.place(names[i], values[i]):
+                i += 1
             elif loop is None and tuple(names[i:i + run]) == self.loop_names:
                 loop = tuple(values[i:i + run])
-                spans += [(start, len(buf)), None]
-                start = len(buf)
+                layout.gap()
                 i += run
-                continue
             else:
                 raise _Refused
-            i += 1
-        spans.append((start, len(buf)))
-        if loop is None or set(stages) != set(STAGED) or len(buf) > SAMPLE_BYTES or \
-                len(copies) > PACK_COPIES or len(floats) > PACK_FLOATS:
+        if loop is None:
             raise _Refused
-        self._fill_tables(buf, copies, floats)
-        view = memoryview(k.sample)
-        parts: list = [self._packer.pack_map_header(len(HEADER) + len(names)) +
-                       pack("schema") + pack(SCHEMA) + pack("seq"), None]
-        loop_index = 0
-        for span in spans:
-            if span is None:
-                loop_index = len(parts)
-                parts.append(None)
-            else:
-                parts.append(view[span[0]:span[1]])
-        return parts, [stages[name] for name in STAGED], loop_index, loop
-
-    def _fill_tables(self, buf: bytearray, copies: list, floats: list) -> None:
-        """The layout's bytes into the kernel's ``sample``, its copies and doubles into the
-        tables ``pack`` reads."""
-        k, c = self.kernel, self.kernel.context
-        k.sample[:len(buf)] = np.frombuffer(bytes(buf), dtype=np.uint8)
-        for table, rows in (((k.copy_at, k.copy_from, k.copy_bytes), copies),
-                            ((k.float_at, k.float_from), floats)):
-            for column, values in zip(table, zip(*rows, strict=True), strict=True):
-                column[:len(values)] = values
-        c.copies, c.floats = len(copies), len(floats)
+        prefix = (self._packer.pack_map_header(len(HEADER) + len(names)) + pack("schema") +
+                  pack(SCHEMA) + pack("seq"))
+        parts, loop_index, stages = layout.finish(prefix)
+        return parts, stages, loop_index, loop
 
     def encode(self, seq: int, t: float, loop: tuple, arrays: tuple) -> bytes | None:
         """The payload for this tick: the kernel's fields from its memory, the loop's scalars
@@ -211,6 +149,101 @@ class Sampler:
         self.kernel.pack()
         parts[1] = self._packer.pack(int(seq))
         return b"".join(parts)
+
+
+class _Layout:
+    """A sample laid out in the kernel's ``sample`` buffer field by field (for
+    :meth:`Sampler._lay_out`): bytes, the places ``pack`` fills, the staged arrays' views."""
+
+    def __init__(self, kernel: TickKernel, pack, t: float, sender: str):
+        self.kernel, self.pack = kernel, pack
+        self.buf, self.copies, self.floats = bytearray(), [], []
+        self.spans: list[tuple[int, int] | None] = []  # the segments; None: the loop's run
+        self.start = 0  # where the current segment starts
+        self.stages: dict[str, np.ndarray] = {}
+        self.used = 1  # stage[0] is the time
+        kernel.stage[0] = t
+        self.buf.extend(pack("t"))
+        self._double(kernel.stage, 0)
+        self.buf.extend(pack("sender") + pack(sender))
+
+    def _copy(self, array: np.ndarray) -> None:
+        self.copies.append((len(self.buf), array.ctypes.data, array.nbytes))
+        self.buf.extend(bytes(array.nbytes))
+
+    def _double(self, array: np.ndarray, index: int) -> None:
+        self.buf.extend(_FLOAT64)
+        self.floats.append((len(self.buf), array.ctypes.data + array.itemsize * index))
+        self.buf.extend(bytes(8))
+
+    def place(self, name: str, value: Any) -> bool:
+        """Lay out a kernel array, a staged array or a passivity term; False for a field of
+        none of these kinds.
+
+        Raises:
+            _Refused: the value is not what the kernel holds, or not of the kind it fills.
+        """
+        k, pack = self.kernel, self.pack
+        if name in KERNEL_ARRAYS:
+            array = getattr(k, KERNEL_ARRAYS[name])
+            if type(value) is not np.ndarray or value.shape != array.shape or \
+                    value.tobytes() != array.tobytes():
+                raise _Refused
+            self.buf.extend(pack(name) + bin_header(array.nbytes))
+            self._copy(array)
+        elif name in STAGED and name not in self.stages:
+            if type(value) is not np.ndarray or value.dtype != WIRE_FLOAT or \
+                    self.used + value.size > STAGE_DOUBLES:
+                raise _Refused
+            view = k.stage[self.used:self.used + value.size].reshape(value.shape)
+            self.stages[name], self.used = view, self.used + value.size
+            self.buf.extend(pack(name) + bin_header(view.nbytes))
+            self._copy(view)
+        elif name in PASSIVITY_FIELDS:
+            slot = PASSIVITY_SLOTS[name]
+            if type(value) is not float or \
+                    np.float64(value).tobytes() != k.passivity[slot:slot + 1].tobytes():
+                raise _Refused
+            self.buf.extend(pack(name))
+            self._double(k.passivity, slot)
+        else:
+            return False
+        return True
+
+    def gap(self) -> None:
+        """End the current segment: the loop's scalars, packed in Python, come here."""
+        self.spans += [(self.start, len(self.buf)), None]
+        self.start = len(self.buf)
+
+    def finish(self, prefix: bytes) -> tuple[list, int, list[np.ndarray]]:
+        """The kernel's buffer and ``pack``'s tables filled; the payload's pieces (``prefix``,
+        the sequence number's place, the segments as views of the buffer, the loop's place),
+        the index of the loop's place and the staged views in :data:`STAGED`'s order.
+
+        Raises:
+            _Refused: an array of :data:`STAGED` missing, or a layout past the tables.
+        """
+        buf, copies, floats, k = self.buf, self.copies, self.floats, self.kernel
+        self.spans.append((self.start, len(buf)))
+        if set(self.stages) != set(STAGED) or len(buf) > SAMPLE_BYTES or \
+                len(copies) > PACK_COPIES or len(floats) > PACK_FLOATS:
+            raise _Refused
+        k.sample[:len(buf)] = np.frombuffer(bytes(buf), dtype=np.uint8)
+        for table, rows in (((k.copy_at, k.copy_from, k.copy_bytes), copies),
+                            ((k.float_at, k.float_from), floats)):
+            for column, values in zip(table, zip(*rows, strict=True), strict=True):
+                column[:len(values)] = values
+        k.context.copies, k.context.floats = len(copies), len(floats)
+        view = memoryview(k.sample)
+        parts: list = [prefix, None]
+        loop_index = 0
+        for span in self.spans:
+            if span is None:
+                loop_index = len(parts)
+                parts.append(None)
+            else:
+                parts.append(view[span[0]:span[1]])
+        return parts, loop_index, [self.stages[name] for name in STAGED]
 
 
 class _ScalarRun:
