@@ -40,6 +40,7 @@ from .arguments import (
     load_run,
     on_off,
 )
+from .bench_host import add_parser as add_host_parser
 from .cli_live import add_live_parsers
 from .tracefile import write_trace
 
@@ -211,6 +212,7 @@ def parser() -> argparse.ArgumentParser:
     loop.add_argument("--quick", action="store_true", help="3000 ticks, scenario C's sim only")
     loop.add_argument("--json", help="write the rows, floor and sim speeds as JSON")
     loop.set_defaults(func=_bench_loop)
+    add_host_parser(bench_sub)
     add_live_parsers(sub)
     return p
 

@@ -1,0 +1,127 @@
+"""``vicmpc bench host``: whether this host can hold a 1 kHz deadline at all.
+
+A thread placed as the loop places itself (``--cpus``, SCHED_FIFO at ``--rt-priority`` when
+permitted, the CPUs' wake-up latency held at 0 µs) spins on the clock for ``--seconds`` and
+records every gap between two consecutive readings longer than :data:`GAP_S`: time in which
+it did not run. At that priority on a CPU of its own nothing in the machine preempts it, so
+the gaps are the hypervisor's (or the kernel's): a stall that no code in the loop can avoid.
+
+The verdict is the robot's: the FCI drops a cycle whose command comes later than 1 ms after
+its state, and stops the motion after 20 dropped in a row (``communication_constraints_
+violation``). A host whose longest stall reaches :data:`LONGEST_S` or which loses more than
+:data:`LOST_FRACTION` of its time in stalls cannot be judged by a 1 kHz timing test; the
+test script waits for it to calm down, then runs the robot's timing tests, or says why it
+did not judge them (``--require``: exit status 3 when the host does not hold).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import time
+from pathlib import Path
+
+from vicmpc.common.errors import VicmpcError
+
+from ..affinity import apply_affinity
+from ..loop.realtime import StealMeter, hold_cpu_latency, realtime_priority
+
+#: A gap between two clock readings longer than this [s] is a stall.
+GAP_S = 50e-6
+#: The longest stall [s] a host that holds a 1 kHz deadline may show: three quarters of the
+#: 20 dropped cycles after which the FCI stops the motion.
+LONGEST_S = 0.015
+#: The largest share of the time a host that holds a 1 kHz deadline may lose in stalls.
+LOST_FRACTION = 0.02
+#: ``--require``'s exit status when the host does not hold.
+EXIT_STALLS = 3
+
+
+def spin_gaps(seconds: float, gap_s: float = GAP_S) -> list[float]:
+    """The gaps [s] longer than ``gap_s`` between consecutive clock readings while this
+    thread spins for ``seconds`` [s]."""
+    clock = time.perf_counter
+    gaps: list[float] = []
+    last = clock()
+    end = last + seconds
+    while last < end:
+        now = clock()
+        if now - last > gap_s:
+            gaps.append(now - last)
+        last = now
+    return gaps
+
+
+def stall_figures(gaps: list[float], seconds: float) -> dict:
+    """What the stalls ``gaps`` [s] over ``seconds`` [s] of spinning say, and the verdict:
+    ``holds`` where the longest is under :data:`LONGEST_S` and the time lost at most
+    :data:`LOST_FRACTION`, else ``stalls``."""
+    if not seconds > 0:
+        raise ValueError(f"seconds must be > 0, not {seconds}")
+    lost = sum(gaps)
+    longest = max(gaps, default=0.0)
+    fraction = lost / seconds
+    holds = longest < LONGEST_S and fraction <= LOST_FRACTION
+    return {"seconds": seconds, "stalls": len(gaps), "over_1ms": sum(g > 1e-3 for g in gaps),
+            "lost_ms": lost * 1e3, "lost_fraction": fraction, "longest_ms": longest * 1e3,
+            "verdict": "holds" if holds else "stalls",
+            "limits": {"longest_ms": LONGEST_S * 1e3, "lost_fraction": LOST_FRACTION,
+                       "gap_us": GAP_S * 1e6}}
+
+
+def probe(seconds: float, cpus: str, rt_priority: int) -> dict:
+    """Spin ``seconds`` [s] placed as the loop (``cpus``, ``rt_priority``): the figures of
+    :func:`stall_figures`, where it ran and the steal the kernel counted meanwhile."""
+    placed = apply_affinity(cpus, "loop")
+    scheduling = realtime_priority(rt_priority)
+    fd, latency = hold_cpu_latency(0)
+    steal = StealMeter(os.sched_getaffinity(0))
+    gc.disable()
+    try:
+        gaps = spin_gaps(seconds)
+        steal.period(0)
+    finally:
+        gc.enable()
+        if fd is not None:
+            os.close(fd)
+    return {**stall_figures(gaps, seconds), "affinity": placed, "scheduling": scheduling,
+            "cpu_latency": latency, "steal_ms": steal.summary()["stolen_ms"]}
+
+
+def _line(result: dict) -> str:
+    return (f"host: {result['verdict']}: {result['stalls']} stalls over "
+            f"{result['limits']['gap_us']:.0f} µs in {result['seconds']:.1f} s "
+            f"({result['over_1ms']} over 1 ms), {result['lost_ms']:.1f} ms lost "
+            f"({result['lost_fraction']:.2%}; at most {result['limits']['lost_fraction']:.0%}), "
+            f"longest {result['longest_ms']:.2f} ms (under {result['limits']['longest_ms']:.0f}"
+            f" ms); steal counted {result['steal_ms']:.0f} ms; {result['affinity']}, "
+            f"{result['scheduling']}, CPU latency {result['cpu_latency']}")
+
+
+def add_parser(bench_sub) -> None:
+    """``vicmpc bench host``'s arguments."""
+    host = bench_sub.add_parser("host", help="whether this host holds a 1 kHz deadline "
+                                             "(its CPU's stalls, spinning as the loop)")
+    host.add_argument("--seconds", type=float, default=3.0, help="how long to spin [s]")
+    host.add_argument("--cpus", default="auto", help="as the loop's --cpus (default auto)")
+    host.add_argument("--rt-priority", type=int, default=85,
+                      help="SCHED_FIFO priority while spinning, 0 = off (default 85)")
+    host.add_argument("--require", action="store_true",
+                      help=f"exit with status {EXIT_STALLS} when the host does not hold")
+    host.add_argument("--json", help="write the figures as JSON")
+    host.set_defaults(func=cmd_bench_host)
+
+
+def cmd_bench_host(args: argparse.Namespace) -> int:
+    if not 0.05 <= args.seconds <= 600:
+        raise VicmpcError(f"--seconds {args.seconds}: give 0.05 to 600 seconds")
+    try:
+        result = probe(args.seconds, args.cpus, args.rt_priority)
+    except ValueError as exc:
+        raise VicmpcError(str(exc)) from None
+    print(_line(result))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return EXIT_STALLS if args.require and result["verdict"] != "holds" else 0
