@@ -52,4 +52,4 @@ if [ $# -eq 0 ]; then
     echo "franka-sim tests: running the failed ones again ($((attempt + 1)) of 2)" >&2
   done
 fi
-exec .venv/bin/python -m pytest -q -m "not robot_timing" "$@"
+exec .venv/bin/python -m pytest -q -rs --durations=15 -m "not robot_timing" "$@"

@@ -23,6 +23,7 @@ from vicmpc.common.simulator import run
 from vicmpc.services.mpc.arguments import REST
 
 from .support.system import System, free_port
+from .support.wall_clock import judge_wall_clock
 
 pytestmark = pytest.mark.integration
 
@@ -86,7 +87,6 @@ def test_realtime_loop_with_mpc(realtime):
           f"counts {mpc['counts']}")
     assert all(status["alive"].values())
     assert loop["running"] and mpc["counts"]["found"] > 0
-    assert miss_rate < 0.2
     assert loop["accepted"].get("gains", 0) > 10
     assert loop["state_to_gains_ms"]["p50"] < 1000.0
     # the whole run's percentiles cover more ticks than the recent ones, in order
@@ -105,6 +105,7 @@ def test_realtime_loop_with_mpc(realtime):
     assert mpc["period"] == REST > 0
     assert mpc["counts"]["solves"] <= (loop["t"] + 1.0) / REST
     assert loop["warm_caches"] is True  # the default --spin leaves room for warming the caches
+    judge_wall_clock(miss_rate < 0.2, f"{100 * miss_rate:.1f} % of the slots missed (< 20 %)")
 
 
 def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp_path):
@@ -181,7 +182,8 @@ def test_supervisor_processes_killed_do_not_affect_the_loop(realtime, tmp_path):
     assert not after["alive"]["supervisor"]
     assert loop["running"] and loop["t"] > before["t"] + 1.0
     assert loop["watchdog"] == "plan"
-    assert loop["misses"] - before["misses"] < 0.2 * (loop["ticks"] - before["ticks"])
+    misses, ticks = loop["misses"] - before["misses"], loop["ticks"] - before["ticks"]
+    judge_wall_clock(misses < 0.2 * ticks, f"{misses} of {ticks} slots missed (< 20 %)")
 
 
 def test_malformed_samples_are_rejected_and_counted(realtime):

@@ -55,6 +55,17 @@ class Tap:
             recent = [s for s in self.states if s[0] >= since][::every]
         return [(at, P.decode("state", payload)) for at, payload in recent]
 
+    def following(self, since: float, count: int, timeout: float) -> list[dict]:
+        """Every fifth state sample since ``since`` that followed a plan, once ``count`` of
+        them have arrived or ``timeout`` [s] has passed (a stalling host delays them)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            states = [s for _, s in self.states_since(since, every=5)
+                      if s["gain_source"] == "plan"]
+            if len(states) >= count or time.monotonic() > deadline:
+                return states
+            time.sleep(0.2)
+
     def wait_state(self, predicate, since: float, timeout: float, what: str):
         """(arrival, sample) of the first state sample since ``since`` meeting ``predicate``."""
         deadline = time.monotonic() + timeout
@@ -103,9 +114,8 @@ def system(tmp_path):
         system.down()
 
 
-def _ratio(states: list[dict]) -> np.ndarray:
+def _ratio(following: list[dict]) -> np.ndarray:
     """Median over samples following a plan of the applied v / the loop's v_ref, per slot."""
-    following = [s for s in states if s["gain_source"] == "plan"]
     assert len(following) > 100, f"only {len(following)} samples followed a plan"
     return np.median([s["v"] / s["v_ref"] for s in following], axis=0)
 
@@ -140,9 +150,9 @@ def test_a_restarted_mpc_solves_for_the_schedule_the_loop_was_given(system):
     tap.wait_state(lambda s: s["watchdog"] == "plan", 0.0, 60.0, "a first plan")
     sent = time.monotonic()
     _kref_set(system, "--diag", *map(str, COMMANDED))
-    tap.wait_state(lambda s: s["K_ref"][0, 0] == COMMANDED[0], sent, 10.0, "the commanded K_ref")
-    time.sleep(1.0)
-    ratio_before = _ratio([s for _, s in tap.states_since(time.monotonic() - 0.8, every=5)])
+    taken, _ = tap.wait_state(lambda s: s["K_ref"][0, 0] == COMMANDED[0], sent, 10.0,
+                              "the commanded K_ref")
+    ratio_before = _ratio(tap.following(taken + 0.2, 150, 10.0))
     victim, follow_s, after_plan_s, mpc = system.pids()["mpc"], [], [], None
     try:
         for _ in range(3):
@@ -150,8 +160,7 @@ def test_a_restarted_mpc_solves_for_the_schedule_the_loop_was_given(system):
             victim = mpc.pid
             follow_s.append(seconds)
             after_plan_s.append(after_plan)
-            time.sleep(1.0)
-            ratio = _ratio([s for _, s in tap.states_since(at, every=5)])
+            ratio = _ratio(tap.following(at, 150, 10.0))
             plans = tap.plans_from(f"mpc-{mpc.pid}")
             loop, status = _statuses(system)
             # it controls from its first solve: found, for the loop's schedules at once

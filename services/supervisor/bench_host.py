@@ -94,9 +94,10 @@ def _line(result: dict) -> str:
     return (f"host: {result['verdict']}: {result['stalls']} stalls over "
             f"{result['limits']['gap_us']:.0f} µs in {result['seconds']:.1f} s "
             f"({result['over_1ms']} over 1 ms), {result['lost_ms']:.1f} ms lost "
-            f"({result['lost_fraction']:.2%}; at most {result['limits']['lost_fraction']:.0%}), "
-            f"longest {result['longest_ms']:.2f} ms (under {result['limits']['longest_ms']:.0f}"
-            f" ms); steal counted {result['steal_ms']:.0f} ms; {result['affinity']}, "
+            f"({result['lost_fraction']:.2%}; holds at most {result['limits']['lost_fraction']:.0%}"
+            f"), longest {result['longest_ms']:.2f} ms (holds under "
+            f"{result['limits']['longest_ms']:.0f} ms); steal counted {result['steal_ms']:.0f} ms;"
+            f" {result['affinity']}, "
             f"{result['scheduling']}, CPU latency {result['cpu_latency']}")
 
 
