@@ -24,6 +24,7 @@ from vicmpc.common.scenarios import make_scenario
 from vicmpc.common.schedules import evaluate
 
 from .support.system import System
+from .support.wall_clock import judge_wall_clock
 
 pytestmark = pytest.mark.integration
 
@@ -183,7 +184,10 @@ def test_a_restarted_mpc_solves_for_the_schedule_the_loop_was_given(system):
     assert max(after_plan_s) < 1.0
     # mostly the new process's start-up (the interpreter and its imports), on a shared
     # machine: the typical trial within 3 s; a bound on the worst that only a fault breaks
-    assert np.median(follow_s) < 3.0 and max(follow_s) < 30.0
+    assert max(follow_s) < 30.0
+    judge_wall_clock(np.median(follow_s) < 3.0,
+                     f"the loop followed a restarted MPC after {np.median(follow_s):.2f} s at the "
+                     "median (< 3 s)")
 
 
 def test_a_schedule_the_loop_drops_is_gone_from_the_mpc_too(system):

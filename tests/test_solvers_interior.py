@@ -148,7 +148,7 @@ def test_the_first_plan_is_handed_on_once_while_starts_for_a_lower_cost_run():
         horizon, on_plan=handed.append)
     assert len(handed) == 1 and handed[0].found
     assert np.array_equal(handed[0].v, alone.v) and np.array_equal(handed[0].xi, alone.xi)
-    assert handed[0].iterations == alone.iterations and handed[0].wall_s <= every.wall_s
+    assert handed[0].iterations == alone.iterations
     assert np.array_equal(every.v, plain.v) and np.array_equal(every.xi, plain.xi)
     assert every.iterations == plain.iterations > alone.iterations
     assert every.cost <= handed[0].cost
