@@ -66,7 +66,7 @@ PHASE_2, PHASE_2_GAP_S = 400, 0.004
 
 def _capture(session: zenoh.Session, system: System, seconds: float) -> dict[str, list[bytes]]:
     """Real samples of every key, as the fuzzer's templates and replays: the services' own, and
-    a schedule and a wrench sent by the CLI (sent again, up to three times, while this
+    a schedule and a wrench sent by the CLI (sent again, up to five times, while this
     session's subscribers have not seen them: the CLI confirms what the loop took, not what
     every other subscriber did)."""
     ring = zenoh.handlers.RingChannel
@@ -79,7 +79,7 @@ def _capture(session: zenoh.Session, system: System, seconds: float) -> dict[str
                    "0.05", "--in", "0.1", *system.zenoh_flags()),
     }
     captured: dict[str, list[bytes]] = {}
-    for _ in range(3):
+    for _ in range(5):
         for key, command in sends.items():
             if not captured.get(key):
                 system.cli(*command)
