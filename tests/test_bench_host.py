@@ -99,3 +99,8 @@ def test_the_command_prints_and_writes_the_figures_and_requires_a_host_that_hold
 def test_a_spin_of_no_sensible_length_is_refused(value):
     run = _bench_host("--seconds", value)
     assert run.returncode == 2 and "--seconds" in run.stderr and "0.05 to 600" in run.stderr
+
+
+def test_cpus_this_process_may_not_use_are_refused():
+    run = _bench_host("--seconds", "0.1", "--cpus", "4096")
+    assert run.returncode == 2 and "--cpus '4096'" in run.stderr and "may use CPUs" in run.stderr
