@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import os
 import threading
+from pathlib import Path
 
 ROLES = ("loop", "mpc")
 
@@ -75,3 +76,28 @@ def pin_other_threads(cpus: set[int] | None) -> None:
         for thread in other_threads():
             with contextlib.suppress(OSError):  # a thread that ended meanwhile
                 os.sched_setaffinity(thread, cpus)
+
+
+def realtime_threads_on(cpus: set[int], proc: str = "/proc") -> list[str]:
+    """User threads at SCHED_FIFO or SCHED_RR that may run on any of ``cpus`` (other than
+    this process's), as ``pid/tid (command) at PRIORITY``: a loop that a thread spinning at
+    realtime priority on those CPUs would starve. Kernel threads (no command line) are left
+    out; threads that end meanwhile or may not be read are skipped."""
+    found = []
+    for entry in Path(proc).iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+            if not command:
+                continue
+            for task in (entry / "task").iterdir():
+                tid = int(task.name)
+                if os.sched_getscheduler(tid) not in (os.SCHED_FIFO, os.SCHED_RR):
+                    continue
+                if os.sched_getaffinity(tid) & cpus:
+                    priority = os.sched_getparam(tid).sched_priority
+                    found.append(f"{entry.name}/{tid} ({command[:60]}) at {priority}")
+        except (OSError, ValueError):
+            continue
+    return found

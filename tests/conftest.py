@@ -137,3 +137,21 @@ def two_hosts():
         yield hosts
     finally:
         hosts.delete()
+
+
+@pytest.fixture
+def realtime_sleeper():
+    """A process of its own asleep at SCHED_FIFO 1 on every CPU this one may use (its pid);
+    skips where SCHED_FIFO is not permitted."""
+    code = ("import os, sys, time\n"
+            "try:\n    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))\n"
+            "except PermissionError:\n    print('refused', flush=True); sys.exit()\n"
+            "print('ready', flush=True); time.sleep(120)\n")
+    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        if process.stdout.readline().strip() != "ready":
+            pytest.skip("SCHED_FIFO is not permitted here")
+        yield process.pid
+    finally:
+        process.kill()
+        process.wait(10)

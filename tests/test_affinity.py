@@ -5,7 +5,7 @@ import threading
 
 import pytest
 
-from vicmpc.services.affinity import chosen_cpus, pin_other_threads
+from vicmpc.services.affinity import chosen_cpus, pin_other_threads, realtime_threads_on
 
 
 def test_auto_puts_the_loop_alone_on_the_last_cpu_and_the_mpc_on_the_others():
@@ -53,3 +53,22 @@ def test_other_threads_are_pinned_and_the_caller_is_not():
         pin_other_threads(before)  # this process's other threads as they were
         done.set()
         thread.join()
+
+
+def test_a_realtime_process_on_the_cpus_is_found_with_its_priority(realtime_sleeper):
+    cpus = os.sched_getaffinity(0)
+    found = [t for t in realtime_threads_on(cpus) if t.startswith(f"{realtime_sleeper}/")]
+    assert found == [f"{realtime_sleeper}/{realtime_sleeper} ({_command(realtime_sleeper)}) at 1"]
+    os.sched_setaffinity(realtime_sleeper, {min(cpus)})
+    others = cpus - {min(cpus)}
+    assert not any(t.startswith(f"{realtime_sleeper}/") for t in realtime_threads_on(others))
+
+
+def test_this_process_and_threads_at_the_normal_scheduler_are_not_realtime_neighbours():
+    assert not any(t.startswith(f"{os.getpid()}/")
+                   for t in realtime_threads_on(os.sched_getaffinity(0)))
+
+
+def _command(pid: int) -> str:
+    with open(f"/proc/{pid}/cmdline", "rb") as cmdline:
+        return cmdline.read().replace(b"\0", b" ").decode().strip()[:60]

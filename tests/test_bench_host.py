@@ -104,3 +104,16 @@ def test_a_spin_of_no_sensible_length_is_refused(value):
 def test_cpus_this_process_may_not_use_are_refused():
     run = _bench_host("--seconds", "0.1", "--cpus", "4096")
     assert run.returncode == 2 and "--cpus '4096'" in run.stderr and "may use CPUs" in run.stderr
+
+
+def test_a_probe_beside_a_realtime_process_is_refused_unless_it_may_preempt(realtime_sleeper,
+                                                                             tmp_path):
+    refused = _bench_host("--seconds", "0.1", "--cpus", "none", "--rt-priority", "5")
+    assert refused.returncode == 2 and f"{realtime_sleeper}/{realtime_sleeper}" in refused.stderr
+    assert "--preempt" in refused.stderr and "starve" in refused.stderr
+    out = tmp_path / "host.json"
+    run = _bench_host("--seconds", "0.1", "--cpus", "none", "--rt-priority", "5", "--preempt",
+                      "--json", str(out))
+    assert run.returncode == 0 and json.loads(out.read_text())["scheduling"] == "SCHED_FIFO 5"
+    calm = _bench_host("--seconds", "0.1", "--cpus", "none", "--rt-priority", "0")
+    assert calm.returncode == 0, calm.stderr  # the normal scheduler starves no one

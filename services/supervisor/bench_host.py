@@ -25,7 +25,7 @@ from pathlib import Path
 
 from vicmpc.common.errors import VicmpcError
 
-from ..affinity import apply_affinity
+from ..affinity import apply_affinity, realtime_threads_on
 from ..loop.realtime import StealMeter, hold_cpu_latency, realtime_priority
 
 #: A gap between two clock readings longer than this [s] is a stall.
@@ -71,10 +71,23 @@ def stall_figures(gaps: list[float], seconds: float) -> dict:
                        "gap_us": GAP_S * 1e6}}
 
 
-def probe(seconds: float, cpus: str, rt_priority: int) -> dict:
+def probe(seconds: float, cpus: str, rt_priority: int, preempt: bool = False) -> dict:
     """Spin ``seconds`` [s] placed as the loop (``cpus``, ``rt_priority``): the figures of
-    :func:`stall_figures`, where it ran and the steal the kernel counted meanwhile."""
+    :func:`stall_figures`, where it ran and the steal the kernel counted meanwhile.
+
+    Raises:
+        VicmpcError: at a realtime priority, where other realtime threads may run on those
+            CPUs (a running loop) and ``preempt`` is not given.
+    """
     placed = apply_affinity(cpus, "loop")
+    others = realtime_threads_on(os.sched_getaffinity(0)) if rt_priority > 0 else []
+    if others and not preempt:
+        raise VicmpcError(
+            f"realtime threads may run on the CPUs to probe ({placed}): {'; '.join(others[:3])}"
+            f"{' …' if len(others) > 3 else ''}. Spinning at SCHED_FIFO {rt_priority} would "
+            "starve those at or below it (a robot's loop would miss its cycles) and count "
+            "those above it as stalls: stop them, give --cpus without them or --rt-priority 0, "
+            "or --preempt to spin anyway")
     scheduling = realtime_priority(rt_priority)
     fd, latency = hold_cpu_latency(0)
     steal = StealMeter(os.sched_getaffinity(0))
@@ -109,6 +122,9 @@ def add_parser(bench_sub) -> None:
     host.add_argument("--cpus", default="auto", help="as the loop's --cpus (default auto)")
     host.add_argument("--rt-priority", type=int, default=85,
                       help="SCHED_FIFO priority while spinning, 0 = off (default 85)")
+    host.add_argument("--preempt", action="store_true",
+                      help="spin even where other realtime threads (a running loop) may run "
+                           "on those CPUs, preempting them")
     host.add_argument("--require", action="store_true",
                       help=f"exit with status {EXIT_STALLS} when the host does not hold")
     host.add_argument("--json", help="write the figures as JSON")
@@ -119,7 +135,7 @@ def cmd_bench_host(args: argparse.Namespace) -> int:
     if not 0.05 <= args.seconds <= 600:
         raise VicmpcError(f"--seconds {args.seconds}: give 0.05 to 600 seconds")
     try:
-        result = probe(args.seconds, args.cpus, args.rt_priority)
+        result = probe(args.seconds, args.cpus, args.rt_priority, args.preempt)
     except ValueError as exc:
         raise VicmpcError(str(exc)) from None
     print(_line(result))

@@ -2,8 +2,9 @@
 
 A test on the wall clock asserts only generous bounds, but a host whose CPUs stall for tens
 of milliseconds (a virtual machine's hypervisor taking them) breaks any of them whatever the
-code does. Where such a bound fails, the host is probed at once (``vicmpc bench host``, at a
-priority above the loop's, so that the system under test is not what it measures): on a host
+code does. Where such a bound fails, the host is probed at once (``vicmpc bench host
+--preempt``, at a priority above the loop's, so that the system under test is not what it
+measures): on a host
 that holds, the test fails; on one that stalls, it is skipped as not judged, with the figures.
 """
 
@@ -27,7 +28,7 @@ def probe_host() -> dict:
         out = Path(scratch) / "host.json"
         run = subprocess.run([sys.executable, "-m", "vicmpc.services.supervisor.cli", "bench",
                               "host", "--seconds", str(PROBE_S), "--rt-priority",
-                              str(PROBE_PRIORITY), "--json", str(out)],
+                              str(PROBE_PRIORITY), "--preempt", "--json", str(out)],
                              capture_output=True, text=True, timeout=60)
         assert run.returncode == 0, f"vicmpc bench host failed: {run.stderr}"
         return {**json.loads(out.read_text()), "line": run.stdout.strip()}
