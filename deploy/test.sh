@@ -22,11 +22,12 @@ cd "$root"
 # attempt waits for a host that holds a 1 kHz deadline (`vicmpc bench host`: no stall of its
 # CPU of 15 ms or more, at most 2 % of its time lost); on a host that never does within the
 # wait, these timing tests are not judged, and the script says so and why (README, Real robot).
+# The probe preempts other realtime threads on the loop's CPU, as the tests' loop then does.
 host_holds() {  # up to 3 probes of 3 s, 10 s apart, until one holds (a probe's error ends all)
   local probe status
   for probe in 1 2 3; do
     status=0
-    .venv/bin/vicmpc bench host --seconds 3 --require || status=$?
+    .venv/bin/vicmpc bench host --seconds 3 --preempt --require || status=$?
     case "$status" in
       0) return 0 ;;
       3) [ "$probe" -lt 3 ] && sleep 10 ;;
