@@ -128,14 +128,18 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     assert counts["early_plans"] > 0
     # a stall of the machine can cost a solve its deadline (counted, published not found)
     assert counts["found"] >= 0.9 * counts["solves"]
-    # the solves that went on handed their first plan on well before their end
-    assert mpc["first_plan_ms"]["run"]["p99"] < mpc["solve_ms"]["run"]["p99"]
     # a replacement for an instant (held or followed) is a cheaper plan; none is refused
     assert loop["accepted"].get("gains_same_instant", 0) <= counts.get("improved_plans", 0)
     assert loop["rejections"].get("gains:older", 0) == 0
     assert loop["rejections"].get("gains:other_sender", 0) == 0
     # the reset before the run renumbers no plan: none is refused as a replay
     assert loop["rejections"].get("gains:replay", 0) == 0
+    # the solves that went on handed their first plan on well before their end; with a hundred
+    # solves the p99 is one solve's, and a stall of the machine in a solve's only start makes
+    # its first plan its end (59.4 ms both, once): judged on a host that holds
+    first, solve = mpc["first_plan_ms"]["run"]["p99"], mpc["solve_ms"]["run"]["p99"]
+    judge_wall_clock(first < solve, f"first plan p99 {first:.2f} ms, solve p99 {solve:.2f} ms "
+                     "(first < solve)")
 
 
 def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):
