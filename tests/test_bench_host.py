@@ -1,4 +1,4 @@
-"""``vicmpc bench host``: the stalls of a spinning thread, the verdict from them, the command."""
+"""``vicmpc bench host``: the stalls of a thread run as the loop, the verdict, the command."""
 
 from __future__ import annotations
 
@@ -6,15 +6,19 @@ import json
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import pytest
 
 from vicmpc.services.supervisor.bench_host import (
+    BUSY_S,
+    EARLY_S,
     EXIT_STALLS,
     GAP_S,
     LONGEST_S,
     LOST_FRACTION,
-    spin_gaps,
+    PERIOD_S,
+    loop_gaps,
     stall_figures,
 )
 
@@ -50,8 +54,18 @@ def test_no_time_spun_is_refused(seconds):
         stall_figures([], seconds)
 
 
+def test_the_probe_is_busy_for_less_than_the_kernel_s_realtime_share():
+    """A realtime thread busy past ``sched_rt_runtime_us`` of each ``sched_rt_period_us`` is
+    throttled for the rest of the period: stalls of the probe's own making."""
+    proc = Path("/proc/sys/kernel")
+    runtime, period = ((int((proc / f"sched_rt_{k}_us").read_text()) for k in ("runtime", "period"))
+                       if (proc / "sched_rt_runtime_us").exists() else (950_000, 1_000_000))
+    share = 1.0 if runtime < 0 else runtime / period  # -1: no limit
+    assert (EARLY_S + BUSY_S) / PERIOD_S < share - 0.05
+
+
 def test_a_thread_that_takes_the_interpreter_shows_as_stalls():
-    """Another thread holding the GIL takes it for the switch interval at a time: the spinning
+    """Another thread holding the GIL takes it for the switch interval at a time: the probing
     thread sees gaps of about that length, and its gaps fit in the time it spun."""
     interval = sys.getswitchinterval()
     sys.setswitchinterval(0.002)
@@ -63,9 +77,9 @@ def test_a_thread_that_takes_the_interpreter_shows_as_stalls():
 
     other = threading.Thread(target=hog)
     try:
-        quiet = spin_gaps(0.05)
+        quiet = loop_gaps(0.05)
         other.start()
-        gaps = spin_gaps(0.3)
+        gaps = loop_gaps(0.3)
     finally:
         stop.set()
         sys.setswitchinterval(interval)

@@ -1,10 +1,15 @@
 """``vicmpc bench host``: whether this host can hold a 1 kHz deadline at all.
 
 A thread placed as the loop places itself (``--cpus``, SCHED_FIFO at ``--rt-priority`` when
-permitted, the CPUs' wake-up latency held at 0 µs) spins on the clock for ``--seconds`` and
-records every gap between two consecutive readings longer than :data:`GAP_S`: time in which
-it did not run. At that priority on a CPU of its own nothing in the machine preempts it, so
-the gaps are the hypervisor's (or the kernel's): a stall that no code in the loop can avoid.
+permitted, the CPUs' wake-up latency held at 0 µs) runs as the loop does for ``--seconds``:
+each 1 ms period it sleeps until :data:`EARLY_S` before its deadline, then spins on the clock
+until :data:`BUSY_S` past it. A stall is a gap longer than :data:`GAP_S` between two
+consecutive readings while it spins, or a wake-up later than that past the deadline (by how
+much): time in which it did not run. At that priority on a CPU of its own nothing in the
+machine preempts it, so the stalls are the hypervisor's (or the kernel's), which no code in
+the loop can avoid. It is busy 85 % of the time, under the kernel's share for realtime
+threads (``sched_rt_runtime_us``, 95 % of each second by default): a thread spinning all the
+time at SCHED_FIFO is throttled for the rest of every second, a 50 ms stall of its own making.
 
 The verdict is the robot's: the FCI drops a cycle whose command comes later than 1 ms after
 its state, and stops the motion after 20 dropped in a row (``communication_constraints_
@@ -30,6 +35,9 @@ from ..loop.realtime import StealMeter, hold_cpu_latency, realtime_priority
 
 #: A gap between two clock readings longer than this [s] is a stall.
 GAP_S = 50e-6
+#: The loop's period [s], how long before each deadline the probe wakes to spin, and how long
+#: after it it spins on (the share of a period it is busy is their sum over the period).
+PERIOD_S, EARLY_S, BUSY_S = 1e-3, 0.15e-3, 0.7e-3
 #: The longest stall [s] a host that holds a 1 kHz deadline may show: three quarters of the
 #: 20 dropped cycles after which the FCI stops the motion.
 LONGEST_S = 0.015
@@ -39,23 +47,34 @@ LOST_FRACTION = 0.02
 EXIT_STALLS = 3
 
 
-def spin_gaps(seconds: float, gap_s: float = GAP_S) -> list[float]:
-    """The gaps [s] longer than ``gap_s`` between consecutive clock readings while this
-    thread spins for ``seconds`` [s]."""
-    clock = time.perf_counter
+def loop_gaps(seconds: float, gap_s: float = GAP_S) -> list[float]:
+    """The stalls [s] longer than ``gap_s`` of this thread running ``seconds`` [s] as the loop
+    (see the module's docstring): gaps between consecutive clock readings while it spins, and
+    wake-ups late past their deadline. After a stall past the next deadline the periods start
+    again from its end (its time is counted once)."""
+    clock, sleep = time.perf_counter, time.sleep
     gaps: list[float] = []
-    last = clock()
-    end = last + seconds
-    while last < end:
-        now = clock()
-        if now - last > gap_s:
-            gaps.append(now - last)
-        last = now
+    deadline = clock()
+    end = deadline + seconds
+    while deadline < end:
+        last = clock()
+        if last - deadline > gap_s:
+            gaps.append(last - deadline)  # woke late
+        stop = deadline + BUSY_S
+        while last < stop:
+            now = clock()
+            if now - last > gap_s:
+                gaps.append(now - last)
+            last = now
+        deadline = max(deadline + PERIOD_S, last)
+        pause = deadline - EARLY_S - clock()
+        if pause > 0:
+            sleep(pause)
     return gaps
 
 
 def stall_figures(gaps: list[float], seconds: float) -> dict:
-    """What the stalls ``gaps`` [s] over ``seconds`` [s] of spinning say, and the verdict:
+    """What the stalls ``gaps`` [s] over ``seconds`` [s] of running say, and the verdict:
     ``holds`` where the longest is under :data:`LONGEST_S` and the time lost at most
     :data:`LOST_FRACTION`, else ``stalls``."""
     if not seconds > 0:
@@ -93,7 +112,7 @@ def probe(seconds: float, cpus: str, rt_priority: int, preempt: bool = False) ->
     steal = StealMeter(os.sched_getaffinity(0))
     gc.disable()
     try:
-        gaps = spin_gaps(seconds)
+        gaps = loop_gaps(seconds)
         steal.period(0)
     finally:
         gc.enable()
@@ -117,13 +136,13 @@ def _line(result: dict) -> str:
 def add_parser(bench_sub) -> None:
     """``vicmpc bench host``'s arguments."""
     host = bench_sub.add_parser("host", help="whether this host holds a 1 kHz deadline "
-                                             "(its CPU's stalls, spinning as the loop)")
-    host.add_argument("--seconds", type=float, default=3.0, help="how long to spin [s]")
+                                             "(its CPU's stalls, running as the loop)")
+    host.add_argument("--seconds", type=float, default=3.0, help="how long to run [s]")
     host.add_argument("--cpus", default="auto", help="as the loop's --cpus (default auto)")
     host.add_argument("--rt-priority", type=int, default=85,
-                      help="SCHED_FIFO priority while spinning, 0 = off (default 85)")
+                      help="SCHED_FIFO priority while running, 0 = off (default 85)")
     host.add_argument("--preempt", action="store_true",
-                      help="spin even where other realtime threads (a running loop) may run "
+                      help="run even where other realtime threads (a running loop) may run "
                            "on those CPUs, preempting them")
     host.add_argument("--require", action="store_true",
                       help=f"exit with status {EXIT_STALLS} when the host does not hold")

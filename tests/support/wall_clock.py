@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-#: How long the probe spins [s], and at which SCHED_FIFO priority (above the loop's 80–85).
+#: How long the probe runs [s], and at which SCHED_FIFO priority (above the loop's 80–85).
 PROBE_S, PROBE_PRIORITY = 2.0, 95
 
 
