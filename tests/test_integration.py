@@ -125,6 +125,9 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     print(f"\nmulti-start: counts {counts}\n first plan ms {mpc['first_plan_ms']['run']}\n "
           f"solve ms {mpc['solve_ms']['run']}\n state→gains ms {loop['state_to_gains_ms']}")
     assert mpc["solver"] == "fast-multistart"
+    # solves that went on handed their first plan on before their end (an early plan); that
+    # one comes at once is test_mpc_solving's (a comparison of p99s here was one solve's: the
+    # slowest, 56–59 ms, a single start whose first plan is its end)
     assert counts["early_plans"] > 0
     # a stall of the machine can cost a solve its deadline (counted, published not found)
     assert counts["found"] >= 0.9 * counts["solves"]
@@ -134,12 +137,6 @@ def test_a_multistart_mpc_hands_on_each_solves_first_plan_then_a_cheaper_one(tmp
     assert loop["rejections"].get("gains:other_sender", 0) == 0
     # the reset before the run renumbers no plan: none is refused as a replay
     assert loop["rejections"].get("gains:replay", 0) == 0
-    # the solves that went on handed their first plan on well before their end; with a hundred
-    # solves the p99 is one solve's, and a stall of the machine in a solve's only start makes
-    # its first plan its end (59.4 ms both, once): judged on a host that holds
-    first, solve = mpc["first_plan_ms"]["run"]["p99"], mpc["solve_ms"]["run"]["p99"]
-    judge_wall_clock(first < solve, f"first plan p99 {first:.2f} ms, solve p99 {solve:.2f} ms "
-                     "(first < solve)")
 
 
 def test_mpc_killed_loop_holds_then_resumes_with_a_restarted_mpc(realtime):
