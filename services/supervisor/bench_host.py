@@ -91,7 +91,7 @@ def stall_figures(gaps: list[float], seconds: float) -> dict:
 
 
 def probe(seconds: float, cpus: str, rt_priority: int, preempt: bool = False) -> dict:
-    """Spin ``seconds`` [s] placed as the loop (``cpus``, ``rt_priority``): the figures of
+    """Run ``seconds`` [s] placed as the loop (``cpus``, ``rt_priority``): the figures of
     :func:`stall_figures`, where it ran and the steal the kernel counted meanwhile.
 
     Raises:
