@@ -45,7 +45,6 @@ class KernelPassivity:
         dt: the loop period Δt [s] (the kernel's ``dt``).
     """
 
-
     def __init__(self, kernel: TickKernel, dt: float):
         self.kernel = kernel
         self.dt = float(dt)

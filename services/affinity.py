@@ -14,6 +14,7 @@ import contextlib
 import os
 import threading
 from pathlib import Path
+from typing import NamedTuple
 
 ROLES = ("loop", "mpc")
 
@@ -78,11 +79,19 @@ def pin_other_threads(cpus: set[int] | None) -> None:
                 os.sched_setaffinity(thread, cpus)
 
 
-def realtime_threads_on(cpus: set[int], proc: str = "/proc") -> list[str]:
-    """User threads at SCHED_FIFO or SCHED_RR that may run on any of ``cpus`` (other than
-    this process's), as ``pid/tid (command) at PRIORITY``: a loop that a thread spinning at
-    realtime priority on those CPUs would starve. Kernel threads (no command line) are left
-    out; threads that end meanwhile or may not be read are skipped."""
+class RealtimeThread(NamedTuple):
+    """A user thread at SCHED_FIFO or SCHED_RR."""
+
+    pid: int
+    tid: int
+    command: str  #: the process's command line
+    priority: int
+    cpus: frozenset[int]  #: where it may run
+
+
+def realtime_threads(proc: str = "/proc") -> list[RealtimeThread]:
+    """Every user thread at SCHED_FIFO or SCHED_RR but this process's. Kernel threads (no
+    command line) are left out; threads that end meanwhile or may not be read are skipped."""
     found = []
     for entry in Path(proc).iterdir():
         if not entry.name.isdigit() or int(entry.name) == os.getpid():
@@ -93,11 +102,17 @@ def realtime_threads_on(cpus: set[int], proc: str = "/proc") -> list[str]:
                 continue
             for task in (entry / "task").iterdir():
                 tid = int(task.name)
-                if os.sched_getscheduler(tid) not in (os.SCHED_FIFO, os.SCHED_RR):
-                    continue
-                if os.sched_getaffinity(tid) & cpus:
-                    priority = os.sched_getparam(tid).sched_priority
-                    found.append(f"{entry.name}/{tid} ({command[:60]}) at {priority}")
+                if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                    found.append(RealtimeThread(int(entry.name), tid, command,
+                                                os.sched_getparam(tid).sched_priority,
+                                                frozenset(os.sched_getaffinity(tid))))
         except (OSError, ValueError):
             continue
     return found
+
+
+def realtime_threads_on(cpus: set[int], proc: str = "/proc") -> list[str]:
+    """The :func:`realtime_threads` that may run on any of ``cpus``, as ``pid/tid (command)
+    at PRIORITY``: a loop that a thread spinning at realtime priority there would starve."""
+    return [f"{t.pid}/{t.tid} ({t.command[:60]}) at {t.priority}"
+            for t in realtime_threads(proc) if t.cpus & cpus]

@@ -1,11 +1,13 @@
 """The Franka protocol simulator for the robot tests: whether it can run here, a running
 server, and what else on the machine runs at realtime priority."""
 
+import contextlib
 import os
 import select
 import subprocess
 import sys
-from pathlib import Path
+
+from vicmpc.services.affinity import realtime_threads
 
 from . import REPO
 
@@ -38,20 +40,13 @@ def realtime_neighbours() -> list[str]:
     """Other users' realtime processes on this machine (SCHED_FIFO or SCHED_RR, not kernel
     threads, not started from this repository): on a shared machine they take the CPU time
     a robot's loop needs, and a failure message should say so."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            if os.sched_getscheduler(int(entry.name)) not in (os.SCHED_FIFO, os.SCHED_RR):
-                continue
-            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
-            cwd = os.readlink(entry / "cwd")
-        except OSError:  # ended meanwhile, or not ours to look at
-            continue
-        if command and not cwd.startswith(str(REPO)):
-            found.append(f"{entry.name} ({cwd}): {command[:100]}")
-    return found
+    found = {}
+    for thread in realtime_threads():
+        with contextlib.suppress(OSError):  # ended meanwhile, or not ours to look at
+            cwd = os.readlink(f"/proc/{thread.pid}/cwd")
+            if not cwd.startswith(str(REPO)):
+                found.setdefault(thread.pid, f"{thread.pid} ({cwd}): {thread.command[:100]}")
+    return list(found.values())
 
 
 def off_the_loops_cpu() -> None:
